@@ -1,0 +1,47 @@
+# ems-subway: one command reproduces every table and figure, one runs the tests.
+# Each target builds .venv from environment-lock.txt when it is missing.
+PROFILE ?= quick
+PYTHON  ?= python3.11
+VENV    := .venv
+PY      := $(VENV)/bin/python
+STAMP   := $(VENV)/.ems-installed
+
+.PHONY: reproduce test lab lock bench clean-build help
+
+help:
+	@echo "make reproduce [PROFILE=quick|paper]  run every notebook, regenerate the figures"
+	@echo "make test                             unit tests, then every notebook on the quick profile"
+	@echo "make lab                              JupyterLab on notebooks/ in the same environment"
+	@echo "make bench                            benchmarks/ (timings under figures/ or build/)"
+	@echo "make lock                             regenerate environment-lock.txt from pyproject.toml"
+
+$(STAMP): environment-lock.txt pyproject.toml
+	@test -x $(PY) || $(PYTHON) -m venv $(VENV)
+	$(PY) -m pip install --disable-pip-version-check -q -r environment-lock.txt
+	$(PY) -m pip install --disable-pip-version-check -q --no-deps --no-build-isolation -e .
+	@touch $@
+
+reproduce: $(STAMP)
+	$(PY) -m ems_core reproduce --profile $(PROFILE)
+
+test: $(STAMP)
+	$(PY) -m pytest
+	$(PY) -m ems_core reproduce --profile quick
+
+lab: $(STAMP)
+	$(VENV)/bin/jupyter lab --notebook-dir=notebooks
+
+bench: $(STAMP)
+	@for b in benchmarks/bench_*.py; do echo "== $$b"; $(PY) $$b --profile $(PROFILE) || exit 1; done
+
+# Resolve pyproject.toml's dependencies afresh in a scratch venv and pin them all.
+lock:
+	rm -rf build/lockenv && $(PYTHON) -m venv build/lockenv
+	build/lockenv/bin/pip install -q -U setuptools wheel && build/lockenv/bin/pip install -q ".[test]"
+	{ echo "# Exact pins of every dependency of ems-subway (Python 3.11, x86_64 Linux)."; \
+	  echo "# Regenerate with: make lock   (resolves pyproject.toml afresh and freezes)"; \
+	  build/lockenv/bin/pip freeze --all --exclude pip --exclude ems-subway; } > environment-lock.txt
+	rm -rf build/lockenv
+
+clean-build:
+	rm -rf build

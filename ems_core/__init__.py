@@ -1,0 +1,10 @@
+"""ems-subway: braking energy storage and ventilation in a subway station.
+
+The reproducible companion of Rigaut, Carpentier, Chancelier, De Lara and
+Waeytens, "Stochastic Optimization of Braking Energy Storage and Ventilation
+in a Subway Station". Data flows one way::
+
+    station → dynamics → scenarios → laws → {sdp, mpc} → policies → assess → report
+"""
+
+__version__ = "0.1.0"

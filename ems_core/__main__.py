@@ -1,0 +1,3 @@
+from ems_core.cli import main
+
+raise SystemExit(main())

@@ -1,0 +1,295 @@
+"""The paper's equations: ODEs, balance, discrete dynamics f_t, cost L_t, simulator.
+
+Continuous time (paper §II)::
+
+    ds/dt = ρ_c (u^b)^+ + (u^b)^- / ρ_d                                   (socdyn)
+    dc/dt = α n² + (ρ_v/v · u^v + β n)(c^o − c) − δ c                      (Cidyn)
+    d + u^v + u^b = b + u^r                                               (Balance)
+
+Discrete time (paper §III, forward Euler with Δ in hours)::
+
+    s_{t+1} = s_t + Δ (ρ_c (u^b_t)^+ + (u^b_t)^- / ρ_d)                    (sdyndis)
+    c_{t+1} = c_t − Δδ c_t + Δα n²_{t+1} + Δ(ρ_v/v u^v_t + β n_{t+1})(c^o_{t+1} − c_t)
+            = A_t[m] c_t + B_t[m]            for ventilation mode m          (cdyndis)
+    E^r_{t+1} = Δ (d_{t+1} + u^v_t + u^b_t) − b_{t+1}    grid energy, kWh   (Et)
+    L_t = p_{t+1} (E^r_{t+1})^+ + λ c_{t+1}                                  (instantaneous_cost)
+
+Braking ``b`` is an energy per step (kWh), as the scenarios are; the money
+term is therefore €/kWh × kWh. ``λ c`` is a discomfort price, not money: the
+simulator reports the two apart.
+
+Ventilation decisions are mode indices (0 = low airflow, 1 = high airflow);
+``u^v`` in kW is ``station.ventilation.powers_kw[mode]``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.integrate import solve_ivp
+
+from ems_core.station import Station
+
+#: Tolerance (kWh) on SoC bounds in the simulator's checks: a float64 sum of
+#: 720 steps of at most ~3.4 kWh carries rounding of order 1e-12; 1e-7 leaves
+#: room for solvers that return bounds satisfied to their own 1e-9 feasibility.
+SOC_TOL_KWH = 1e-7
+
+
+class InfeasibleControl(ValueError):
+    """A control leaves the SoC window or the power bounds."""
+
+
+# -- the pieces of f_t and L_t -----------------------------------------------------
+
+
+def soc_next(station: Station, soc_kwh, ub_kw):
+    """f^s_t: next SoC (kWh) after applying battery power u^b (kW, >0 charges) for Δ."""
+    b = station.battery
+    ub = np.asarray(ub_kw, dtype=float)
+    return soc_kwh + station.dt_h * (b.charge_efficiency * np.maximum(ub, 0.0) + np.minimum(ub, 0.0) / b.discharge_efficiency)
+
+
+def pm10_coefficients(station: Station) -> tuple[np.ndarray, np.ndarray]:
+    """(A, B), each (T, 2): c_{t+1} = A[t, m] c_t + B[t, m], Euler on (Cidyn)."""
+    inp, air, dt = station.inputs, station.air, station.dt_h
+    n = inp.trains_per_h[1:, None]
+    co = inp.outdoor_pm10_ugm3[1:, None]
+    uv = np.asarray(station.ventilation.powers_kw)[None, :]
+    k = station.ventilation.efficiency_m3_per_kwh / air.volume_m3 * uv + air.natural_ventilation_per_train * n
+    A = 1.0 - dt * air.deposition_per_h - dt * k
+    B = dt * air.generation_ug_h_per_m3 * n**2 + dt * k * co
+    return A, B
+
+
+def pm10_next(station: Station, t: int, pm10_ugm3, mode):
+    """f^c_t: next PM10 (µg/m³) from step t with ventilation mode index ``mode``."""
+    A, B = pm10_coefficients(station)
+    m = np.asarray(mode, dtype=int)
+    return A[t, m] * pm10_ugm3 + B[t, m]
+
+
+def grid_energy_kwh(station: Station, t: int, ub_kw, mode, braking_kwh_next):
+    """Signed E^r_{t+1} = Δ(d_{t+1} + u^v_t + u^b_t) − b_{t+1} (kWh): >0 drawn, <0 wasted braking."""
+    uv = np.asarray(station.ventilation.powers_kw)[np.asarray(mode, dtype=int)]
+    return station.dt_h * (station.inputs.demand_kw[t + 1] + uv + ub_kw) - braking_kwh_next
+
+
+def stage_cost(station: Station, t: int, ub_kw, mode, braking_kwh_next, pm10_next_ugm3):
+    """L_t = p_{t+1} (E^r_{t+1})^+ + λ c_{t+1}; returns (money €, discomfort λc)."""
+    er = grid_energy_kwh(station, t, ub_kw, mode, braking_kwh_next)
+    money = station.inputs.price_eur_per_kwh[t + 1] * np.maximum(er, 0.0)
+    return money, station.objective.pm10_price_eur_m3_per_ug * pm10_next_ugm3
+
+
+# -- the simulator ---------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class Trajectory:
+    """One or many simulated days. Leading axes are the scenarios', last is time."""
+
+    soc_kwh: np.ndarray  # (..., T+1) s_t
+    pm10_ugm3: np.ndarray  # (..., T+1) c_t
+    battery_kw: np.ndarray  # (..., T) u^b_t
+    mode: np.ndarray  # (..., T) ventilation mode index (0 low, 1 high)
+    ventilation_kw: np.ndarray  # (..., T) u^v_t
+    grid_kwh: np.ndarray  # (..., T) (E^r_{t+1})^+, energy bought on [t, t+1)
+    wasted_braking_kwh: np.ndarray  # (..., T) (E^r_{t+1})^-, braking not absorbed
+    braking_kwh: np.ndarray  # (..., T) b_{t+1} available on [t, t+1)
+    money_eur: np.ndarray  # (..., T) p_{t+1} (E^r_{t+1})^+
+    discomfort: np.ndarray  # (..., T) λ c_{t+1}
+
+    @property
+    def cost_eur(self) -> np.ndarray:
+        """Daily money cost (€), per scenario."""
+        return self.money_eur.sum(axis=-1)
+
+    @property
+    def energy_kwh(self) -> np.ndarray:
+        """Daily energy drawn on the grid (kWh), per scenario."""
+        return self.grid_kwh.sum(axis=-1)
+
+    @property
+    def objective(self) -> np.ndarray:
+        """Daily criterion Σ L_t (money + λ c), per scenario."""
+        return (self.money_eur + self.discomfort).sum(axis=-1)
+
+    @property
+    def mean_pm10_ugm3(self) -> np.ndarray:
+        """Daily mean PM10, T⁻¹ Σ_{t=1}^{T} c_t (the WHO indicator of paper §III-F)."""
+        return self.pm10_ugm3[..., 1:].mean(axis=-1)
+
+    @property
+    def max_pm10_ugm3(self) -> np.ndarray:
+        return self.pm10_ugm3.max(axis=-1)
+
+    @property
+    def recovered_braking_kwh(self) -> np.ndarray:
+        """Braking energy absorbed by the station or the battery, per scenario."""
+        return (self.braking_kwh - self.wasted_braking_kwh).sum(axis=-1)
+
+
+def check_controls(station: Station, ub_kw: np.ndarray, mode: np.ndarray) -> None:
+    b = station.battery
+    if np.any(~np.isfinite(ub_kw)):
+        raise InfeasibleControl("battery power contains NaN or inf")
+    tol = 1e-9 * max(1.0, abs(b.power_min_kw), b.power_max_kw)
+    if np.any(ub_kw < b.power_min_kw - tol) or np.any(ub_kw > b.power_max_kw + tol):
+        raise InfeasibleControl(
+            f"battery power outside [{b.power_min_kw}, {b.power_max_kw}] kW: range seen [{ub_kw.min()}, {ub_kw.max()}]"
+        )
+    if not np.all((mode == 0) | (mode == 1)):
+        raise InfeasibleControl("ventilation mode must be 0 (low) or 1 (high)")
+
+
+def simulate(
+    station: Station,
+    battery_kw,
+    mode,
+    braking_kwh,
+    *,
+    soc0_kwh: float | None = None,
+    pm10_0_ugm3: float | None = None,
+    check: bool = True,
+) -> Trajectory:
+    """Simulate open-loop controls on braking scenarios with the discrete dynamics.
+
+    ``battery_kw`` and ``mode`` have shape (..., T); ``braking_kwh`` has shape
+    (..., T+1) (entry 0 is w_0, observed before the first decision). Raises
+    :class:`InfeasibleControl` if a control leaves its bounds or the SoC leaves
+    ``[soc_min_kwh, soc_max_kwh]`` (with ``check=True``): the simulator checks,
+    it does not trust.
+    """
+    T = station.n_steps
+    ub = np.asarray(battery_kw, dtype=float)
+    m = np.asarray(mode).astype(np.int64)
+    w = np.asarray(braking_kwh, dtype=float)
+    if ub.shape[-1] != T or m.shape[-1] != T:
+        raise ValueError(f"controls must have T={T} steps on their last axis, got {ub.shape} and {m.shape}")
+    if w.shape[-1] != T + 1:
+        raise ValueError(f"braking scenarios must have T+1={T + 1} entries on their last axis, got {w.shape}")
+    if np.any(~np.isfinite(w)) or np.any(w < 0):
+        raise ValueError("braking energy must be finite and non-negative")
+    shape = np.broadcast_shapes(ub.shape, m.shape, w[..., 1:].shape)
+    ub, m = np.broadcast_to(ub, shape), np.broadcast_to(m, shape)
+    b_next = np.broadcast_to(w[..., 1:], shape)
+    if check:
+        check_controls(station, ub, m)
+
+    bat = station.battery
+    s0 = bat.initial_soc_kwh if soc0_kwh is None else soc0_kwh
+    c0 = station.air.initial_pm10_ugm3 if pm10_0_ugm3 is None else pm10_0_ugm3
+    dt = station.dt_h
+    ds = dt * (bat.charge_efficiency * np.maximum(ub, 0.0) + np.minimum(ub, 0.0) / bat.discharge_efficiency)
+    soc = np.concatenate([np.full(shape[:-1] + (1,), float(s0)), s0 + np.cumsum(ds, axis=-1)], axis=-1)
+    if check and (soc.min() < bat.soc_min_kwh - SOC_TOL_KWH or soc.max() > bat.soc_max_kwh + SOC_TOL_KWH):
+        raise InfeasibleControl(
+            f"SoC leaves [{bat.soc_min_kwh}, {bat.soc_max_kwh}] kWh: range seen [{soc.min():.9g}, {soc.max():.9g}]"
+        )
+
+    A, B = pm10_coefficients(station)
+    c = np.empty(shape[:-1] + (T + 1,))
+    c[..., 0] = c0
+    for t in range(T):
+        mt = m[..., t]
+        c[..., t + 1] = A[t][mt] * c[..., t] + B[t][mt]
+
+    uv = np.asarray(station.ventilation.powers_kw)[m]
+    inp = station.inputs
+    er = dt * (inp.demand_kw[1:] + uv + ub) - b_next
+    grid = np.maximum(er, 0.0)
+    return Trajectory(
+        soc_kwh=soc,
+        pm10_ugm3=c,
+        battery_kw=np.array(ub),
+        mode=np.array(m),
+        ventilation_kw=uv,
+        grid_kwh=grid,
+        wasted_braking_kwh=np.maximum(-er, 0.0),
+        braking_kwh=np.array(b_next),
+        money_eur=inp.price_eur_per_kwh[1:] * grid,
+        discomfort=station.objective.pm10_price_eur_m3_per_ug * c[..., 1:],
+    )
+
+
+def reference_case(station: Station) -> Trajectory:
+    """Paper §V-A: ventilation high all day, no battery, no braking recovered."""
+    T = station.n_steps
+    return simulate(station, np.zeros(T), np.ones(T, dtype=int), np.zeros(T + 1))
+
+
+def periodic_pm10(station: Station, mode) -> float:
+    """c_0 such that the day's PM10 map brings it back: c_T = c_0 (linear fixed point)."""
+    A, B = pm10_coefficients(station)
+    m = np.broadcast_to(np.asarray(mode, dtype=int), (station.n_steps,))
+    gain, offset = 1.0, 0.0
+    for t in range(station.n_steps):
+        gain, offset = A[t, m[t]] * gain, A[t, m[t]] * offset + B[t, m[t]]
+    return offset / (1.0 - gain)
+
+
+# -- continuous-time reference -----------------------------------------------------
+
+
+def pm10_ode_reference(
+    station: Station, mode, *, pm10_0_ugm3: float | None = None, method: str = "DOP853", rtol: float = 1e-10, atol: float = 1e-10
+) -> np.ndarray:
+    """PM10 at t = 0..T from (Cidyn) integrated by an adaptive solver.
+
+    Inputs are piecewise constant on each [tΔ, (t+1)Δ) (the values indexed t+1,
+    as in the discrete model); the solver restarts at each step so that no
+    step straddles a discontinuity.
+    """
+    air, vent, inp, dt = station.air, station.ventilation, station.inputs, station.dt_h
+    m = np.broadcast_to(np.asarray(mode, dtype=int), (station.n_steps,))
+    kv = vent.efficiency_m3_per_kwh / air.volume_m3
+    c = np.empty(station.n_steps + 1)
+    c[0] = air.initial_pm10_ugm3 if pm10_0_ugm3 is None else pm10_0_ugm3
+    for t in range(station.n_steps):
+        n, co, uv = inp.trains_per_h[t + 1], inp.outdoor_pm10_ugm3[t + 1], vent.powers_kw[m[t]]
+
+        def rhs(_, y, n=n, co=co, uv=uv):
+            return air.generation_ug_h_per_m3 * n**2 + (kv * uv + air.natural_ventilation_per_train * n) * (co - y) - air.deposition_per_h * y
+
+        sol = solve_ivp(rhs, (0.0, dt), [c[t]], method=method, rtol=rtol, atol=atol)
+        if not sol.success:
+            raise RuntimeError(f"solve_ivp failed at step {t}: {sol.message}")
+        c[t + 1] = sol.y[0, -1]
+    return c
+
+
+def pm10_exact(station: Station, mode, *, pm10_0_ugm3: float | None = None) -> np.ndarray:
+    """Closed form of (Cidyn) with piecewise-constant inputs: c → c_∞ + (c − c_∞) e^{−kΔ}."""
+    air, vent, inp, dt = station.air, station.ventilation, station.inputs, station.dt_h
+    m = np.broadcast_to(np.asarray(mode, dtype=int), (station.n_steps,))
+    kv = vent.efficiency_m3_per_kwh / air.volume_m3
+    n, co = inp.trains_per_h[1:], inp.outdoor_pm10_ugm3[1:]
+    exch = kv * np.asarray(vent.powers_kw)[m] + air.natural_ventilation_per_train * n
+    k = exch + air.deposition_per_h
+    c_inf = (air.generation_ug_h_per_m3 * n**2 + exch * co) / k
+    decay = np.exp(-k * dt)
+    c = np.empty(station.n_steps + 1)
+    c[0] = air.initial_pm10_ugm3 if pm10_0_ugm3 is None else pm10_0_ugm3
+    for t in range(station.n_steps):
+        c[t + 1] = c_inf[t] + (c[t] - c_inf[t]) * decay[t]
+    return c
+
+
+@dataclass(frozen=True)
+class EulerError:
+    mean_relative_error_pct: float
+    std_relative_error_pct: float
+    max_relative_error_pct: float
+    method: str
+
+
+def euler_error(station: Station, mode=1, *, method: str = "DOP853") -> EulerError:
+    """Relative error of forward Euler against the adaptive solver, over t = 1..T (paper §II-D)."""
+    T = station.n_steps
+    m = np.broadcast_to(np.asarray(mode, dtype=int), (T,))
+    euler = simulate(station, np.zeros(T), m, np.zeros(T + 1)).pm10_ugm3
+    ref = pm10_ode_reference(station, m, method=method)
+    rel = np.abs(euler[1:] - ref[1:]) / np.abs(ref[1:]) * 100.0
+    return EulerError(float(rel.mean()), float(rel.std()), float(rel.max()), method)

@@ -1,0 +1,49 @@
+"""Where things live, from the package's own location.
+
+Nothing in ems_core depends on the working directory: every path is derived
+from this file's location, so notebooks, tests and the command line find the
+same figures and caches wherever they are started from.
+
+* ``figures_dir("paper")`` is ``figures/``: committed, quoted by the README.
+* ``figures_dir("quick")`` is ``build/quick/figures/``: git-ignored, so that
+  running the tests never overwrites the committed paper-profile figures.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+PACKAGE_DIR = Path(__file__).resolve().parent
+PROJECT_DIR = PACKAGE_DIR.parent
+DATA_DIR = PACKAGE_DIR / "data"
+NOTEBOOKS_DIR = PROJECT_DIR / "notebooks"
+BUILD_DIR = PROJECT_DIR / "build"
+PAPER_FIGURES_DIR = PROJECT_DIR / "figures"
+DEFAULT_STATION_TOML = DATA_DIR / "default_station.toml"
+
+
+def _checked(profile: str) -> str:
+    if profile not in ("quick", "paper"):
+        raise ValueError(f"unknown profile {profile!r}: expected 'quick' or 'paper'")
+    return profile
+
+
+def figures_dir(profile: str) -> Path:
+    """Output folder of one profile's tables and figures (created on demand)."""
+    d = PAPER_FIGURES_DIR if _checked(profile) == "paper" else BUILD_DIR / profile / "figures"
+    d.mkdir(parents=True, exist_ok=True)
+    return d
+
+
+def cache_dir(profile: str, kind: str = "") -> Path:
+    """Cache folder for expensive results (value functions, assessments)."""
+    d = BUILD_DIR / "cache" / _checked(profile) / kind
+    d.mkdir(parents=True, exist_ok=True)
+    return d
+
+
+def executed_notebooks_dir(profile: str) -> Path:
+    """Executed copies of the notebooks (with outputs), kept out of git."""
+    d = BUILD_DIR / _checked(profile) / "notebooks"
+    d.mkdir(parents=True, exist_ok=True)
+    return d

@@ -1,0 +1,86 @@
+"""The two scales of every run: ``quick`` (tests, CI) and ``paper`` (figures/).
+
+A profile fixes scenario counts, grids and solver settings. The paper profile
+is what ``figures/`` and the README's numbers come from; the quick profile
+keeps ``make test`` inside minutes and writes to ``build/quick/`` only.
+Every generated file records the profile that made it (``Profile.describe``).
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass, field
+
+
+@dataclass(frozen=True)
+class ScenarioSizes:
+    n_optimization: int  # scenarios the optimizers may see (paper: 5,000)
+    n_assessment: int  # sealed scenarios for the out-of-sample assessment (paper: 10,000)
+    n_atoms: int  # K, k-means atoms per step of μ_of
+    seed: int = 20_180_601  # root of SeedSequence.spawn for both sets
+
+
+@dataclass(frozen=True)
+class SdpGrid:
+    n_soc: int  # SoC grid points within [soc_min, soc_max]
+    n_pm10: int  # PM10 grid points
+    n_w: int  # grid of the last braking value w (SDPA)
+    n_ub: int  # battery power grid, offline
+    n_ub_online: int  # battery power grid, online (may be finer)
+
+
+@dataclass(frozen=True)
+class MpcSettings:
+    horizon_steps: int  # h: MILP horizon (steps of Δ)
+    replan_steps: int  # N_mpc: re-solve every N_mpc steps
+    solver: str = "cbc"  # "cbc" (PuLP's bundled CBC) or "highs"
+    time_limit_s: float = 5.0  # per solve; past it the controller falls back
+    mip_gap: float = 1e-3  # relative optimality gap accepted
+    ventilation_block_steps: int = 10  # ventilation held over blocks of this many steps
+
+
+@dataclass(frozen=True)
+class AssessSettings:
+    chunk_size: int  # scenarios per cached chunk
+    n_mpc_scenarios: int  # MPC is the slow one: how many assessment scenarios it runs on
+
+
+@dataclass(frozen=True)
+class Profile:
+    name: str
+    scenarios: ScenarioSizes
+    sdp: SdpGrid
+    mpc: MpcSettings
+    assess: AssessSettings
+    notes: str = field(default="", compare=False)
+
+    def describe(self) -> dict:
+        """What every generated file records about the run that made it."""
+        return asdict(self)
+
+
+QUICK = Profile(
+    name="quick",
+    scenarios=ScenarioSizes(n_optimization=500, n_assessment=200, n_atoms=8),
+    sdp=SdpGrid(n_soc=21, n_pm10=21, n_w=8, n_ub=11, n_ub_online=21),
+    mpc=MpcSettings(horizon_steps=30, replan_steps=5),
+    assess=AssessSettings(chunk_size=50, n_mpc_scenarios=20),
+    notes="small counts and coarse grids: for tests and CI, never for conclusions",
+)
+
+PAPER = Profile(
+    name="paper",
+    scenarios=ScenarioSizes(n_optimization=5_000, n_assessment=10_000, n_atoms=20),
+    sdp=SdpGrid(n_soc=101, n_pm10=81, n_w=30, n_ub=41, n_ub_online=81),
+    mpc=MpcSettings(horizon_steps=60, replan_steps=5),
+    assess=AssessSettings(chunk_size=500, n_mpc_scenarios=10_000),
+    notes="the paper's counts (5,000 / 10,000) and the SDP_NOTES.md grids",
+)
+
+PROFILES = {p.name: p for p in (QUICK, PAPER)}
+
+
+def get_profile(name: str) -> Profile:
+    try:
+        return PROFILES[name]
+    except KeyError:
+        raise ValueError(f"unknown profile {name!r}: expected one of {sorted(PROFILES)}") from None
