@@ -1,0 +1,144 @@
+"""The decision interface every strategy offers, and the two baselines.
+
+A strategy is a :class:`Policy`: at each step ``t`` it is told the state
+``(s_t, c_t)`` and the last observed braking energy ``w_t`` (kWh on
+``[(t-1)Δ, tΔ)``) and returns ``(u^b_t kW, ventilation mode)``. This is the
+paper's information structure (§III-D): ``U_t`` is measurable with respect to
+``W_0..W_t``. :func:`run_day` plays a policy against one braking scenario in
+closed loop and hands the controls to :func:`ems_core.dynamics.simulate`,
+which re-checks every bound: the runner does not trust the policy.
+
+Baselines:
+
+* :class:`ReferencePolicy`: paper §V-A, ventilation high, battery idle. With
+  ``recover_braking=False`` in :func:`run_day` it is the paper's reference
+  case (no braking recovered at all).
+* :class:`GreedyPolicy`: a simple rule, the baseline every optimizer must
+  beat. It forecasts the next step's braking by persistence (``ŵ = w_t``),
+  stores the forecast surplus over the load as far as power and room allow,
+  and otherwise discharges to cover the forecast shortfall; ventilation
+  stays high.
+"""
+
+from __future__ import annotations
+
+import time
+from abc import ABC, abstractmethod
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from ems_core import dynamics
+from ems_core.station import Station
+
+
+@dataclass
+class DecisionStats:
+    """What a policy records while it runs: decision times and solver failures."""
+
+    decision_times_s: list[float] = field(default_factory=list)
+    failures: int = 0  # decisions that fell back to a safe control (solver failure, time-out)
+
+    def reset(self) -> None:
+        self.decision_times_s.clear()
+        self.failures = 0
+
+
+class Policy(ABC):
+    """A non-anticipative strategy: ``decide(t, s_t, c_t, w_t) -> (u^b_t kW, mode_t)``."""
+
+    name: str = "policy"
+    #: offline computation time (s) spent building the policy, for the results table
+    offline_time_s: float = 0.0
+    #: True only for the clairvoyant bound, which is told the whole scenario
+    clairvoyant: bool = False
+
+    def __init__(self) -> None:
+        self.stats = DecisionStats()
+
+    def start_day(self, braking_kwh: np.ndarray | None = None) -> None:
+        """Called before step 0. Only clairvoyant policies may read ``braking_kwh``."""
+
+    @abstractmethod
+    def decide(self, t: int, soc_kwh: float, pm10_ugm3: float, last_braking_kwh: float) -> tuple[float, int]:
+        """Controls for step t: battery power (kW, > 0 charges) and ventilation mode (0 low, 1 high)."""
+
+
+def feasible_power_range(station: Station, soc_kwh: float) -> tuple[float, float]:
+    """[u_min, u_max] (kW) that keeps s_{t+1} inside the SoC window, within the power bounds."""
+    b, dt = station.battery, station.dt_h
+    hi = min(b.power_max_kw, (b.soc_max_kwh - soc_kwh) / (b.charge_efficiency * dt))
+    lo = max(b.power_min_kw, -(soc_kwh - b.soc_min_kwh) * b.discharge_efficiency / dt)
+    return min(lo, 0.0), max(hi, 0.0)
+
+
+class ReferencePolicy(Policy):
+    """Ventilation at the high airflow all day, battery idle (paper §V-A)."""
+
+    name = "reference"
+
+    def decide(self, t, soc_kwh, pm10_ugm3, last_braking_kwh):
+        return 0.0, 1
+
+
+class GreedyPolicy(Policy):
+    """Persistence-forecast rule: store the forecast braking surplus, discharge to cover the load."""
+
+    name = "greedy"
+
+    def __init__(self, station: Station, mode: int = 1):
+        super().__init__()
+        self.station = station
+        self.mode = mode
+        self._load_kwh = station.dt_h * (station.inputs.demand_kw[1:] + station.ventilation.powers_kw[mode])
+
+    def decide(self, t, soc_kwh, pm10_ugm3, last_braking_kwh):
+        lo, hi = feasible_power_range(self.station, soc_kwh)
+        net_kw = (self._load_kwh[t] - last_braking_kwh) / self.station.dt_h  # > 0: shortfall
+        u = min(-net_kw, hi) if net_kw < 0 else max(-net_kw, lo)
+        return float(u), self.mode
+
+
+@dataclass(frozen=True)
+class DayResult:
+    trajectory: dynamics.Trajectory
+    decision_times_s: np.ndarray  # (T,) wall time of each decide call
+    failures: int
+
+
+def run_day(
+    station: Station,
+    policy: Policy,
+    braking_kwh: np.ndarray,
+    *,
+    recover_braking: bool = True,
+) -> DayResult:
+    """Play ``policy`` in closed loop on one braking scenario (T+1 values, kWh per step).
+
+    ``recover_braking=False`` sets the braking to zero (the paper's reference case).
+    The controls are re-simulated by :func:`dynamics.simulate`, which raises if
+    any bound is violated.
+    """
+    T = station.n_steps
+    w = np.asarray(braking_kwh, dtype=float)
+    if w.shape != (T + 1,):
+        raise ValueError(f"one scenario of T+1={T + 1} values expected, got shape {w.shape}")
+    if not recover_braking:
+        w = np.zeros_like(w)
+    policy.stats.reset()
+    policy.start_day(w if policy.clairvoyant else None)
+    A, B = dynamics.pm10_coefficients(station)
+    b = station.battery
+    ub = np.empty(T)
+    mode = np.empty(T, dtype=np.int64)
+    times = np.empty(T)
+    s, c = b.initial_soc_kwh, station.air.initial_pm10_ugm3
+    for t in range(T):
+        t0 = time.perf_counter()
+        u, m = policy.decide(t, s, c, w[t])
+        times[t] = time.perf_counter() - t0
+        ub[t], mode[t] = u, m
+        s = float(dynamics.soc_next(station, s, u))
+        c = A[t, m] * c + B[t, m]
+    traj = dynamics.simulate(station, ub, mode, w)
+    return DayResult(traj, times, policy.stats.failures)
