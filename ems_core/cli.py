@@ -50,6 +50,11 @@ def reproduce(profile: str, only: list[str] | None = None) -> int:
         print(f"      done in {time.perf_counter() - t0:.1f} s", flush=True)
     print(f"all {len(nbs)} notebooks ran in {time.perf_counter() - t_all:.1f} s; "
           f"figures in {paths.figures_dir(profile)}", flush=True)
+    if profile == "paper" and not only:
+        from ems_core.outputs import update_readme
+
+        filled = update_readme(paths.PROJECT_DIR / "README.md", paths.figures_dir(profile))
+        print(f"README sections refreshed from figures/: {', '.join(filled) or 'none'}")
     return 0
 
 

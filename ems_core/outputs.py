@@ -1,0 +1,124 @@
+"""Writing generated results: JSON with run metadata, tables as CSV and Markdown.
+
+Every generated file says what made it: the profile, the package version and,
+when given, scenario counts and seeds. Numbers quoted in the README or a
+notebook's prose are read back from these files, never typed.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import platform
+from datetime import datetime, timezone
+from pathlib import Path
+from typing import Any, Iterable, Mapping, Sequence
+
+import numpy as np
+
+import ems_core
+
+
+def run_metadata(profile: str, **extra: Any) -> dict[str, Any]:
+    import numba
+    import numpy
+    import scipy
+
+    return {
+        "profile": profile,
+        "ems_core_version": ems_core.__version__,
+        "python": platform.python_version(),
+        "numpy": numpy.__version__,
+        "scipy": scipy.__version__,
+        "numba": numba.__version__,
+        "machine": platform.machine(),
+        "generated_utc": datetime.now(timezone.utc).strftime("%Y-%m-%dT%H:%M:%SZ"),
+        **extra,
+    }
+
+
+def _plain(x: Any) -> Any:
+    if isinstance(x, Mapping):
+        return {str(k): _plain(v) for k, v in x.items()}
+    if isinstance(x, (list, tuple)):
+        return [_plain(v) for v in x]
+    if isinstance(x, np.ndarray):
+        return _plain(x.tolist())
+    if isinstance(x, (np.floating,)):
+        return float(x)
+    if isinstance(x, (np.integer,)):
+        return int(x)
+    if isinstance(x, (np.bool_,)):
+        return bool(x)
+    return x
+
+
+def write_json(path: str | Path, data: Mapping[str, Any], *, profile: str, **meta: Any) -> Path:
+    """Write ``data`` plus a ``"meta"`` block (profile, versions, ``meta``)."""
+    path = Path(path)
+    payload = dict(_plain(data))
+    payload["meta"] = _plain(run_metadata(profile, **meta))
+    path.write_text(json.dumps(payload, indent=2, ensure_ascii=False) + "\n")
+    return path
+
+
+def read_json(path: str | Path) -> dict[str, Any]:
+    path = Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(f"{path} is missing: run `make reproduce` (or the notebook that writes it) first")
+    return json.loads(path.read_text())
+
+
+def _fmt(v: Any, digits: int) -> str:
+    """Numbers for people: thousands without decimals, smaller values to ``digits`` significant digits."""
+    if isinstance(v, (bool, np.bool_)) or not isinstance(v, (float, int, np.floating, np.integer)):
+        return str(v)
+    if abs(v) >= 10 ** digits:
+        return f"{v:,.0f}"
+    return f"{v:.{digits}g}"
+
+
+def markdown_table(rows: Sequence[Mapping[str, Any]], columns: Sequence[str] | None = None, digits: int = 3) -> str:
+    columns = list(columns or rows[0].keys())
+    head = "| " + " | ".join(columns) + " |"
+    sep = "|" + "|".join("---" for _ in columns) + "|"
+    body = ["| " + " | ".join(_fmt(r.get(c, ""), digits) for c in columns) + " |" for r in rows]
+    return "\n".join([head, sep, *body]) + "\n"
+
+
+def write_table(stem: str | Path, rows: Iterable[Mapping[str, Any]], *, digits: int = 3, preamble: str = "") -> tuple[Path, Path]:
+    """Write ``stem.csv`` (full precision) and ``stem.md`` (rounded), return both paths."""
+    rows = [dict(_plain(r)) for r in rows]
+    stem = Path(stem)
+    csv_path, md_path = stem.with_suffix(".csv"), stem.with_suffix(".md")
+    columns = list(rows[0].keys())
+    with csv_path.open("w", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=columns)
+        w.writeheader()
+        w.writerows(rows)
+    md_path.write_text((preamble + "\n\n" if preamble else "") + markdown_table(rows, columns, digits))
+    return csv_path, md_path
+
+
+def fill_marked_sections(text: str, sections: Mapping[str, str]) -> str:
+    """Replace what stands between ``<!-- BEGIN name -->`` and ``<!-- END name -->``."""
+    import re
+
+    for name, body in sections.items():
+        pattern = re.compile(rf"(<!-- BEGIN {re.escape(name)} -->\n).*?(<!-- END {re.escape(name)} -->)", re.S)
+        if not pattern.search(text):
+            raise KeyError(f"no section marked {name!r}")
+        text = pattern.sub(lambda m: m.group(1) + body.rstrip("\n") + "\n" + m.group(2), text)
+    return text
+
+
+def update_readme(readme: str | Path, figures_dir: str | Path) -> list[str]:
+    """Fill every marked README section from ``figures_dir/<name>.md`` that exists."""
+    import re
+
+    readme, figures_dir = Path(readme), Path(figures_dir)
+    text = readme.read_text()
+    names = re.findall(r"<!-- BEGIN (\S+) -->", text)
+    found = {n: (figures_dir / f"{n}.md").read_text() for n in names if (figures_dir / f"{n}.md").is_file()}
+    readme.write_text(fill_marked_sections(text, found))
+    return sorted(found)
