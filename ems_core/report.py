@@ -1,0 +1,273 @@
+"""Tables, figures and exports from an assessment (paper §V-E, Table I, Figs. 4-7).
+
+Everything is written under the profile's figures folder; the README and the
+notebooks quote these files, never typed numbers.
+
+Conventions, as in the paper's Table I: *savings* are a strategy's daily money
+cost (or grid energy) minus the reference case's on the same scenario, so a
+negative number is money saved; ± is the standard deviation over scenarios.
+Paired comparisons (win counts, confidence intervals) use the scenarios that
+both strategies ran on; the interval of a mean paired difference is the
+Student t interval at 95 % (n is in the hundreds to thousands, differences
+are bounded, so the t approximation is sound).
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import matplotlib.pyplot as plt
+import numpy as np
+from scipy import stats
+
+from ems_core import dynamics, outputs
+from ems_core.assess import METRICS, AssessmentResult
+from ems_core.station import Station
+
+LABELS = {
+    "reference": "Reference",
+    "greedy": "Greedy",
+    "mpc": "MPC",
+    "sdpo": "SDPO",
+    "sdpa": "SDPA",
+    "perfect_foresight": "Perfect foresight",
+}
+PAPER_TABLE = {  # paper Table I, for the side-by-side columns
+    "sdpa": {"offline": "3h47", "online_ms": 4.0, "money": (-74.1, 4.87), "pm10": (106, 0.11), "energy": (-1050, 69.8)},
+    "sdpo": {"offline": "0h06", "online_ms": 0.25, "money": (-73.1, 4.54), "pm10": (107, 0.11), "energy": (-970, 59.55)},
+    "mpc": {"offline": "0h00", "online_ms": 8.5, "money": (-71.1, 4.44), "pm10": (107, 0.08), "energy": (-942, 59.2)},
+}
+PAPER_WINS = {("sdpa", "mpc"): 9967, ("sdpa", "sdpo"): 8221, ("sdpo", "mpc"): 10000}
+QUANTILES = (0.0, 0.1, 0.25, 0.5, 0.75, 0.9, 1.0)
+
+
+def _paired(res: AssessmentResult, a: str, b: str, metric: str = "cost_eur") -> tuple[np.ndarray, np.ndarray]:
+    n = min(res.n_scenarios(a), res.n_scenarios(b))
+    return res.metrics[a][metric][:n], res.metrics[b][metric][:n]
+
+
+def _fmt_duration(s: float) -> str:
+    if s < 1:
+        return f"{s * 1e3:.0f} ms"
+    if s < 120:
+        return f"{s:.1f} s"
+    return f"{int(s // 3600)}h{int(s % 3600 // 60):02d}"
+
+
+def results_rows(res: AssessmentResult) -> list[dict]:
+    """One row per strategy: the paper's Table I, with our counts."""
+    rows = []
+    for s in res.strategies:
+        m = res.metrics[s]
+        ref_cost, cost = _paired(res, "reference", s, "cost_eur")
+        ref_e, e = _paired(res, "reference", s, "energy_kwh")
+        money, energy = cost - ref_cost, e - ref_e
+        rows.append(
+            {
+                "strategy": LABELS.get(s, s),
+                "scenarios": len(cost),
+                "offline_time": _fmt_duration(res.offline_time_s[s]),
+                "offline_time_s": res.offline_time_s[s],
+                "online_time_ms": float(m["decision_mean_s"].mean() * 1e3),
+                "online_time_max_ms": float(m["decision_max_s"].max() * 1e3),
+                "money_savings_eur": float(money.mean()),
+                "money_savings_std_eur": float(money.std(ddof=1)) if len(money) > 1 else 0.0,
+                "pm10_mean_ugm3": float(m["mean_pm10_ugm3"].mean()),
+                "pm10_std_ugm3": float(m["mean_pm10_ugm3"].std(ddof=1)) if len(cost) > 1 else 0.0,
+                "energy_savings_kwh": float(energy.mean()),
+                "energy_savings_std_kwh": float(energy.std(ddof=1)) if len(energy) > 1 else 0.0,
+                "saving_braking_eur": float(m["saving_braking_eur"].mean()),
+                "saving_ventilation_eur": float(m["saving_ventilation_eur"].mean()),
+                "saving_battery_shift_eur": float(m["saving_battery_shift_eur"].mean()),
+                "solver_failures": int(m["failures"].sum()),
+            }
+        )
+    return rows
+
+
+def table_markdown(rows: list[dict], meta: dict) -> str:
+    """The paper-style table: ± std, with the paper's figures beside ours where it has them."""
+    head = "| strategy | scenarios | offline | online (ms) | money savings (€) | PM10 (µg/m³) | energy savings (kWh) | paper: money / PM10 / energy |\n"
+    head += "|---|---|---|---|---|---|---|---|\n"
+    body = []
+    inv = {v: k for k, v in LABELS.items()}
+    for r in rows:
+        key = inv.get(r["strategy"], r["strategy"])
+        p = PAPER_TABLE.get(key)
+        paper = f"{p['money'][0]} ± {p['money'][1]} / {p['pm10'][0]} / {p['energy'][0]} ± {p['energy'][1]}" if p else ""
+        body.append(
+            f"| {r['strategy']} | {r['scenarios']:,} | {r['offline_time']} | {r['online_time_ms']:.3g} | "
+            f"{r['money_savings_eur']:.1f} ± {r['money_savings_std_eur']:.2f} | "
+            f"{r['pm10_mean_ugm3']:.1f} ± {r['pm10_std_ugm3']:.2f} | "
+            f"{r['energy_savings_kwh']:.0f} ± {r['energy_savings_std_kwh']:.1f} | {paper} |"
+        )
+    note = (
+        f"\nProfile `{meta['profile']}`: {meta['n_assessment']:,} assessment scenarios "
+        f"(seed {meta['seed']}), λ = {meta['pm10_price']:.3g} €·m³/µg per step. Savings are against the "
+        "reference case on the same scenarios (negative = saved), ± one standard deviation.\n"
+    )
+    return head + "\n".join(body) + "\n" + note
+
+
+def win_counts(res: AssessmentResult, metric: str = "cost_eur") -> list[dict]:
+    """Pairwise: on how many scenarios each strategy costs strictly less; paired 95 % t interval."""
+    names = [s for s in res.strategies if s != "reference"]
+    rows = []
+    for i, a in enumerate(names):
+        for b in names[i + 1 :]:
+            xa, xb = _paired(res, a, b, metric)
+            d = xa - xb
+            n = len(d)
+            half = stats.t.ppf(0.975, n - 1) * d.std(ddof=1) / np.sqrt(n) if n > 1 else np.nan
+            rows.append(
+                {
+                    "a": LABELS[a],
+                    "b": LABELS[b],
+                    "scenarios": n,
+                    "a_wins": int((d < 0).sum()),
+                    "b_wins": int((d > 0).sum()),
+                    "ties": int((d == 0).sum()),
+                    "mean_a_minus_b_eur": float(d.mean()),
+                    "ci95_low_eur": float(d.mean() - half),
+                    "ci95_high_eur": float(d.mean() + half),
+                    "paper_a_wins_of_10000": PAPER_WINS.get((a, b), ""),
+                }
+            )
+    return rows
+
+
+def foresight_share(res: AssessmentResult) -> list[dict]:
+    """Share of the perfect-foresight savings that each strategy captures (on mean costs)."""
+    if "perfect_foresight" not in res.strategies:
+        return []
+    rows = []
+    for s in res.strategies:
+        if s in ("reference", "perfect_foresight"):
+            continue
+        n = min(res.n_scenarios(s), res.n_scenarios("perfect_foresight"))
+        ref = res.metrics["reference"]["cost_eur"][:n].mean()
+        pf = res.metrics["perfect_foresight"]["cost_eur"][:n].mean()
+        c = res.metrics[s]["cost_eur"][:n].mean()
+        rows.append({"strategy": LABELS[s], "scenarios": n, "share_of_foresight_savings": float((ref - c) / (ref - pf))})
+    return rows
+
+
+# -- figures ----------------------------------------------------------------------------
+
+
+def gap_histogram(res: AssessmentResult, a: str = "sdpa", b: str = "mpc"):
+    """Paper Fig. 'Relative savings gap': (S_a − S_b) / |S_b|, S = cost − reference cost."""
+    ca, cb = _paired(res, a, b)
+    ref = res.metrics["reference"]["cost_eur"][: len(ca)]
+    gap = ((ca - ref) - (cb - ref)) / np.abs(cb - ref) * 100.0
+    fig, ax = plt.subplots(figsize=(7, 3.6))
+    ax.hist(gap, bins=min(60, max(10, len(gap) // 20)), color="#068ed3", alpha=0.85)
+    ax.axvline(0.0, color="red", ls=":", lw=2)
+    ax.set_xlabel(f"relative savings gap {LABELS[a]} − {LABELS[b]} (% of {LABELS[b]}'s savings)")
+    ax.set_ylabel("scenarios")
+    ax.set_title(f"{(gap < 0).sum():,} of {len(gap):,} scenarios left of zero: {LABELS[a]} saves more")
+    fig.tight_layout()
+    return fig, gap
+
+
+def soc_fan_chart(station: Station, res: AssessmentResult, strategies=("sdpa", "mpc")):
+    strategies = [s for s in strategies if s in res.strategies]
+    fig, axes = plt.subplots(1, len(strategies), figsize=(5.5 * len(strategies), 3.6), sharey=True, squeeze=False)
+    h = np.arange(station.n_steps + 1) * station.dt_h
+    for ax, s in zip(axes[0], strategies):
+        ub, mode = res.controls[s]
+        n = len(ub)
+        tr = dynamics.simulate(station, ub, mode, res.braking_kwh[:n])
+        q = np.quantile(tr.soc_kwh / station.battery.capacity_kwh * 100, QUANTILES, axis=0)
+        for k in range(len(QUANTILES) // 2):
+            ax.fill_between(h, q[k], q[-1 - k], color="#068ed3", alpha=0.18 + 0.12 * k, lw=0,
+                            label=f"{QUANTILES[k]:.0%}-{QUANTILES[-1 - k]:.0%}")
+        ax.plot(h, q[len(QUANTILES) // 2], color="#034e75", lw=1.2, label="median")
+        ax.set_title(f"{LABELS[s]}: state of charge over {n:,} scenarios")
+        ax.set_xlabel("hour of day")
+        ax.set_xticks(range(0, 25, 4))
+        ax.grid(alpha=0.3)
+    axes[0][0].set_ylabel("SoC (% of capacity)")
+    axes[0][0].legend(fontsize=8, loc="upper left")
+    fig.tight_layout()
+    return fig
+
+
+def one_scenario_figure(station: Station, res: AssessmentResult, index: int = 0, strategies=("sdpa", "mpc")):
+    """Paper Figs. 6-7: ventilation airflow and PM10 over one scenario, against the reference."""
+    strategies = [s for s in ("reference", *strategies) if s in res.strategies]
+    h = np.arange(station.n_steps + 1) * station.dt_h
+    airflow = np.asarray(station.ventilation.airflows_m3s)
+    fig, (a1, a2) = plt.subplots(2, 1, figsize=(9, 5.5), sharex=True)
+    for s in strategies:
+        ub, mode = res.controls[s]
+        w = res.braking_kwh[index] if s != "reference" else np.zeros_like(res.braking_kwh[index])
+        tr = dynamics.simulate(station, ub[index], mode[index], w)
+        a1.step(h[1:], airflow[tr.mode], where="pre", label=LABELS[s], lw=1.2)
+        a2.plot(h, tr.pm10_ugm3, label=f"{LABELS[s]} (mean {tr.mean_pm10_ugm3:.1f})", lw=1.2)
+    a1.set_ylabel("airflow (m³/s)")
+    a1.set_yticks(airflow)
+    a1.legend(fontsize=8, ncol=3)
+    a2.set_ylabel("PM10 (µg/m³)")
+    a2.set_xlabel("hour of day")
+    a2.set_xticks(range(0, 25, 2))
+    a2.legend(fontsize=8)
+    for ax in (a1, a2):
+        ax.grid(alpha=0.3)
+    a1.set_title(f"Assessment scenario {index}: ventilation and air quality")
+    fig.tight_layout()
+    return fig
+
+
+# -- exports ------------------------------------------------------------------------------
+
+
+def write_all(station: Station, res: AssessmentResult, out_dir: Path, meta: dict, export_dir: Path | None = None) -> dict:
+    """Write results.json, results.{csv,md}, win counts, per-scenario CSV, controls, station TOML."""
+    out_dir = Path(out_dir)
+    rows = results_rows(res)
+    wins = win_counts(res)
+    share = foresight_share(res)
+    outputs.write_table(out_dir / "results_table", rows)
+    (out_dir / "results.md").write_text(table_markdown(rows, meta))
+    if wins:
+        outputs.write_table(out_dir / "win_counts", wins)
+    if share:
+        outputs.write_table(out_dir / "foresight_share", share)
+    # per-scenario metrics, long format
+    import csv
+
+    with (out_dir / "per_scenario_metrics.csv").open("w", newline="") as f:
+        wr = csv.writer(f)
+        wr.writerow(["strategy", "scenario", *METRICS])
+        for s in res.strategies:
+            m = res.metrics[s]
+            for i in range(res.n_scenarios(s)):
+                wr.writerow([s, i, *(m[k][i].item() for k in METRICS)])
+    station.to_toml(out_dir / "station_used.toml")
+    export_dir = Path(export_dir or out_dir)
+    export_dir.mkdir(parents=True, exist_ok=True)
+    arrays = {"braking_kwh": res.braking_kwh}
+    for s in res.strategies:
+        arrays[f"{s}__ub_kw"], arrays[f"{s}__mode"] = res.controls[s]
+        arrays[f"{s}__cost_eur"] = res.metrics[s]["cost_eur"]
+    np.savez_compressed(export_dir / "controls.npz", **arrays)
+    data = {
+        "strategies": {r["strategy"]: r for r in rows},
+        "win_counts": wins,
+        "foresight_share": share,
+        "paper": {"table": PAPER_TABLE, "wins": {f"{a}>{b}": v for (a, b), v in PAPER_WINS.items()}},
+        "wall_time_s": res.wall_time_s,
+        "controls_file": _relative(export_dir / "controls.npz"),
+    }
+    outputs.write_json(out_dir / "results.json", data, **meta)
+    return data
+
+
+def _relative(p: Path) -> str:
+    from ems_core import paths
+
+    try:
+        return str(Path(p).resolve().relative_to(paths.PROJECT_DIR))
+    except ValueError:
+        return str(p)
