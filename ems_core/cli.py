@@ -78,7 +78,24 @@ def main(argv: list[str] | None = None) -> int:
     r.add_argument("--only", nargs="*", help="notebook name prefixes, e.g. 01 03")
     c = sub.add_parser("calibrate", help="calibrate the default station and write its TOML")
     c.add_argument("--out", type=Path, default=paths.DEFAULT_STATION_TOML)
+    a = sub.add_parser("assess", help="tune λ, assess every strategy on the sealed scenarios, write the report")
+    a.add_argument("--profile", choices=["quick", "paper"], default="quick")
+    a.add_argument("--executor", choices=["serial", "process", "dask"], default="process")
+    a.add_argument("--workers", type=int, default=None, help="local workers (process pool or LocalCluster)")
+    a.add_argument("--scheduler", default=None, help="dask scheduler address, e.g. tcp://10.0.0.5:8786 (implies --executor dask)")
+    a.add_argument("--strategies", nargs="*", default=None)
     args = parser.parse_args(argv)
+    if args.cmd == "assess":
+        from ems_core import assess as assess_mod, experiment
+
+        executor = "dask" if args.scheduler else args.executor
+        strategies = args.strategies or list(assess_mod.STRATEGIES)
+        t0 = time.perf_counter()
+        _, res, _ = experiment.run(args.profile, strategies=strategies, executor=executor, n_workers=args.workers, scheduler=args.scheduler)
+        out = paths.figures_dir(args.profile)
+        print((out / "results.md").read_text())
+        print(f"assessment done in {time.perf_counter() - t0:.1f} s; tables and figures in {out}")
+        return 0
     if args.cmd == "reproduce":
         return reproduce(args.profile, args.only)
     if args.cmd == "calibrate":

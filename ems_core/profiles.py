@@ -42,6 +42,7 @@ class MpcSettings:
 class AssessSettings:
     chunk_size: int  # scenarios per cached chunk
     n_mpc_scenarios: int  # MPC is the slow one: how many assessment scenarios it runs on
+    n_foresight_scenarios: int  # the full-day MILP of perfect foresight, likewise
 
 
 @dataclass(frozen=True)
@@ -63,7 +64,7 @@ QUICK = Profile(
     scenarios=ScenarioSizes(n_optimization=500, n_assessment=200, n_atoms=8),
     sdp=SdpGrid(n_soc=21, n_pm10=21, n_w=8, n_ub=11, n_ub_online=21),
     mpc=MpcSettings(horizon_steps=30, replan_steps=5),
-    assess=AssessSettings(chunk_size=50, n_mpc_scenarios=20),
+    assess=AssessSettings(chunk_size=50, n_mpc_scenarios=20, n_foresight_scenarios=20),
     notes="small counts and coarse grids: for tests and CI, never for conclusions",
 )
 
@@ -72,7 +73,7 @@ PAPER = Profile(
     scenarios=ScenarioSizes(n_optimization=5_000, n_assessment=10_000, n_atoms=20),
     sdp=SdpGrid(n_soc=101, n_pm10=81, n_w=30, n_ub=41, n_ub_online=81),
     mpc=MpcSettings(horizon_steps=60, replan_steps=5),
-    assess=AssessSettings(chunk_size=500, n_mpc_scenarios=10_000),
+    assess=AssessSettings(chunk_size=250, n_mpc_scenarios=10_000, n_foresight_scenarios=10_000),
     notes="the paper's counts (5,000 / 10,000) and the SDP_NOTES.md grids",
 )
 

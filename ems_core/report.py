@@ -70,6 +70,7 @@ def results_rows(res: AssessmentResult) -> list[dict]:
                 "offline_time_s": res.offline_time_s[s],
                 "online_time_ms": float(m["decision_mean_s"].mean() * 1e3),
                 "online_time_max_ms": float(m["decision_max_s"].max() * 1e3),
+                "money_cost_eur": float(cost.mean()),
                 "money_savings_eur": float(money.mean()),
                 "money_savings_std_eur": float(money.std(ddof=1)) if len(money) > 1 else 0.0,
                 "pm10_mean_ugm3": float(m["mean_pm10_ugm3"].mean()),
@@ -271,3 +272,46 @@ def _relative(p: Path) -> str:
         return str(Path(p).resolve().relative_to(paths.PROJECT_DIR))
     except ValueError:
         return str(p)
+
+
+def conclusions(results: dict) -> str:
+    """Sentences comparing our results with the paper's, generated from results.json."""
+    S = results["strategies"]
+    lines = []
+    opt = [k for k in ("SDPA", "SDPO", "MPC") if k in S]
+    if "Reference" in S and opt:
+        # savings as a share of the reference bill: the paper's "one third to one half"
+        ref_cost = S["Reference"]["money_cost_eur"]
+        shares = {k: -S[k]["money_savings_eur"] / ref_cost for k in opt}
+        lines.append(
+            "Savings against the reference bill: "
+            + ", ".join(f"{k} {100 * v:.0f} %" for k, v in shares.items())
+            + " (paper: 44–46 %, 'of the order of one third' in its abstract)."
+        )
+    if opt:
+        ranked = sorted(opt, key=lambda k: S[k]["money_savings_eur"])
+        agree = ranked == [k for k in ("SDPA", "SDPO", "MPC") if k in opt]
+        lines.append(
+            "Ranking by mean money savings: " + " > ".join(ranked)
+            + (" — the paper's ranking (SDPA > SDPO > MPC)." if agree else " — the paper found SDPA > SDPO > MPC; ours differs.")
+        )
+    for w in results.get("win_counts", []):
+        if {w["a"], w["b"]} <= {"SDPA", "SDPO", "MPC"}:
+            lines.append(
+                f"{w['a']} costs less than {w['b']} on {w['a_wins']:,} of {w['scenarios']:,} scenarios "
+                f"(paired mean difference {w['mean_a_minus_b_eur']:.2f} €, 95 % CI [{w['ci95_low_eur']:.2f}, {w['ci95_high_eur']:.2f}])"
+                + (f"; paper: {w['paper_a_wins_of_10000']:,} of 10,000." if w["paper_a_wins_of_10000"] != "" else ".")
+            )
+    if "Greedy" in S and opt:
+        best = min(opt, key=lambda k: S[k]["money_savings_eur"])
+        d = S["Greedy"]["money_savings_eur"] - S[best]["money_savings_eur"]
+        lines.append(f"The greedy rule saves {-S['Greedy']['money_savings_eur']:.1f} €; the best optimizer ({best}) saves {d:.1f} € more.")
+    if "Reference" in S and opt:
+        pm = ", ".join(f"{k} {S[k]['pm10_mean_ugm3']:.1f}" for k in opt)
+        lines.append(f"Mean PM10 (µg/m³): reference {S['Reference']['pm10_mean_ugm3']:.1f}; {pm} (paper: 108; 106 / 107 / 107).")
+    for r in results.get("foresight_share", []):
+        lines.append(f"{r['strategy']} captures {100 * r['share_of_foresight_savings']:.0f} % of the perfect-foresight savings.")
+    fails = {k: v["solver_failures"] for k, v in S.items() if v.get("solver_failures")}
+    if fails:
+        lines.append("Solver fall-backs: " + ", ".join(f"{k} {v:,}" for k, v in fails.items()) + ".")
+    return "\n".join(f"- {x}" for x in lines) + "\n"
