@@ -127,18 +127,21 @@ def run_day(
         w = np.zeros_like(w)
     policy.stats.reset()
     policy.start_day(w if policy.clairvoyant else None)
-    A, B = dynamics.pm10_coefficients(station)
+    A, B = (x.tolist() for x in dynamics.pm10_coefficients(station))
     b = station.battery
+    charge, discharge = station.dt_h * b.charge_efficiency, station.dt_h / b.discharge_efficiency
     ub = np.empty(T)
     mode = np.empty(T, dtype=np.int64)
     times = np.empty(T)
-    s, c = b.initial_soc_kwh, station.air.initial_pm10_ugm3
+    s, c = float(b.initial_soc_kwh), float(station.air.initial_pm10_ugm3)
+    w_list = w.tolist()
+    clock = time.perf_counter
     for t in range(T):
-        t0 = time.perf_counter()
-        u, m = policy.decide(t, s, c, w[t])
-        times[t] = time.perf_counter() - t0
+        t0 = clock()
+        u, m = policy.decide(t, s, c, w_list[t])
+        times[t] = clock() - t0
         ub[t], mode[t] = u, m
-        s = float(dynamics.soc_next(station, s, u))
-        c = A[t, m] * c + B[t, m]
+        s += charge * u if u > 0 else discharge * u  # f^s_t, re-checked by simulate below
+        c = A[t][m] * c + B[t][m]
     traj = dynamics.simulate(station, ub, mode, w)
     return DayResult(traj, times, policy.stats.failures)
