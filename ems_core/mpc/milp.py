@@ -1,0 +1,348 @@
+"""The deterministic problem (paper eq. detproblem) over a horizon, as a MILP.
+
+From step ``t0``, with the state ``(s, c)`` known and a braking forecast
+``b̃_{t0+1..t0+h}`` (kWh per step), over ``j = 0..h-1`` (absolute step
+``t = t0 + j``)::
+
+    min   Σ_j  p_{t+1} e_j + λ c_{j+1}                                   (Σ L_t)
+    s.t.  s_{j+1} = s_j + Δ (ρ_c u⁺_j + u⁻_j / ρ_d)                       (sdyndis)
+          c_{j+1} = A⁰_t c_j + B⁰_t + g (c^o_{t+1} y_j − a_j)             (cdyndis)
+          e_j ≥ Δ (d_{t+1} + u^v_low + (u^v_high − u^v_low) y_j + u⁺_j + u⁻_j) − b̃_{t+1},  e_j ≥ 0
+          a_j = y_j c_j  through the big-M / McCormick rows below
+          s_min ≤ s_{j+1} ≤ s_max,   0 ≤ u⁺_j ≤ ū,   u_ ≤ u⁻_j ≤ 0,   y_j ∈ {0, 1}
+
+``y_j = 1`` is the high airflow. ``A⁰, B⁰`` are the low-mode coefficients of
+:func:`ems_core.dynamics.pm10_coefficients`; the high mode differs by
+``A¹ = A⁰ − g``, ``B¹ = B⁰ + g c^o`` with ``g = Δ ρ_v (u^v_high − u^v_low) / v``,
+which is how the paper's product ``u^v_t · c_t`` appears. ``e_j`` is the grid
+energy's positive part ``(E^r_{t+1})^+``: a variable bounded below by the
+balance, exact at the optimum because its price is positive.
+
+The product ``a_j = y_j c_j`` (appendix B of the paper) is linearized with
+bounds ``c̲_j ≤ c_j ≤ c̄_j``::
+
+    c̲_j y_j ≤ a_j ≤ c̄_j y_j,     c_j − c̄_j (1 − y_j) ≤ a_j ≤ c_j − c̲_j (1 − y_j)
+
+With ``c̲ = 0, c̄ = C̄`` these are the paper's rows (``bounds="bigm"``); with
+the per-step reachable envelope (:func:`pm10_envelope`, ``bounds="envelope"``,
+the default) they are McCormick's rows on tighter bounds. For a binary ``y``
+both give ``a_j = y_j c_j`` exactly. ``a_0`` needs no rows: ``c_0`` is data.
+
+``C̄`` (:func:`pm10_upper_bound`): the Euler map ``c ↦ A c + B`` with
+``0 < A < 1`` satisfies ``A c + B ≤ max(c, B / (1 − A))``, so by induction no
+control ever takes ``c`` above ``max(c_0, max_{t,m} B[t,m] / (1 − A[t,m]))``,
+the highest steady state of any step and mode (the low airflow at the peak).
+
+The split ``u^b = u⁺ + u⁻`` drops the complementarity ``u⁺ u⁻ = 0`` as the
+paper does: both nonzero at once moves no more energy than the net power and
+loses some in the round trip, so it never lowers the cost. It can *tie*
+(found: at night, when braking would be wasted anyway, PuLP's HiGHS returned
+61 kW both ways in one step), so the solver's objective carries a tiny
+tie-break ``ε Δ (u⁺ − u⁻)`` (:data:`THROUGHPUT_PENALTY_EUR_PER_KWH`) that makes
+the complementary split strictly better; :attr:`Plan.complementarity_kw`
+measures what is left and the controllers apply the net power ``u⁺ + u⁻``.
+
+Ventilation blocks: ``y`` may be shared by blocks of ``block_steps`` steps
+(one binary a block, counted from ``t0``), the lever of ``../shared/MPC_NOTES.md``.
+``block_steps=1`` is the paper's problem.
+
+Two back ends solve the same model: :func:`solve_pulp` (the readable PuLP
+model; CBC or PuLP's HiGHS interface) and :mod:`ems_core.mpc.highs` (the same
+rows as arrays, straight into highspy, the fast path). Tests check that they
+agree.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+
+import numpy as np
+
+from ems_core import dynamics
+from ems_core.station import Station
+
+#: ε of the tie-break: the solver's objective adds ε Δ (u⁺ − u⁻), the energy through the
+#: battery. Without it, charging and discharging at once ties with the net power whenever
+#: braking is wasted anyway (seen: 61 kW both ways at night with PuLP's HiGHS), and the
+#: plan's SoC then differs from what the net power gives. 1e-6 €/kWh on at most ~300 kWh
+#: a day through the battery is < 3e-4 € a day, under any MIP gap we use; Plan.objective
+#: excludes it (it is Σ L_t only).
+THROUGHPUT_PENALTY_EUR_PER_KWH = 1e-6
+
+#: Solver statuses of a :class:`Plan`.
+OPTIMAL = "optimal"  # proved within the requested gap
+FEASIBLE = "feasible"  # stopped (time limit) with an incumbent
+FAILED = "failed"  # no solution: the controller falls back
+
+
+def pm10_upper_bound(station: Station, pm10_0_ugm3: float | None = None) -> float:
+    """C̄ (µg/m³): a bound on c_t valid for every control and step (module doc)."""
+    A, B = dynamics.pm10_coefficients(station)
+    if np.any(A <= 0) or np.any(A >= 1):
+        raise ValueError("the PM10 Euler map needs 0 < A < 1 for C̄ (Δ too large for the air change rate?)")
+    c0 = station.air.initial_pm10_ugm3 if pm10_0_ugm3 is None else pm10_0_ugm3
+    return float(max(c0, np.max(B / (1.0 - A))))
+
+
+def pm10_envelope(station: Station, t0: int, h: int, pm10_0_ugm3: float) -> tuple[np.ndarray, np.ndarray]:
+    """Per-step bounds (c̲_j, c̄_j), j = 0..h, of c_{t0+j} from c_{t0}, over every ventilation schedule.
+
+    The map is increasing in c (A > 0), so the lowest (highest) reachable value
+    follows the mode that gives the lowest (highest) next value from the lowest
+    (highest) current one. Both ends are attained by some schedule.
+    """
+    A, B = dynamics.pm10_coefficients(station)
+    lo, hi = np.empty(h + 1), np.empty(h + 1)
+    lo[0] = hi[0] = pm10_0_ugm3
+    for j in range(h):
+        t = t0 + j
+        lo[j + 1] = np.min(A[t] * lo[j] + B[t])
+        hi[j + 1] = np.max(A[t] * hi[j] + B[t])
+    return lo, hi
+
+
+@dataclass(frozen=True)
+class HorizonData:
+    """Every number of one deterministic problem, for either back end."""
+
+    t0: int  # first decision step
+    h: int  # number of decision steps (truncated at T)
+    soc0_kwh: float  # s_{t0}
+    pm10_0_ugm3: float  # c_{t0}
+    braking_kwh: np.ndarray  # (h,) forecast b̃_{t0+1..t0+h}
+    price: np.ndarray  # (h,) p_{t+1} (€/kWh)
+    base_load_kwh: np.ndarray  # (h,) Δ (d_{t+1} + u^v_low)
+    vent_extra_kwh: float  # Δ (u^v_high − u^v_low)
+    A0: np.ndarray  # (h,) low-mode A[t, 0]
+    B0: np.ndarray  # (h,) low-mode B[t, 0]
+    gco: np.ndarray  # (h,) g c^o_{t+1}
+    g: float  # Δ ρ_v (u^v_high − u^v_low) / v (h⁻¹ × h = dimensionless)
+    pm10_lo: np.ndarray  # (h+1,) c̲_j used in the linearization
+    pm10_hi: np.ndarray  # (h+1,) c̄_j
+    block: np.ndarray  # (h,) index of the ventilation binary of step j
+    n_blocks: int
+    lam: float  # λ
+    dt_h: float
+    rho_c: float
+    rho_d: float
+    soc_min_kwh: float
+    soc_max_kwh: float
+    power_min_kw: float
+    power_max_kw: float
+    throughput_penalty: float = 0.0  # ε (€/kWh through the battery, either way): the tie-break below
+
+
+def horizon_data(
+    station: Station,
+    t0: int,
+    h: int,
+    soc0_kwh: float,
+    pm10_0_ugm3: float,
+    braking_kwh,
+    *,
+    block_steps: int = 1,
+    bounds: str = "envelope",
+    throughput_penalty: float = THROUGHPUT_PENALTY_EUR_PER_KWH,
+) -> HorizonData:
+    """Assemble the problem from step ``t0`` over ``min(h, T − t0)`` steps.
+
+    ``braking_kwh`` holds at least that many forecast values b̃_{t0+1}, ...;
+    ``bounds`` is ``"envelope"`` (per-step McCormick) or ``"bigm"`` (the
+    paper's 0 ≤ c ≤ C̄).
+    """
+    T = station.n_steps
+    if not 0 <= t0 < T:
+        raise ValueError(f"t0 must lie in [0, {T}), got {t0}")
+    if block_steps < 1:
+        raise ValueError("block_steps must be ≥ 1")
+    h = int(min(h, T - t0))
+    w = np.asarray(braking_kwh, dtype=float)[:h]
+    if w.shape != (h,):
+        raise ValueError(f"need {h} braking forecast values, got {np.asarray(braking_kwh).shape}")
+    if np.any(~np.isfinite(w)) or np.any(w < 0):
+        raise ValueError("braking forecast must be finite and non-negative")
+    A, B = dynamics.pm10_coefficients(station)
+    inp, vent, bat, dt = station.inputs, station.ventilation, station.battery, station.dt_h
+    sl = slice(t0, t0 + h)
+    uv0, uv1 = vent.powers_kw
+    g = float(A[t0, 0] - A[t0, 1])
+    if bounds == "envelope":
+        lo, hi = pm10_envelope(station, t0, h, pm10_0_ugm3)
+    elif bounds == "bigm":
+        lo, hi = np.zeros(h + 1), np.full(h + 1, pm10_upper_bound(station, pm10_0_ugm3))
+    else:
+        raise ValueError(f"bounds must be 'envelope' or 'bigm', got {bounds!r}")
+    block = np.arange(h) // block_steps
+    return HorizonData(
+        t0=t0,
+        h=h,
+        soc0_kwh=float(soc0_kwh),
+        pm10_0_ugm3=float(pm10_0_ugm3),
+        braking_kwh=w,
+        price=np.asarray(inp.price_eur_per_kwh[t0 + 1 : t0 + h + 1], dtype=float),
+        base_load_kwh=dt * (inp.demand_kw[t0 + 1 : t0 + h + 1] + uv0),
+        vent_extra_kwh=dt * (uv1 - uv0),
+        A0=A[sl, 0].copy(),
+        B0=B[sl, 0].copy(),
+        gco=(B[sl, 1] - B[sl, 0]).copy(),
+        g=g,
+        pm10_lo=lo,
+        pm10_hi=hi,
+        block=block,
+        n_blocks=int(block[-1]) + 1,
+        lam=station.objective.pm10_price_eur_m3_per_ug,
+        dt_h=dt,
+        rho_c=bat.charge_efficiency,
+        rho_d=bat.discharge_efficiency,
+        soc_min_kwh=bat.soc_min_kwh,
+        soc_max_kwh=bat.soc_max_kwh,
+        power_min_kw=bat.power_min_kw,
+        power_max_kw=bat.power_max_kw,
+        throughput_penalty=float(throughput_penalty),
+    )
+
+
+@dataclass(frozen=True)
+class Plan:
+    """A solution of the deterministic problem: controls and predicted states over the horizon."""
+
+    status: str  # OPTIMAL | FEASIBLE | FAILED
+    solver: str  # which back end
+    t0: int
+    objective: float  # predicted Σ L_t on the forecast (money + λ c), NaN if failed
+    battery_kw: np.ndarray  # (h,) net u^b = u⁺ + u⁻
+    charge_kw: np.ndarray  # (h,) u⁺
+    discharge_kw: np.ndarray  # (h,) u⁻ (≤ 0)
+    mode: np.ndarray  # (h,) 0 low / 1 high
+    soc_kwh: np.ndarray  # (h+1,)
+    pm10_ugm3: np.ndarray  # (h+1,)
+    product: np.ndarray  # (h,) a_j (a_0 = y_0 c_0)
+    grid_kwh: np.ndarray  # (h,) e_j
+    solve_time_s: float  # wall time of the solve call (build excluded)
+    build_time_s: float  # wall time spent building the model
+    mip_gap: float  # relative gap reached (NaN where the back end does not say)
+    dual_bound: float  # best bound on the optimum (NaN where unknown)
+    relaxed: bool = False  # LP relaxation (y continuous)
+
+    @property
+    def ok(self) -> bool:
+        return self.status in (OPTIMAL, FEASIBLE)
+
+    @property
+    def complementarity_kw(self) -> float:
+        """max_j min(u⁺_j, −u⁻_j) (kW): power through the battery both ways in one step (0 when complementarity holds)."""
+        if not self.ok or self.charge_kw.size == 0:
+            return 0.0
+        return float(np.max(np.minimum(self.charge_kw, -self.discharge_kw)))
+
+    def money_eur(self, price: np.ndarray) -> float:
+        return float(np.dot(price, self.grid_kwh))
+
+
+def failed_plan(solver: str, t0: int, h: int, solve_time_s: float, build_time_s: float, relaxed: bool = False) -> Plan:
+    nan = np.full(h, np.nan)
+    return Plan(FAILED, solver, t0, float("nan"), nan, nan, nan, np.ones(h, dtype=np.int64), np.full(h + 1, np.nan),
+                np.full(h + 1, np.nan), nan, nan, solve_time_s, build_time_s, float("nan"), float("nan"), relaxed)
+
+
+def plan_from_values(data: HorizonData, status, solver, ubp, ubm, soc, c, a, e, y, solve_time_s, build_time_s,
+                     mip_gap=float("nan"), dual_bound=float("nan"), relaxed=False) -> Plan:
+    """Assemble a :class:`Plan` from the variable values (soc, c: j = 1..h; a: j = 1..h-1; y per block)."""
+    ubp = np.clip(np.asarray(ubp, dtype=float), 0.0, data.power_max_kw)
+    ubm = np.clip(np.asarray(ubm, dtype=float), data.power_min_kw, 0.0)
+    yb = np.asarray(y, dtype=float)
+    ys = yb[data.block]
+    mode = (ys > 0.5).astype(np.int64)
+    soc_all = np.concatenate([[data.soc0_kwh], np.asarray(soc, dtype=float)])
+    c_all = np.concatenate([[data.pm10_0_ugm3], np.asarray(c, dtype=float)])
+    a_all = np.concatenate([[ys[0] * data.pm10_0_ugm3], np.asarray(a, dtype=float)])
+    e = np.asarray(e, dtype=float)
+    obj = float(np.dot(data.price, e) + data.lam * c_all[1:].sum())
+    return Plan(status, solver, data.t0, obj, ubp + ubm, ubp, ubm, mode if not relaxed else mode, soc_all, c_all,
+                a_all, e, solve_time_s, build_time_s, float(mip_gap), float(dual_bound), relaxed)
+
+
+# -- the PuLP model ----------------------------------------------------------------------
+
+
+def build_pulp(data: HorizonData, *, relax: bool = False):
+    """The paper's MILP as a PuLP problem; returns ``(problem, variables)``."""
+    import pulp
+
+    h, nb = data.h, data.n_blocks
+    J = range(h)
+    prob = pulp.LpProblem("mpc_detproblem", pulp.LpMinimize)
+    ubp = [prob.add_variable(f"ubp_{j}", 0.0, data.power_max_kw) for j in J]
+    ubm = [prob.add_variable(f"ubm_{j}", data.power_min_kw, 0.0) for j in J]
+    soc = [prob.add_variable(f"soc_{j + 1}", data.soc_min_kwh, data.soc_max_kwh) for j in J]
+    c = [prob.add_variable(f"c_{j + 1}", data.pm10_lo[j + 1], data.pm10_hi[j + 1]) for j in J]
+    e = [prob.add_variable(f"e_{j}", 0.0, data.base_load_kwh[j] + data.vent_extra_kwh + data.dt_h * data.power_max_kw) for j in J]
+    cat = pulp.LpContinuous if relax else pulp.LpBinary
+    y = [prob.add_variable(f"y_{k}", 0, 1, cat=cat) for k in range(nb)]
+    a = {j: prob.add_variable(f"a_{j}", min(0.0, data.pm10_lo[j]), data.pm10_hi[j]) for j in range(1, h)}
+
+    eps = data.throughput_penalty * data.dt_h
+    prob += pulp.lpSum(data.price[j] * e[j] + data.lam * c[j] + eps * (ubp[j] - ubm[j]) for j in J)
+
+    def soc_prev(j):
+        return data.soc0_kwh if j == 0 else soc[j - 1]
+
+    for j in J:
+        yj = y[data.block[j]]
+        prob += soc[j] == soc_prev(j) + data.dt_h * (data.rho_c * ubp[j] + (1.0 / data.rho_d) * ubm[j]), f"soc_dyn_{j}"
+        if j == 0:
+            prob += c[0] == data.A0[0] * data.pm10_0_ugm3 + data.B0[0] + (data.gco[0] - data.g * data.pm10_0_ugm3) * yj, "pm10_dyn_0"
+        else:
+            prob += c[j] == data.A0[j] * c[j - 1] + data.B0[j] + data.gco[j] * yj - data.g * a[j], f"pm10_dyn_{j}"
+            lo, hi = data.pm10_lo[j], data.pm10_hi[j]
+            prob += a[j] <= hi * yj, f"prod_ub_y_{j}"
+            prob += a[j] >= lo * yj, f"prod_lb_y_{j}"
+            prob += a[j] <= c[j - 1] - lo * (1 - yj), f"prod_ub_c_{j}"
+            prob += a[j] >= c[j - 1] - hi * (1 - yj), f"prod_lb_c_{j}"
+        prob += (
+            e[j] >= data.base_load_kwh[j] + data.vent_extra_kwh * yj + data.dt_h * (ubp[j] + ubm[j]) - data.braking_kwh[j],
+            f"grid_{j}",
+        )
+    return prob, dict(ubp=ubp, ubm=ubm, soc=soc, c=c, e=e, y=y, a=a)
+
+
+def pulp_solver(name: str, *, time_limit_s: float | None, mip_gap: float | None, relax: bool = False):
+    import pulp
+
+    if name == "cbc":
+        # PuLP's bundled CBC binary, through COIN_CMD (PULP_CBC_CMD is deprecated in PuLP 3.3; same binary)
+        from pulp.apis.coin_api import pulp_cbc_path
+
+        return pulp.COIN_CMD(path=pulp_cbc_path, msg=False, timeLimit=time_limit_s, gapRel=mip_gap, mip=not relax,
+                             threads=1)
+    if name in ("highs", "pulp-highs"):
+        return pulp.HiGHS(msg=False, timeLimit=time_limit_s, gapRel=mip_gap, mip=not relax, threads=1)
+    raise ValueError(f"unknown PuLP solver {name!r}: expected 'cbc' or 'highs'")
+
+
+def solve_pulp(data: HorizonData, solver: str = "cbc", *, time_limit_s: float | None = 5.0,
+               mip_gap: float | None = 1e-3, relax: bool = False) -> Plan:
+    """Build and solve the PuLP model; a :class:`Plan` whose status says what happened."""
+    import pulp
+
+    t_build = time.perf_counter()
+    prob, v = build_pulp(data, relax=relax)
+    build = time.perf_counter() - t_build
+    label = "cbc" if solver == "cbc" else "pulp-highs"
+    t0 = time.perf_counter()
+    try:
+        prob.solve(pulp_solver(solver, time_limit_s=time_limit_s, mip_gap=mip_gap, relax=relax))
+    except pulp.PulpSolverError:
+        return failed_plan(label, data.t0, data.h, time.perf_counter() - t0, build, relax)
+    elapsed = time.perf_counter() - t0
+    if prob.sol_status == pulp.LpSolutionOptimal:
+        status = OPTIMAL
+    elif prob.sol_status == pulp.LpSolutionIntegerFeasible:
+        status = FEASIBLE
+    else:
+        return failed_plan(label, data.t0, data.h, elapsed, build, relax)
+    val = lambda xs: [x.value() if x.value() is not None else 0.0 for x in xs]  # noqa: E731
+    a = val([v["a"][j] for j in range(1, data.h)])
+    return plan_from_values(data, status, label, val(v["ubp"]), val(v["ubm"]), val(v["soc"]), val(v["c"]), a,
+                            val(v["e"]), val(v["y"]), elapsed, build, relaxed=relax)
