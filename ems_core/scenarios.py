@@ -1,0 +1,321 @@
+"""Braking-energy scenarios and the two sealed sets (paper §V-A).
+
+The generator (../shared/STATION.md, "braking events"; parameters in
+``station.braking``): on each interval ``k`` of the day,
+
+* the number of braking events is Poisson with mean ``n_k·Δ`` (``n_k`` trains
+  per hour, ``station.inputs.trains_per_h[k]``; ``Δ = station.dt_h``);
+* each event's energy is lognormal, median ``event_median_kwh``, σ of its log
+  ``event_sigma_log``;
+* the step total is scaled by ``exp(X_k)``, a slowly varying line receptivity,
+  ``X_{k+1} = receptivity_ar·X_k + receptivity_sd·ε_k``, ε standard normal,
+  started from its stationary law ``N(0, sd²/(1 − ar²))``.
+
+Array convention (the same as ``station.inputs``): a scenario is an array of
+``T + 1`` braking energies in kWh per step; entry ``k`` is the energy braked
+on ``[(k-1)Δ, kΔ)``, entry 0 the last interval of the previous day. The
+optimizers' noise ``W_t`` is entry ``t``.
+
+Sealing (paper §V-D): :func:`make_sets` draws the optimization and assessment
+sets from two independent children of one ``SeedSequence``. Every fitting
+function of :mod:`ems_core.laws` calls :func:`require_optimization`, which
+raises :class:`SealedSetError` on an assessment set: the laws cannot be fitted
+on the assessment scenarios by accident.
+
+Draw order inside :func:`generate_braking` (what "same seed, same bytes" rests
+on): for each block of ``_BLOCK`` scenarios in turn, the Poisson counts
+(block × (T+1)), then the lognormal event energies (one per event, in
+row-major order of the counts), then the receptivity innovations
+(block × (T+1)).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import logging
+import os
+import zipfile
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Literal
+
+import numpy as np
+
+from ems_core import paths
+from ems_core.station import Station
+
+log = logging.getLogger(__name__)
+
+Role = Literal["optimization", "assessment"]
+ROLES: tuple[str, str] = ("optimization", "assessment")
+
+#: Bumped whenever the generator's draw order or formula changes: part of the cache key.
+GENERATOR_VERSION = 1
+#: Scenarios generated per block: bounds the memory of the event arrays (≈ 40 MB a block).
+_BLOCK = 2048
+#: Format tag written into every .npz, checked on load.
+_FORMAT = "ems-subway/scenario-set/1"
+
+
+class SealedSetError(ValueError):
+    """A fitting function was handed the sealed assessment set."""
+
+
+class ScenarioFileError(ValueError):
+    """A scenario file is missing, truncated, corrupted or not the one expected."""
+
+
+# -- the generator -------------------------------------------------------------------
+
+
+def generator_parameters(station: Station) -> dict[str, Any]:
+    """Everything :func:`generate_braking` reads from the station, as plain JSON values."""
+    br = station.braking
+    return {
+        "rule": "Poisson(n_k·Δ) events × lognormal energy × exp(AR(1) receptivity)",
+        "version": GENERATOR_VERSION,
+        "event_median_kwh": br.event_median_kwh,
+        "event_sigma_log": br.event_sigma_log,
+        "receptivity_ar": br.receptivity_ar,
+        "receptivity_sd": br.receptivity_sd,
+        "dt_h": station.dt_h,
+        "n_steps": station.n_steps,
+        "trains_per_h": [float(x) for x in station.inputs.trains_per_h],
+    }
+
+
+def generate_braking(station: Station, n_scenarios: int, rng: np.random.Generator) -> np.ndarray:
+    """Braking energy (kWh per step), shape ``(n_scenarios, T+1)``, float64.
+
+    Entry ``[i, k]`` is the energy braked on ``[(k-1)Δ, kΔ)`` in scenario ``i``
+    (see the module docstring for the rule and the draw order). Vectorised
+    NumPy; no Numba generator.
+    """
+    if not isinstance(rng, np.random.Generator):
+        raise TypeError(f"rng must be a numpy.random.Generator, got {type(rng).__name__}")
+    if int(n_scenarios) != n_scenarios or n_scenarios < 1:
+        raise ValueError(f"n_scenarios must be a positive integer, got {n_scenarios!r}")
+    n_scenarios = int(n_scenarios)
+    br = station.braking
+    lam = np.asarray(station.inputs.trains_per_h, dtype=float) * station.dt_h  # mean events per step
+    T1 = lam.size
+    mu_log = np.log(br.event_median_kwh)
+    ar, sd = br.receptivity_ar, br.receptivity_sd
+    sd0 = sd / np.sqrt(1.0 - ar * ar)  # stationary standard deviation of X
+    out = np.empty((n_scenarios, T1))
+    for start in range(0, n_scenarios, _BLOCK):
+        m = min(_BLOCK, n_scenarios - start)
+        counts = rng.poisson(lam, size=(m, T1))
+        n_events = int(counts.sum())
+        energy = rng.lognormal(mu_log, br.event_sigma_log, size=n_events)
+        cell = np.repeat(np.arange(m * T1), counts.ravel())
+        totals = np.bincount(cell, weights=energy, minlength=m * T1).reshape(m, T1)
+        eps = rng.standard_normal((m, T1))
+        x = np.empty((m, T1))
+        x[:, 0] = sd0 * eps[:, 0]
+        for k in range(1, T1):
+            x[:, k] = ar * x[:, k - 1] + sd * eps[:, k]
+        out[start : start + m] = totals * np.exp(x)
+    return out
+
+
+def check_braking_array(braking_kwh: np.ndarray, n_steps: int | None = None) -> np.ndarray:
+    """Validate a braking array: 2-D float, finite, non-negative, T+1 columns if ``n_steps`` is given."""
+    w = np.asarray(braking_kwh)
+    if w.ndim != 2:
+        raise ValueError(f"braking scenarios must be a 2-D array (n_scenarios, T+1), got shape {w.shape}")
+    if w.shape[0] < 1 or w.shape[1] < 2:
+        raise ValueError(f"braking scenarios need at least 1 scenario and 2 steps, got shape {w.shape}")
+    if n_steps is not None and w.shape[1] != n_steps + 1:
+        raise ValueError(f"braking scenarios must have T+1={n_steps + 1} columns, got shape {w.shape}")
+    if not np.issubdtype(w.dtype, np.number) or np.iscomplexobj(w):
+        raise ValueError(f"braking scenarios must be real numbers, got dtype {w.dtype}")
+    w = w.astype(np.float64, copy=False)
+    if not np.all(np.isfinite(w)):
+        bad = np.argwhere(~np.isfinite(w))[0]
+        raise ValueError(f"braking energy must be finite: NaN or inf at scenario {bad[0]}, step {bad[1]}")
+    if np.any(w < 0):
+        bad = np.argwhere(w < 0)[0]
+        raise ValueError(f"braking energy must be non-negative: {w[bad[0], bad[1]]} kWh at scenario {bad[0]}, step {bad[1]}")
+    return w
+
+
+# -- sealed sets ---------------------------------------------------------------------
+
+
+@dataclass(frozen=True, eq=False)
+class ScenarioSet:
+    """A sealed set of braking scenarios with its role, its seed and the generator's parameters."""
+
+    braking_kwh: np.ndarray  # (n, T+1) kWh per step; entry k on [(k-1)Δ, kΔ); read-only
+    role: Role  # "optimization" (the optimizers may see it) | "assessment" (sealed)
+    seed_entropy: int | None  # root entropy of the SeedSequence (None: not generated here)
+    spawn_key: tuple[int, ...]  # spawn key of this set's child SeedSequence
+    generator: dict[str, Any] = field(default_factory=dict)  # generator_parameters(station), or a description
+    station_name: str = ""
+    key: str = ""  # hash of the generating inputs (load_or_make_sets), "" if none
+
+    def __post_init__(self):
+        if self.role not in ROLES:
+            raise ValueError(f"role must be one of {ROLES}, got {self.role!r}")
+        w = check_braking_array(self.braking_kwh).copy()
+        w.setflags(write=False)
+        object.__setattr__(self, "braking_kwh", w)
+        object.__setattr__(self, "spawn_key", tuple(int(k) for k in self.spawn_key))
+
+    @property
+    def n(self) -> int:
+        """Number of scenarios."""
+        return self.braking_kwh.shape[0]
+
+    @property
+    def n_steps(self) -> int:
+        """T (the arrays have T+1 entries)."""
+        return self.braking_kwh.shape[1] - 1
+
+    @classmethod
+    def from_array(cls, braking_kwh, role: Role = "optimization", *, description: str = "user array") -> "ScenarioSet":
+        """Wrap an array (synthetic series, tests) as a set; its role must still be stated."""
+        return cls(np.asarray(braking_kwh), role, None, (), {"rule": description}, "")
+
+    def subset(self, rows) -> "ScenarioSet":
+        """The scenarios ``rows`` of this set, same role and provenance (e.g. a hold-out split)."""
+        idx = np.arange(self.n)[rows]
+        gen = dict(self.generator, subset_of_n=self.n, subset_rows=f"{idx[:1].tolist()}..{idx[-1:].tolist()} ({idx.size})")
+        return ScenarioSet(self.braking_kwh[idx], self.role, self.seed_entropy, self.spawn_key, gen, self.station_name, "")
+
+    def daily_kwh(self) -> np.ndarray:
+        """Braking energy of each scenario's day, Σ_{k=1}^{T} W_k (kWh)."""
+        return self.braking_kwh[:, 1:].sum(axis=1)
+
+    def describe(self) -> dict[str, Any]:
+        """Metadata stored beside the array (and in every generated file that uses the set)."""
+        return {
+            "format": _FORMAT,
+            "role": self.role,
+            "n": self.n,
+            "n_steps": self.n_steps,
+            "seed_entropy": self.seed_entropy,
+            "spawn_key": list(self.spawn_key),
+            "generator": self.generator,
+            "station_name": self.station_name,
+            "key": self.key,
+            "sha256": hashlib.sha256(self.braking_kwh.tobytes()).hexdigest(),
+        }
+
+    def save(self, path: str | Path) -> Path:
+        """Write a compressed ``.npz`` (no pickle): the array and a JSON metadata string.
+
+        Written to a temporary file and renamed, so a crash never leaves a
+        half-written file under ``path``.
+        """
+        path = Path(path)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        tmp = path.with_name(path.name + f".tmp{os.getpid()}")
+        with tmp.open("wb") as f:
+            np.savez_compressed(f, braking_kwh=self.braking_kwh, meta=np.array(json.dumps(self.describe())))
+        os.replace(tmp, path)
+        return path
+
+    @classmethod
+    def load(cls, path: str | Path, *, role: Role | None = None, key: str | None = None) -> "ScenarioSet":
+        """Read a set written by :meth:`save`; checks format, shape, checksum, and ``role``/``key`` if given.
+
+        Raises :class:`ScenarioFileError` (a ``ValueError``) naming the file and
+        what is wrong: missing, truncated or corrupted, another format, a
+        checksum mismatch, or not the role/key expected.
+        """
+        path = Path(path)
+        if not path.is_file():
+            raise ScenarioFileError(f"scenario file not found: {path}")
+        try:
+            with np.load(path, allow_pickle=False) as z:
+                if "braking_kwh" not in z.files or "meta" not in z.files:
+                    raise ScenarioFileError(f"{path}: not a scenario set (arrays {z.files})")
+                w = z["braking_kwh"]
+                meta = json.loads(str(z["meta"]))
+        except ScenarioFileError:
+            raise
+        except (OSError, EOFError, ValueError, zipfile.BadZipFile, KeyError) as e:
+            raise ScenarioFileError(f"{path}: truncated or corrupted scenario file ({type(e).__name__}: {e})") from e
+        if meta.get("format") != _FORMAT:
+            raise ScenarioFileError(f"{path}: format {meta.get('format')!r}, expected {_FORMAT!r}")
+        if w.ndim != 2 or w.shape != (meta.get("n"), meta.get("n_steps", -2) + 1):
+            raise ScenarioFileError(f"{path}: array of shape {w.shape} does not match its metadata (n={meta.get('n')}, T={meta.get('n_steps')})")
+        if hashlib.sha256(np.ascontiguousarray(w, dtype=np.float64).tobytes()).hexdigest() != meta.get("sha256"):
+            raise ScenarioFileError(f"{path}: checksum mismatch, the scenarios are not the ones saved")
+        if role is not None and meta["role"] != role:
+            raise ScenarioFileError(f"{path}: holds the {meta['role']!r} set, expected {role!r}")
+        if key is not None and meta.get("key") != key:
+            raise ScenarioFileError(f"{path}: made from other inputs (key {meta.get('key')!r}, expected {key!r})")
+        return cls(w, meta["role"], meta["seed_entropy"], tuple(meta["spawn_key"]), meta["generator"], meta["station_name"], meta.get("key", ""))
+
+
+def require_optimization(sset: ScenarioSet) -> ScenarioSet:
+    """Return ``sset`` if it is an optimization set; raise :class:`SealedSetError` otherwise."""
+    if not isinstance(sset, ScenarioSet):
+        raise TypeError(f"expected a ScenarioSet (wrap arrays with ScenarioSet.from_array), got {type(sset).__name__}")
+    if sset.role != "optimization":
+        raise SealedSetError(
+            f"the {sset.role!r} set is sealed: laws and forecasts are fitted on the optimization set only (paper §V-D)"
+        )
+    return sset
+
+
+def make_sets(station: Station, sizes, *, key: str = "") -> tuple[ScenarioSet, ScenarioSet]:
+    """(optimization, assessment) sets from ``SeedSequence(sizes.seed).spawn(2)``.
+
+    ``sizes`` is an :class:`ems_core.profiles.ScenarioSizes`. The two children
+    are independent streams, so the sets share no scenario (checked by a
+    test) and neither count changes the other set.
+    """
+    root = np.random.SeedSequence(sizes.seed)
+    children = root.spawn(2)
+    gen = generator_parameters(station)
+    out = []
+    for role, n, child in zip(ROLES, (sizes.n_optimization, sizes.n_assessment), children):
+        w = generate_braking(station, n, np.random.default_rng(child))
+        out.append(ScenarioSet(w, role, int(root.entropy), tuple(child.spawn_key), gen, station.name, key))
+    return out[0], out[1]
+
+
+def sets_key(station: Station, sizes) -> str:
+    """Hash of everything the sets depend on: generator parameters, sizes, generator version."""
+    payload = {"generator": generator_parameters(station), "n_optimization": sizes.n_optimization,
+               "n_assessment": sizes.n_assessment, "seed": sizes.seed}
+    return hashlib.sha256(json.dumps(payload, sort_keys=True).encode()).hexdigest()[:20]
+
+
+def load_or_make_sets(station: Station, profile) -> tuple[ScenarioSet, ScenarioSet]:
+    """The profile's two sets, from ``paths.cache_dir(profile.name, "scenarios")`` or freshly made.
+
+    Files are named ``{role}_{key}.npz`` where ``key`` hashes the generating
+    inputs (:func:`sets_key`); a file that fails to load (truncated,
+    corrupted, another key) is regenerated and overwritten.
+    """
+    sizes = profile.scenarios
+    key = sets_key(station, sizes)
+    d = paths.cache_dir(profile.name, "scenarios")
+    files = {role: d / f"{role}_{key}.npz" for role in ROLES}
+    try:
+        return tuple(ScenarioSet.load(files[r], role=r, key=key) for r in ROLES)  # type: ignore[return-value]
+    except ScenarioFileError as e:
+        log.info("generating scenario sets (%s)", e)
+    opt, ass = make_sets(station, sizes, key=key)
+    opt.save(files["optimization"])
+    ass.save(files["assessment"])
+    return opt, ass
+
+
+def summary(sset: ScenarioSet, trains_per_h: np.ndarray | None = None) -> dict[str, Any]:
+    """Daily braking mean ± std (kWh), and the share of zero steps (of service steps if trains are given)."""
+    w = sset.braking_kwh[:, 1:]
+    daily = w.sum(axis=1)
+    out: dict[str, Any] = {"n": sset.n, "role": sset.role, "daily_kwh_mean": float(daily.mean()),
+                           "daily_kwh_std": float(daily.std(ddof=1)) if sset.n > 1 else 0.0,
+                           "zero_share_all_steps": float(np.mean(w == 0))}
+    if trains_per_h is not None:
+        service = np.asarray(trains_per_h)[1:] > 0
+        out["zero_share_service_steps"] = float(np.mean(w[:, service] == 0))
+    return out
