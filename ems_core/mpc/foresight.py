@@ -9,11 +9,13 @@ control sequence of this very problem). Three numbers come out of it
 
 * ``lp_bound``: the LP relaxation (``y ∈ [0, 1]``), a cheap valid lower bound;
 * ``dual_bound``: HiGHS's best bound when the MILP stops (at the gap or the
-  time limit), a valid and tighter lower bound;
+  time limit), minus the most the tie-break ε of :mod:`ems_core.mpc.milp`
+  can add (``ε Δ T (ū − u_)``, 5e-3 € on the default day): a valid lower bound,
+  usually tighter than the LP's;
 * ``objective``: the incumbent, the cost of the plan :class:`PerfectForesightPolicy`
   plays (an *upper* bound of the clairvoyant optimum, within ``mip_gap`` of it).
 
-So ``lp_bound ≤ dual_bound ≤ clairvoyant optimum ≤ objective``, and the
+So ``max(lp_bound, dual_bound) ≤ clairvoyant optimum ≤ objective``, and the
 assessment compares every strategy against ``dual_bound`` when it claims a
 bound, against ``objective`` when it plays the plan.
 
@@ -25,6 +27,7 @@ refused for the bound.
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 
 import numpy as np
@@ -81,8 +84,13 @@ def solve_perfect_foresight(
     plan = solver.solve(d)
     if not plan.ok:
         raise RuntimeError(f"perfect-foresight MILP found no solution in {time_limit_s} s")
-    lp = solver.solve(d, relax=True) if relaxation else None
-    bound = plan.dual_bound if block_steps == 1 else float("nan")
+    # The solver's objective carries the tie-break ε Δ (u⁺ − u⁻) ≥ 0, so its dual bound bounds
+    # Σ L + penalty; the penalty is at most ε Δ T (ū − u_), subtracted to keep a valid bound on Σ L.
+    bat = station.battery
+    max_penalty = d.throughput_penalty * d.dt_h * T * (bat.power_max_kw - bat.power_min_kw)
+    # The LP relaxation is solved without the tie-break: its value is a bound on Σ L as it is.
+    lp = solver.solve(dataclasses.replace(d, throughput_penalty=0.0), relax=True) if relaxation else None
+    bound = plan.dual_bound - max_penalty if block_steps == 1 else float("nan")
     return ForesightResult(
         plan=plan,
         relaxation=lp,

@@ -1,0 +1,152 @@
+"""The MPC controller and the perfect-foresight bound in closed loop (policies.run_day)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from ems_core import policies
+from ems_core.mpc import (
+    ExactForecast,
+    MpcPolicy,
+    PerfectForesightPolicy,
+    PersistenceForecast,
+    ProfileForecast,
+    build_mpc_policy,
+    solve_perfect_foresight,
+)
+from ems_core.mpc import milp
+from ems_core.station import default_station
+
+#: Σ L_t re-simulated against the MILP's prediction: both evaluate the same controls,
+#: so they differ by the solver's primal feasibility (1e-7 per row) summed over T rows
+#: with prices ≤ 0.1 €/kWh and λ c ~ 0.05 €: 1e-6 € is ample and still far below any
+#: difference between strategies (≥ 1e-2 €).
+OBJECTIVE_TOL_EUR = 1e-6
+
+
+@pytest.fixture(scope="module")
+def station():
+    return default_station()
+
+
+@pytest.fixture(scope="module")
+def short_station(station):
+    """A 2-hour 'day' (T = 60): service then a quiet hour, peak price at the end."""
+    return station.replace(
+        time__horizon_h=2.0,
+        timetable__trains_breaks_h=(0.0, 0.5, 1.25, 2.0),
+        timetable__trains_per_h=(64.0, 36.0, 0.0),
+        timetable__offpeak_start_h=1.0,
+        timetable__offpeak_end_h=0.5,
+        timetable__outdoor_bumps=(),
+    )
+
+
+def braking_scenario(station, seed=3):
+    """A fixed synthetic scenario: gamma braking energy while trains run (kWh per step)."""
+    rng = np.random.default_rng(seed)
+    n = station.inputs.trains_per_h
+    w = rng.gamma(1.5, 1.0, size=n.size) * (n / 30.0)
+    return w
+
+
+def test_exact_forecast_mpc_equals_its_prediction(short_station):
+    """h = T, N_mpc = T and the true braking as forecast: one solve, whose prediction the simulator reproduces."""
+    T = short_station.n_steps
+    w = braking_scenario(short_station)
+    pol = MpcPolicy(short_station, ExactForecast(w), horizon_steps=T, replan_steps=T, solver="highs",
+                    block_steps=15, mip_gap=1e-6, time_limit_s=30)
+    res = policies.run_day(short_station, pol, w)
+    assert len(pol.solve_log) == 1 and pol.solve_log[0].status == milp.OPTIMAL
+    assert res.failures == 0 and pol.clips == 0
+    assert res.trajectory.objective == pytest.approx(pol.plans[0].objective, abs=OBJECTIVE_TOL_EUR)
+    np.testing.assert_allclose(res.trajectory.soc_kwh, pol.plans[0].soc_kwh, atol=1e-6)
+    np.testing.assert_allclose(res.trajectory.pm10_ugm3, pol.plans[0].pm10_ugm3, atol=1e-6)
+
+
+def test_perfect_foresight_policy_plays_its_plan_and_bounds(short_station):
+    T = short_station.n_steps
+    w = braking_scenario(short_station, seed=4)
+    pol = PerfectForesightPolicy(short_station, mip_gap=1e-6, time_limit_s=30, relaxation=True)
+    assert pol.clairvoyant
+    res = policies.run_day(short_station, pol, w)
+    r = pol.result
+    assert r.plan.status == milp.OPTIMAL
+    assert res.trajectory.objective == pytest.approx(r.objective, abs=OBJECTIVE_TOL_EUR)
+    assert r.lp_bound <= r.objective + OBJECTIVE_TOL_EUR and r.dual_bound <= r.objective + OBJECTIVE_TOL_EUR
+    # solved to 1e-6, the bound is the optimum up to the tie-break allowance
+    assert r.objective - r.dual_bound <= 1e-6 * r.objective + 1e-6 * short_station.dt_h * T * 200 + OBJECTIVE_TOL_EUR
+    # the bound holds against every strategy on this scenario
+    greedy = policies.run_day(short_station, policies.GreedyPolicy(short_station), w).trajectory.objective
+    ref = policies.run_day(short_station, policies.ReferencePolicy(), w).trajectory.objective
+    for fc in (PersistenceForecast(T), ProfileForecast(np.stack([w, braking_scenario(short_station, 9)]))):
+        mpc = policies.run_day(short_station, MpcPolicy(short_station, fc, horizon_steps=20, replan_steps=5,
+                                                        block_steps=5, solver="highs-enum"), w)
+        assert r.dual_bound <= mpc.trajectory.objective
+    assert r.dual_bound <= greedy and r.dual_bound <= ref
+    assert r.objective <= greedy
+
+
+def test_perfect_foresight_needs_the_scenario(short_station):
+    with pytest.raises(ValueError):
+        PerfectForesightPolicy(short_station).start_day(None)
+
+
+def test_full_day_bounds_against_greedy_and_mpc(station):
+    """Default station, one day: LP ≤ MILP bound ≤ MILP plan ≤ greedy, and the bound ≤ MPC (both solvers)."""
+    w = braking_scenario(station, seed=8)
+    pf = solve_perfect_foresight(station, w, time_limit_s=20, mip_gap=1e-2)
+    assert pf.plan.ok
+    assert pf.lp_bound <= pf.objective + OBJECTIVE_TOL_EUR
+    assert pf.dual_bound <= pf.objective + OBJECTIVE_TOL_EUR
+    assert pf.objective - pf.dual_bound <= 1e-2 * pf.objective + 1e-2  # within the gap asked (+ tie-break)
+    greedy = policies.run_day(station, policies.GreedyPolicy(station), w).trajectory.objective
+    assert pf.objective <= greedy
+    fc = ProfileForecast(np.stack([braking_scenario(station, s) for s in range(10, 20)]))
+    for solver in ("highs-enum", "cbc"):
+        pol = MpcPolicy(station, fc, horizon_steps=30, replan_steps=10, block_steps=10, solver=solver)
+        mpc = policies.run_day(station, pol, w)
+        assert mpc.failures == 0
+        assert pf.dual_bound <= mpc.trajectory.objective
+
+
+def test_timeout_triggers_fallback_and_is_counted(short_station):
+    """A time limit no solve can meet: every re-planning falls back to idle battery, high ventilation."""
+    T = short_station.n_steps
+    w = braking_scenario(short_station)
+    pol = MpcPolicy(short_station, PersistenceForecast(T), horizon_steps=30, replan_steps=10, block_steps=1,
+                    solver="highs", time_limit_s=1e-9)
+    res = policies.run_day(short_station, pol, w)
+    assert len(pol.solve_log) == T // 10
+    assert res.failures == T // 10 == pol.stats.failures
+    assert all(r.status == milp.FAILED for r in pol.solve_log)
+    np.testing.assert_array_equal(res.trajectory.battery_kw, 0.0)
+    np.testing.assert_array_equal(res.trajectory.mode, 1)
+
+
+def test_replanning_schedule_and_interface(short_station):
+    T = short_station.n_steps
+    w = braking_scenario(short_station)
+    pol = MpcPolicy(short_station, PersistenceForecast(T), horizon_steps=20, replan_steps=7, block_steps=10,
+                    solver="highs-enum")
+    res = policies.run_day(short_station, pol, w)
+    assert [r.t for r in pol.solve_log] == list(range(0, T, 7))
+    assert res.decision_times_s.shape == (T,)
+    # forecasts are truncated at T
+    assert all(len(f) == min(20, T - t) for t, f in pol.forecasts.items())
+    s = pol.summary()
+    assert s["solves"] == len(range(0, T, 7)) and s["failures"] == 0
+    with pytest.raises(ValueError):
+        MpcPolicy(short_station, PersistenceForecast(T), horizon_steps=3, replan_steps=5)
+
+
+def test_build_mpc_policy_reads_the_profile(station):
+    from ems_core.profiles import get_profile
+
+    prof = get_profile("quick")
+    pol = build_mpc_policy(station, prof, forecaster=PersistenceForecast(station.n_steps), solver="highs-enum")
+    assert pol.horizon_steps == prof.mpc.horizon_steps
+    assert pol.replan_steps == prof.mpc.replan_steps
+    assert pol.block_steps == prof.mpc.ventilation_block_steps
+    assert pol.solver == "highs-enum"
