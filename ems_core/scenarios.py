@@ -230,7 +230,7 @@ class ScenarioSet:
         if not path.is_file():
             raise ScenarioFileError(f"scenario file not found: {path}")
         try:
-            with np.load(path, allow_pickle=False) as z:
+            with path.open("rb") as f, np.load(f, allow_pickle=False) as z:
                 if "braking_kwh" not in z.files or "meta" not in z.files:
                     raise ScenarioFileError(f"{path}: not a scenario set (arrays {z.files})")
                 w = z["braking_kwh"]

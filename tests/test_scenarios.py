@@ -1,0 +1,288 @@
+"""Scenario generator and sealed sets: oracles on the generator's law, seeds, files, sealing."""
+
+from __future__ import annotations
+
+import dataclasses
+import time
+
+import numpy as np
+import pytest
+
+from ems_core import laws, scenarios
+from ems_core.profiles import QUICK, ScenarioSizes
+from ems_core.scenarios import (
+    ScenarioFileError,
+    ScenarioSet,
+    SealedSetError,
+    generate_braking,
+    load_or_make_sets,
+    make_sets,
+    require_optimization,
+)
+from ems_core.station import Station
+
+#: Tolerance of statistical checks, in standard errors: a two-sided normal
+#: tail beyond 5 σ has probability 6e-7, so a correct generator fails once in
+#: millions of seeds, while a wrong mean by 1 % of the daily energy (16 kWh,
+#: ~3 SE at n = 2,000) would fail on other checks below.
+N_SE = 5.0
+
+SMALL = ScenarioSizes(n_optimization=300, n_assessment=200, n_atoms=5, seed=7)
+
+
+@pytest.fixture(scope="module")
+def station() -> Station:
+    return Station()
+
+
+@pytest.fixture(scope="module")
+def sets(station):
+    return make_sets(station, SMALL)
+
+
+# -- the generator's law ---------------------------------------------------------------
+
+
+def test_shape_dtype_nonnegative(station):
+    w = generate_braking(station, 17, np.random.default_rng(0))
+    assert w.shape == (17, station.n_steps + 1)
+    assert w.dtype == np.float64
+    assert np.all(np.isfinite(w)) and np.all(w >= 0)
+
+
+def test_daily_mean_matches_closed_form(station):
+    """E[daily] = Σ_k n_k Δ · median·e^{σ²/2} · e^{s²/2}, s² = sd²/(1 − ar²) (Wald's identity)."""
+    br = station.braking
+    n = 2000
+    w = generate_braking(station, n, np.random.default_rng(1))
+    lam = station.inputs.trains_per_h[1:] * station.dt_h
+    s2 = br.receptivity_sd**2 / (1 - br.receptivity_ar**2)
+    expected = lam.sum() * br.event_median_kwh * np.exp(br.event_sigma_log**2 / 2) * np.exp(s2 / 2)
+    daily = w[:, 1:].sum(axis=1)
+    se = daily.std(ddof=1) / np.sqrt(n)
+    assert abs(daily.mean() - expected) < N_SE * se
+
+
+def test_zero_share_per_step_is_poisson(station):
+    """P(W_k = 0) = exp(−n_k Δ): the receptivity factor scales, it never zeroes a step."""
+    n = 2000
+    w = generate_braking(station, n, np.random.default_rng(2))
+    p0 = np.exp(-station.inputs.trains_per_h * station.dt_h)
+    obs = (w == 0).mean(axis=0)
+    se = np.sqrt(p0 * (1 - p0) / n)
+    service = p0 < 1
+    assert np.all(obs[~service] == 1.0)  # night: no train, no braking
+    # pooled over service steps (many steps: a sum of binomials), then per step with a union margin
+    assert abs(obs[service].sum() - p0[service].sum()) < N_SE * np.sqrt((se[service] ** 2).sum())
+    assert np.all(np.abs(obs[service] - p0[service]) < 6.0 * se[service])
+
+
+def test_receptivity_makes_steps_correlated(station):
+    """With the AR factor, log W (centred per step) is correlated at lag 1; without it (sd = 0), it is not.
+
+    Centred per step because the steps' levels differ with the train rate,
+    which would correlate pooled values even without memory.
+    """
+    def lag1(w):
+        pos = w > 0
+        logw = np.where(pos, np.log(np.where(pos, w, 1.0)), np.nan)
+        logw = logw - np.nanmean(np.where(pos.any(axis=0), logw, 0.0), axis=0)
+        both = pos[:, :-1] & pos[:, 1:]
+        x, y = logw[:, :-1][both], logw[:, 1:][both]
+        return np.corrcoef(x, y)[0, 1], both.sum()
+
+    r, m = lag1(generate_braking(station, 300, np.random.default_rng(3)))
+    r0, m0 = lag1(generate_braking(station.replace(braking__receptivity_sd=0.0), 300, np.random.default_rng(3)))
+    assert r > 0.1
+    assert abs(r0) < N_SE / np.sqrt(m0)
+
+
+def test_scales_to_paper_sets_in_seconds(station):
+    t0 = time.perf_counter()
+    generate_braking(station, 3000, np.random.default_rng(4))
+    assert time.perf_counter() - t0 < 10.0  # 15,000 take ~1.5 s here; 3,000 in 10 s is a generous bound
+
+
+def test_generator_rejects_bad_arguments(station):
+    with pytest.raises(TypeError, match="Generator"):
+        generate_braking(station, 3, np.random.RandomState(0))
+    with pytest.raises(ValueError, match="positive integer"):
+        generate_braking(station, 0, np.random.default_rng(0))
+
+
+# -- seeds and streams ------------------------------------------------------------------------
+
+
+def test_same_seed_same_bytes(station, sets):
+    again = make_sets(station, SMALL)
+    for s1, s2 in zip(sets, again):
+        assert s1.braking_kwh.tobytes() == s2.braking_kwh.tobytes()
+        assert s1.describe()["sha256"] == s2.describe()["sha256"]
+
+
+def test_roles_have_independent_streams_and_share_no_scenario(sets):
+    opt, ass = sets
+    assert (opt.role, ass.role) == ("optimization", "assessment")
+    assert opt.spawn_key != ass.spawn_key and opt.seed_entropy == ass.seed_entropy == SMALL.seed
+    rows_opt = {r.tobytes() for r in opt.braking_kwh}
+    rows_ass = {r.tobytes() for r in ass.braking_kwh}
+    assert len(rows_opt) == opt.n and len(rows_ass) == ass.n
+    assert not rows_opt & rows_ass
+    # not a shifted copy either: the first scenarios of each differ
+    assert not np.array_equal(opt.braking_kwh[: ass.n], ass.braking_kwh)
+
+
+def test_one_set_does_not_depend_on_the_other_size(station, sets):
+    opt, _ = sets
+    opt2, _ = make_sets(station, dataclasses.replace(SMALL, n_assessment=50))
+    assert opt2.braking_kwh.tobytes() == opt.braking_kwh.tobytes()
+
+
+def test_other_seed_other_scenarios(station, sets):
+    opt2, _ = make_sets(station, dataclasses.replace(SMALL, seed=8))
+    assert not np.array_equal(opt2.braking_kwh, sets[0].braking_kwh)
+
+
+# -- sealing ------------------------------------------------------------------------------------
+
+
+def test_fitting_refuses_the_assessment_set(sets):
+    opt, ass = sets
+    assert require_optimization(opt) is opt
+    with pytest.raises(SealedSetError, match="sealed"):
+        require_optimization(ass)
+    for fit in (lambda s: laws.kmeans_law(s, 3), laws.fit_log_ar1, lambda s: laws.fit_log_ar1(s, centred=True),
+                laws.fit_for_optimizers, laws.holdout_split, laws.compare_forms):
+        with pytest.raises(SealedSetError):
+            fit(ass)
+    held_opt = laws.fit_log_ar1(opt)
+    with pytest.raises(SealedSetError):
+        laws.one_step_scores(held_opt, ass)
+    assert issubclass(SealedSetError, ValueError)
+
+
+def test_require_optimization_wants_a_set():
+    with pytest.raises(TypeError, match="ScenarioSet"):
+        require_optimization(np.zeros((2, 3)))
+
+
+def test_subset_keeps_role(sets):
+    sub = sets[1].subset(slice(0, 10))
+    assert sub.role == "assessment" and sub.n == 10
+    with pytest.raises(SealedSetError):
+        laws.fit_log_ar1(sub)
+
+
+def test_set_is_read_only(sets):
+    with pytest.raises(ValueError):
+        sets[0].braking_kwh[0, 0] = 1.0
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        sets[0].role = "optimization"  # type: ignore[misc]
+
+
+# -- bad input ----------------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize(
+    "array, message",
+    [
+        (np.array([[0.0, -1.0, 2.0]]), "non-negative"),
+        (np.array([[0.0, np.nan, 2.0]]), "finite"),
+        (np.array([[0.0, np.inf, 2.0]]), "finite"),
+        (np.zeros(5), "2-D"),
+        (np.zeros((2, 3, 4)), "2-D"),
+        (np.zeros((0, 5)), "at least"),
+        (np.array([["a", "b"]]), "real numbers"),
+    ],
+)
+def test_bad_braking_arrays(array, message):
+    with pytest.raises(ValueError, match=message):
+        ScenarioSet.from_array(array)
+
+
+def test_bad_role():
+    with pytest.raises(ValueError, match="role"):
+        ScenarioSet.from_array(np.zeros((2, 3)), role="training")  # type: ignore[arg-type]
+
+
+def test_wrong_number_of_steps():
+    with pytest.raises(ValueError, match="T\\+1=721"):
+        scenarios.check_braking_array(np.zeros((2, 720)), n_steps=720)
+
+
+# -- files ------------------------------------------------------------------------------------------
+
+
+def test_save_load_round_trip(tmp_path, sets):
+    for s in sets:
+        p = s.save(tmp_path / f"{s.role}.npz")
+        back = ScenarioSet.load(p)
+        assert back.braking_kwh.tobytes() == s.braking_kwh.tobytes()
+        assert (back.role, back.seed_entropy, back.spawn_key, back.station_name) == (s.role, s.seed_entropy, s.spawn_key, s.station_name)
+        assert back.generator == s.generator
+    # no pickle: the file loads with allow_pickle=False (load would raise otherwise) and has two arrays
+    with np.load(tmp_path / "optimization.npz", allow_pickle=False) as z:
+        assert sorted(z.files) == ["braking_kwh", "meta"]
+
+
+def test_missing_truncated_and_mismatched_files(tmp_path, sets):
+    opt, _ = sets
+    with pytest.raises(ScenarioFileError, match="not found"):
+        ScenarioSet.load(tmp_path / "nope.npz")
+    p = opt.save(tmp_path / "opt.npz")
+    data = p.read_bytes()
+    cut = tmp_path / "cut.npz"
+    cut.write_bytes(data[: len(data) // 2])
+    with pytest.raises(ScenarioFileError, match="truncated or corrupted"):
+        ScenarioSet.load(cut)
+    with pytest.raises(ScenarioFileError, match="expected 'assessment'"):
+        ScenarioSet.load(p, role="assessment")
+    with pytest.raises(ScenarioFileError, match="other inputs"):
+        ScenarioSet.load(p, key="0123")
+    other = tmp_path / "other.npz"
+    np.savez_compressed(other, x=np.zeros(3))
+    with pytest.raises(ScenarioFileError, match="not a scenario set"):
+        ScenarioSet.load(other)
+    # same metadata, altered values: the checksum catches it
+    with np.load(p, allow_pickle=False) as z:
+        w, meta = z["braking_kwh"].copy(), z["meta"]
+    w[0, 400] += 1.0
+    tampered = tmp_path / "tampered.npz"
+    np.savez_compressed(tampered, braking_kwh=w, meta=meta)
+    with pytest.raises(ScenarioFileError, match="checksum"):
+        ScenarioSet.load(tampered)
+    assert issubclass(ScenarioFileError, ValueError)
+
+
+def test_load_or_make_sets_caches_by_inputs(tmp_path, monkeypatch, station):
+    monkeypatch.setattr(scenarios.paths, "cache_dir", lambda profile, kind="": tmp_path)
+    profile = dataclasses.replace(QUICK, scenarios=SMALL)
+    opt, ass = load_or_make_sets(station, profile)
+    assert (opt.n, ass.n) == (SMALL.n_optimization, SMALL.n_assessment)
+    assert opt.key == scenarios.sets_key(station, SMALL)
+    files = sorted(p.name for p in tmp_path.glob("*.npz"))
+    assert files == [f"assessment_{opt.key}.npz", f"optimization_{opt.key}.npz"]
+
+    def boom(*a, **k):
+        raise AssertionError("regenerated although the cache was valid")
+
+    monkeypatch.setattr(scenarios, "make_sets", boom)
+    opt2, ass2 = load_or_make_sets(station, profile)
+    assert opt2.braking_kwh.tobytes() == opt.braking_kwh.tobytes()
+    # other generator parameters: another key, so another file
+    other = station.replace(braking__event_median_kwh=2.0)
+    assert scenarios.sets_key(other, SMALL) != opt.key
+    # a truncated cache file is regenerated, not loaded
+    monkeypatch.setattr(scenarios, "make_sets", make_sets)
+    f = tmp_path / f"optimization_{opt.key}.npz"
+    f.write_bytes(f.read_bytes()[:100])
+    opt3, _ = load_or_make_sets(station, profile)
+    assert opt3.braking_kwh.tobytes() == opt.braking_kwh.tobytes()
+    ScenarioSet.load(f, role="optimization", key=opt.key)
+
+
+def test_summary(sets, station):
+    s = scenarios.summary(sets[0], station.inputs.trains_per_h)
+    assert s["n"] == sets[0].n
+    assert 0 < s["zero_share_service_steps"] < s["zero_share_all_steps"] < 1
+    assert s["daily_kwh_mean"] == pytest.approx(sets[0].daily_kwh().mean())
