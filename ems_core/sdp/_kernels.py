@@ -1,0 +1,261 @@
+"""Private jitted loops of the Bellman recursion. Arrays in, arrays out (``out`` arguments).
+
+Nothing here reads a station, a file or a global, or draws random numbers;
+the public wrappers in :mod:`ems_core.sdp.solve` and :mod:`ems_core.sdp.policy`
+check the inputs. Layout: value arrays are (n_w, n_c, n_s), SoC innermost.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numba import prange
+
+from ems_core._jit import jit
+
+
+@jit(parallel=True)
+def expected_shortfall(x, atoms, probs, out):
+    """out[r, i] = Σ_k probs[r, k] (x[r, i] − atoms[r, k])^+ ; each row of x sorted ascending.
+
+    Each atom is binned once (binary search) into the sorted x row, then two
+    running sums give E[(x − W)^+] = x·P(W < x) − E[W; W < x] at every x:
+    O(K log n_x + n_x) per row instead of O(K n_x).
+    """
+    n, nx = x.shape
+    K = atoms.shape[1]
+    for r in prange(n):
+        P = np.zeros(nx + 1)
+        S = np.zeros(nx + 1)
+        for k in range(K):
+            a = atoms[r, k]
+            p = probs[r, k]
+            lo = 0
+            hi = nx
+            while lo < hi:  # first i with x[r, i] > a
+                mid = (lo + hi) // 2
+                if x[r, mid] > a:
+                    hi = mid
+                else:
+                    lo = mid + 1
+            P[lo] += p
+            S[lo] += p * a
+        cp = 0.0
+        cs = 0.0
+        for i in range(nx):
+            cp += P[i]
+            cs += S[i]
+            v = x[r, i] * cp - cs
+            out[r, i] = v if v > 0.0 else 0.0
+
+
+@jit(parallel=True)
+def w_transition(wgrid, atoms, probs, out):
+    """out[l, q]: weight of grid point w_q in E_z V(·, f^w(w_l, z)) under linear interpolation in w.
+
+    Atoms are clamped to [w_0, w_{n-1}] (constant extrapolation). Rows sum to
+    Σ_k probs[l, k].
+    """
+    n = atoms.shape[0]
+    nw = wgrid.size
+    K = atoms.shape[1]
+    for l in prange(n):
+        for q in range(nw):
+            out[l, q] = 0.0
+        for k in range(K):
+            a = atoms[l, k]
+            p = probs[l, k]
+            if a <= wgrid[0]:
+                out[l, 0] += p
+                continue
+            if a >= wgrid[nw - 1]:
+                out[l, nw - 1] += p
+                continue
+            lo = 0
+            hi = nw - 1
+            while hi - lo > 1:  # wgrid[lo] <= a < wgrid[hi]
+                mid = (lo + hi) // 2
+                if wgrid[mid] <= a:
+                    lo = mid
+                else:
+                    hi = mid
+            psi = (a - wgrid[lo]) / (wgrid[hi] - wgrid[lo])
+            out[l, lo] += p * (1.0 - psi)
+            out[l, hi] += p * psi
+
+
+@jit(parallel=True)
+def bellman_step(ev, money, lam_c, cq, cphi, sk, stheta, slo, shi, out_v, out_arg, store_arg):
+    """One backward step: out_v[l, j, i] = min over (mode m, control u) of
+
+        money[l, m, u] + lam_c[j, m] + EV_l(s_i + Δs(u), c'(c_j, m)),
+
+    where ``ev`` (n_w, n_c, n_s) already holds E_z V_{t+1} on the w grid (for
+    SDPO, n_w = 1 and ev = V_{t+1}), c' lies at PM10 index cq[j, m] + cphi[j, m]
+    and s' at SoC index i + sk[u] + stheta[u], feasible for slo[u] <= i <= shi[u].
+    ``out_arg`` receives m * n_u + u of the first minimiser when store_arg.
+    """
+    nw, nc, ns = ev.shape
+    nu = sk.size
+    for r in prange(nw * nc):
+        l = r // nc
+        j = r % nc
+        best = out_v[l, j]
+        for i in range(ns):
+            best[i] = np.inf
+        arg = np.full(ns, -1, dtype=np.int16)
+        row = np.empty(ns + 1)
+        for m in range(2):
+            q = cq[j, m]
+            phi = cphi[j, m]
+            e0 = ev[l, q]
+            e1 = ev[l, q + 1]
+            for i in range(ns):
+                row[i] = (1.0 - phi) * e0[i] + phi * e1[i]
+            row[ns] = row[ns - 1]  # read with weight 0 only (θ = 0 at the top bound)
+            for u in range(nu):
+                lo = slo[u]
+                hi = shi[u]
+                if hi < lo:
+                    continue
+                base = money[l, m, u] + lam_c[j, m]
+                th = stheta[u]
+                w0 = 1.0 - th
+                rv = row[lo + sk[u]:]
+                bv = best[lo:]
+                n = hi - lo + 1
+                if store_arg:
+                    av = arg[lo:]
+                    code = np.int16(m * nu + u)
+                    for ii in range(n):  # unconditional stores (selects): the loop vectorizes
+                        v = base + w0 * rv[ii] + th * rv[ii + 1]
+                        b = bv[ii]
+                        better = v < b
+                        av[ii] = code if better else av[ii]
+                        bv[ii] = v if better else b
+                else:
+                    for ii in range(n):
+                        v = base + w0 * rv[ii] + th * rv[ii + 1]
+                        b = bv[ii]
+                        bv[ii] = v if v < b else b
+        if store_arg:
+            for i in range(ns):
+                out_arg[l, j, i] = arg[i]
+
+
+@jit
+def online_decision(
+    soc, pm10, ub_grid, atoms, probs, vnext, wgrid, soc_lo, soc_h, pm10_lo, pm10_h,
+    a_t, b_t, price, load, dt, rho_c, rho_d, soc_min, soc_max, pmin, pmax, lam, out,
+):
+    """Best (u^b, mode) at one state against a discrete law of W_{t+1}: exhaustive search.
+
+    Candidates: the points of ``ub_grid`` that keep s' in [soc_min, soc_max]
+    exactly, plus the two powers that bring s' onto a bound. ``vnext`` is
+    V_{t+1} on (n_w, n_c, n_s); with n_w = 1 it does not depend on w (SDPO),
+    otherwise it is interpolated at each atom in w (SDPA). Writes
+    (u^b, mode, value) into ``out``.
+    """
+    nw, nc, ns = vnext.shape
+    # feasible power range (as policies.feasible_power_range)
+    hi_u = min(pmax, (soc_max - soc) / (rho_c * dt))
+    lo_u = max(pmin, -(soc - soc_min) * rho_d / dt)
+    if lo_u > 0.0:
+        lo_u = 0.0
+    if hi_u < 0.0:
+        hi_u = 0.0
+    nu = ub_grid.size
+    cand = np.empty(nu + 2)
+    nc_ = 0
+    cand[nc_] = lo_u
+    nc_ += 1
+    for u in range(nu):
+        if ub_grid[u] > lo_u and ub_grid[u] < hi_u:
+            cand[nc_] = ub_grid[u]
+            nc_ += 1
+    if hi_u > lo_u:
+        cand[nc_] = hi_u
+        nc_ += 1
+    # weights of the law on the w grid
+    wvec = np.zeros(nw)
+    K = atoms.size
+    if nw == 1:
+        wvec[0] = 1.0
+    else:
+        for k in range(K):
+            a = atoms[k]
+            p = probs[k]
+            if a <= wgrid[0]:
+                wvec[0] += p
+            elif a >= wgrid[nw - 1]:
+                wvec[nw - 1] += p
+            else:
+                lo = 0
+                hi = nw - 1
+                while hi - lo > 1:
+                    mid = (lo + hi) // 2
+                    if wgrid[mid] <= a:
+                        lo = mid
+                    else:
+                        hi = mid
+                psi = (a - wgrid[lo]) / (wgrid[hi] - wgrid[lo])
+                wvec[lo] += p * (1.0 - psi)
+                wvec[hi] += p * psi
+    best_v = np.inf
+    best_u = 0.0
+    best_m = 1
+    x = np.empty(nc_)
+    P = np.empty(nc_ + 1)
+    S = np.empty(nc_ + 1)
+    row = np.empty(ns)
+    for m in range(2):
+        # expected money over the law, at every candidate (x increasing in u)
+        for i in range(nc_):
+            x[i] = load[m] + dt * cand[i]
+        for i in range(nc_ + 1):
+            P[i] = 0.0
+            S[i] = 0.0
+        for k in range(K):
+            a = atoms[k]
+            lo = 0
+            hi = nc_
+            while lo < hi:
+                mid = (lo + hi) // 2
+                if x[mid] > a:
+                    hi = mid
+                else:
+                    lo = mid + 1
+            P[lo] += probs[k]
+            S[lo] += probs[k] * a
+        # E_w V_{t+1}(·, c') along SoC
+        c1 = a_t[m] * pm10 + b_t[m]
+        pos = (min(max(c1, pm10_lo), pm10_lo + pm10_h * (nc - 1)) - pm10_lo) / pm10_h
+        q = min(int(np.floor(pos)), nc - 2)
+        phi = pos - q
+        for i in range(ns):
+            acc = 0.0
+            for l in range(nw):
+                if wvec[l] != 0.0:
+                    acc += wvec[l] * ((1.0 - phi) * vnext[l, q, i] + phi * vnext[l, q + 1, i])
+            row[i] = acc
+        lamc = lam * c1
+        cp = 0.0
+        cs = 0.0
+        for i in range(nc_):
+            cp += P[i]
+            cs += S[i]
+            short = x[i] * cp - cs
+            if short < 0.0:
+                short = 0.0
+            u = cand[i]
+            s1 = soc + dt * (rho_c * max(u, 0.0) + min(u, 0.0) / rho_d)
+            ps = (min(max(s1, soc_lo), soc_lo + soc_h * (ns - 1)) - soc_lo) / soc_h
+            qi = min(int(np.floor(ps)), ns - 2)
+            th = ps - qi
+            v = price * short + lamc + (1.0 - th) * row[qi] + th * row[qi + 1]
+            if v < best_v:
+                best_v = v
+                best_u = u
+                best_m = m
+    out[0] = best_u
+    out[1] = best_m
+    out[2] = best_v

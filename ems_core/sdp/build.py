@@ -1,0 +1,154 @@
+"""Cached solves and the two policies of a profile, as the assessment builds them.
+
+``build_sdpo_policy(station, profile, opt_set)`` and
+``build_sdpa_policy(station, profile, opt_set)`` fit the laws on the
+optimization set (``ems_core.laws``), make the profile's named grids, solve
+offline (or read the cache, :mod:`ems_core.sdp.cache`) and return a
+:class:`~ems_core.policies.Policy`.
+"""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+
+import numpy as np
+
+from ems_core import paths
+from ems_core.profiles import Profile, SdpGrid, get_profile
+from ems_core.sdp import cache as _cache
+from ems_core.sdp.grids import Grids, as_stage_data, make_grids, profile_grids
+from ems_core.sdp.policy import SdpaPolicy, SdpoPolicy
+from ems_core.sdp.solve import SdpResult, backward, tabulate
+from ems_core.station import Station
+
+
+def solve_cached(
+    station: Station,
+    grids: Grids,
+    law,
+    kind: str,
+    *,
+    cache_dir: str | Path | None = None,
+    n_atoms: int | None = None,
+    store_policy: bool = False,
+    recompute: bool = False,
+) -> SdpResult:
+    """Solve SDPO/SDPA, reading and writing the cache in ``cache_dir`` (None: no cache).
+
+    The laws are tabulated first (their arrays are part of the key); then a
+    sidecar with the same key is a hit, anything else recomputes. A hit whose
+    file is damaged raises :class:`~ems_core.sdp.cache.CacheCorruptedError`.
+    Policies are not cached (they are recomputed from the values online).
+    """
+    data = as_stage_data(station)
+    t0 = time.perf_counter()
+    tables = tabulate(data, grids, law, kind, n_atoms)
+    g = grids if kind == "sdpa" else grids.without_w()
+    key = _cache.input_key(
+        station_dict=station.to_dict() if isinstance(station, Station) else None,
+        stage_fingerprint=data.fingerprint(),
+        grids=g,
+        law_digest=tables.law_digest,
+        kind=kind,
+        options={"n_atoms": n_atoms},
+    )
+    if cache_dir is not None and not recompute and not store_policy:
+        npz, side = _cache.paths_for(Path(cache_dir), kind, g)
+        info = _cache.read_sidecar(side)
+        if info is not None and info.get("key") == key:
+            values, load_s = _cache.load(npz, info)
+            timings = dict(info.get("timings", {}))
+            timings.update(load_s=load_s, tabulate_now_s=tables.tabulate_s)
+            return SdpResult(kind, g, values, None, timings, key=key, from_cache=True)
+    values, policy, bellman_s = backward(data, grids, tables, store_policy=store_policy)
+    timings = {"tabulate_s": tables.tabulate_s, "bellman_s": bellman_s, "total_s": time.perf_counter() - t0}
+    if cache_dir is not None:
+        npz, side = _cache.paths_for(Path(cache_dir), kind, g)
+        ts = time.perf_counter()
+        _cache.save(npz, side, key=key, values=values, timings=timings,
+                    meta={"kind": kind, "grids": g.sizes(), "grid_name": g.name, "n_atoms": n_atoms})
+        timings["save_s"] = time.perf_counter() - ts
+    return SdpResult(kind, g, values, policy, timings, key=key, from_cache=False)
+
+
+def _profile(profile) -> Profile:
+    return get_profile(profile) if isinstance(profile, str) else profile
+
+
+def sdp_cache_dir(profile) -> Path:
+    return paths.cache_dir(_profile(profile).name, "sdp")
+
+
+def optimization_set(station: Station, profile, opt_set=None):
+    """The profile's optimization set (``scenarios.load_or_make_sets``) unless one is given."""
+    if opt_set is not None:
+        return opt_set
+    from ems_core.scenarios import load_or_make_sets
+
+    return load_or_make_sets(station, _profile(profile))[0]
+
+
+def fit_laws(opt_set, profile):
+    """(μ_of k-means law with K = profile atoms, the optimizers' log-AR(1)), fitted on the optimization set."""
+    from ems_core import laws
+
+    p = _profile(profile)
+    return laws.kmeans_law(opt_set, p.scenarios.n_atoms), laws.fit_for_optimizers(opt_set)
+
+
+def build_sdpo_policy(station: Station, profile, opt_set=None, *, law_of=None, law_on=None,
+                      cache: bool = True, recompute: bool = False) -> SdpoPolicy:
+    """SDPO for a profile: μ_of = k-means(K) offline, μ_on(w_t) = log-AR(1) with all residuals online."""
+    p = _profile(profile)
+    if law_of is None or law_on is None:
+        f_of, f_on = fit_laws(optimization_set(station, p, opt_set), p)
+        law_of = law_of if law_of is not None else f_of
+        law_on = law_on if law_on is not None else f_on
+    grids = profile_grids(station, p)
+    res = solve_cached(station, grids, law_of, "sdpo", cache_dir=sdp_cache_dir(p) if cache else None,
+                       recompute=recompute)
+    return SdpoPolicy(res, station, law_on)
+
+
+def sdpa_grids(station: Station, profile, opt_set) -> Grids:
+    return profile_grids(station, _profile(profile), braking_samples_kwh=np.asarray(opt_set.braking_kwh))
+
+
+def build_sdpa_policy(station: Station, profile, opt_set=None, *, law=None, n_atoms: int | None = None,
+                      cache: bool = True, recompute: bool = False) -> SdpaPolicy:
+    """SDPA for a profile: the log-AR(1) conditional law, offline on the w grid and online at w_t.
+
+    ``n_atoms=None`` (default) uses every residual sample, offline and online:
+    with the binned kernels this costs about a second on the paper grid,
+    less than quantizing the 2 × 720 per-step laws by k-means
+    (``n_atoms=K``), and it is the law itself rather than an approximation.
+    """
+    p = _profile(profile)
+    opt_set = optimization_set(station, p, opt_set)
+    if law is None:
+        from ems_core.laws import fit_for_optimizers
+
+        law = fit_for_optimizers(opt_set)
+    k = n_atoms
+    grids = sdpa_grids(station, p, opt_set)
+    res = solve_cached(station, grids, law, "sdpa", cache_dir=sdp_cache_dir(p) if cache else None,
+                       n_atoms=k, recompute=recompute)
+    return SdpaPolicy(res, station, law, n_atoms=k)
+
+
+def grid_refinement(station: Station, law_of, specs: list[SdpGrid]) -> list[dict]:
+    """V_0(s_0, c_0) of SDPO on a sequence of grids: the convergence table."""
+    rows = []
+    for spec in specs:
+        g = make_grids(station, spec, name="refine")
+        t0 = time.perf_counter()
+        tables = tabulate(as_stage_data(station), g, law_of, "sdpo")
+        values, _, _ = backward(as_stage_data(station), g, tables)
+        res = SdpResult("sdpo", g.without_w(), values)
+        v0 = float(res.value_at(0, station.battery.initial_soc_kwh, station.air.initial_pm10_ugm3))
+        rows.append({"n_soc": spec.n_soc, "n_pm10": spec.n_pm10, "n_ub": spec.n_ub,
+                     "V0_eur": v0, "seconds": time.perf_counter() - t0})
+    for r in rows:
+        r["change_vs_finest_eur"] = r["V0_eur"] - rows[-1]["V0_eur"]
+    return rows

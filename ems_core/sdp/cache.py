@@ -1,0 +1,111 @@
+"""The value-function cache: ``.npz`` (no pickle) + a JSON sidecar keyed by every input.
+
+The key is a SHA-256 over: the station (its TOML dict), the stage arrays the
+recursion reads, the grids, the law arrays actually consumed (atoms and
+probabilities of every step), the solver options and the code version (the
+source of the ``ems_core.sdp`` modules that compute values). A sidecar whose
+key differs means the inputs changed: the values are recomputed and the files
+overwritten (one file per kind and grid name, so stale 1.4 GB files do not
+pile up). A file that does not match its sidecar (size, zip CRC-32, array
+shapes) is refused with :class:`CacheCorruptedError`: it is never loaded
+silently, and never silently replaced either.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import time
+import zipfile
+from pathlib import Path
+
+import numpy as np
+
+import ems_core
+from ems_core.sdp.grids import Grids
+
+#: modules whose source changes the values (their hash is part of every key)
+_CODE_FILES = ("grids.py", "_kernels.py", "solve.py")
+FORMAT_VERSION = 1
+
+
+class CacheCorruptedError(RuntimeError):
+    """A cached value-function file exists but is truncated or does not match its sidecar."""
+
+
+def code_version() -> str:
+    h = hashlib.sha256(ems_core.__version__.encode())
+    here = Path(__file__).resolve().parent
+    for name in _CODE_FILES:
+        h.update((here / name).read_bytes())
+    return h.hexdigest()
+
+
+def input_key(*, station_dict: dict | None, stage_fingerprint: str, grids: Grids, law_digest: str,
+              kind: str, options: dict) -> str:
+    payload = {
+        "format": FORMAT_VERSION,
+        "kind": kind,
+        "station": station_dict,
+        "stage": stage_fingerprint,
+        "grids": grids.fingerprint(),
+        "law": law_digest,
+        "options": options,
+        "code": code_version(),
+    }
+    return hashlib.sha256(json.dumps(payload, sort_keys=True, default=str).encode()).hexdigest()
+
+
+def paths_for(cache_dir: Path, kind: str, grids: Grids) -> tuple[Path, Path]:
+    stem = Path(cache_dir) / f"{kind}_{grids.name}"
+    return stem.with_suffix(".npz"), stem.with_suffix(".json")
+
+
+def save(npz: Path, sidecar: Path, *, key: str, values: np.ndarray, timings: dict, meta: dict) -> None:
+    """Write values then the sidecar (the sidecar last: a crash leaves no valid pair)."""
+    npz.parent.mkdir(parents=True, exist_ok=True)
+    tmp = npz.with_suffix(".tmp.npz")
+    np.savez(tmp, values=values)
+    os.replace(tmp, npz)
+    info = {
+        "key": key,
+        "format": FORMAT_VERSION,
+        "file": npz.name,
+        "bytes": npz.stat().st_size,
+        "values_shape": list(values.shape),
+        "values_dtype": str(values.dtype),
+        "timings": timings,
+        **meta,
+    }
+    sidecar.write_text(json.dumps(info, indent=2, sort_keys=True, default=str))
+
+
+def read_sidecar(sidecar: Path) -> dict | None:
+    if not sidecar.is_file():
+        return None
+    try:
+        return json.loads(sidecar.read_text())
+    except json.JSONDecodeError:
+        return None  # an unreadable sidecar is a miss: recompute
+
+
+def load(npz: Path, info: dict) -> tuple[np.ndarray, float]:
+    """Values of a cache hit, checked against the sidecar; (values, seconds)."""
+    t0 = time.perf_counter()
+    if not npz.is_file():
+        raise CacheCorruptedError(f"sidecar present but value file missing: {npz}; delete {npz.with_suffix('.json')} to recompute")
+    size = npz.stat().st_size
+    if size != info.get("bytes"):
+        raise CacheCorruptedError(
+            f"{npz} has {size} bytes, its sidecar says {info.get('bytes')}: truncated or overwritten. "
+            f"Delete it (and {npz.with_suffix('.json').name}) to recompute."
+        )
+    try:
+        with np.load(npz, allow_pickle=False) as z:
+            values = z["values"]  # zipfile checks the CRC-32 of the whole member on read
+    except (zipfile.BadZipFile, ValueError, OSError, EOFError, KeyError) as e:
+        raise CacheCorruptedError(f"{npz} is corrupted ({type(e).__name__}: {e}). Delete it to recompute.") from e
+    if list(values.shape) != info.get("values_shape") or str(values.dtype) != info.get("values_dtype"):
+        raise CacheCorruptedError(f"{npz}: array {values.shape} {values.dtype} does not match its sidecar")
+    return values, time.perf_counter() - t0

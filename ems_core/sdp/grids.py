@@ -1,0 +1,307 @@
+"""The discretized problem: stage data (arrays from the station) and the grids.
+
+:class:`StageData` holds every array the Bellman recursion reads, taken once
+from a :class:`~ems_core.station.Station` (tests build tiny ones by hand):
+kernels never see a station.
+
+:class:`Grids` holds the named grids of paper §IV-B:
+
+* **SoC** (kWh): ``n_soc`` uniform points on ``[soc_min, soc_max]``. Uniform
+  on purpose: ``s' − s`` depends on ``u^b`` alone, so interpolation along SoC
+  is one fixed shift ``(k, θ)`` per control and the SoC axis can be the
+  innermost, contiguous loop (../shared/SDP_NOTES.md). Controls that would
+  leave ``[soc_min, soc_max]`` are excluded exactly (integer index
+  arithmetic on the shift; no clamping along SoC).
+* **PM10** (µg/m³): ``n_pm10`` uniform points on ``[c_lo, c_hi]``, by default
+  the *reachable envelope*: the interval reachable from ``c_0`` under any
+  sequence of ventilation modes over three days (:func:`pm10_envelope`),
+  widened by 5 % of its span on each side. Beyond it, PM10 is **clamped**
+  for interpolation (constant extrapolation of V); inside the envelope, which
+  contains every state the closed loop can visit, clamping never occurs
+  except for c' computed from grid points at the envelope's edge.
+* **u^b** (kW): ``n_ub`` uniform points on ``[power_min, power_max]``,
+  always containing 0 (inserted if the count is even), so that at every
+  state at least one control is feasible. The online grid may be finer
+  (``n_ub_online``).
+* **w** (kWh, SDPA only): 0 and ``n_w − 1`` quantiles (levels uniform on
+  [0, 1]) of the positive braking values of the optimization set, so the
+  points sit where the braking mass is. Beyond the largest observed value, w
+  is clamped (constant extrapolation in w).
+"""
+
+from __future__ import annotations
+
+import hashlib
+from dataclasses import dataclass, replace
+
+import numpy as np
+
+from ems_core import dynamics
+from ems_core.profiles import SdpGrid
+from ems_core.station import Station
+
+#: Two SoC shifts closer than this (in grid steps) to an integer count as on-grid:
+#: a float64 ratio of kWh values carries ~1e-15 relative rounding.
+SHIFT_SNAP = 1e-9
+
+
+@dataclass(frozen=True)
+class StageData:
+    """Everything the recursion needs from the station, as arrays over t = 0..T-1."""
+
+    pm10_a: np.ndarray  # (T, 2) A[t, m]: c_{t+1} = A c_t + B
+    pm10_b: np.ndarray  # (T, 2) B[t, m] (µg/m³)
+    price_eur_per_kwh: np.ndarray  # (T,) p_{t+1}, price of the energy bought on [t, t+1)
+    load_kwh: np.ndarray  # (T, 2) Δ (d_{t+1} + u^v_m): grid energy at u^b = 0 before braking
+    dt_h: float  # Δ (h)
+    charge_efficiency: float  # ρ_c
+    discharge_efficiency: float  # ρ_d
+    soc_min_kwh: float
+    soc_max_kwh: float
+    power_min_kw: float  # u^b lower bound (≤ 0)
+    power_max_kw: float  # u^b upper bound (≥ 0)
+    pm10_price: float  # λ (€ m³/µg per step)
+    soc0_kwh: float  # s_0
+    pm10_0_ugm3: float  # c_0
+
+    @property
+    def n_steps(self) -> int:
+        return self.pm10_a.shape[0]
+
+    def soc_increment_kwh(self, ub_kw) -> np.ndarray:
+        """s' − s = Δ (ρ_c (u^b)^+ + (u^b)^- / ρ_d), as dynamics.soc_next."""
+        u = np.asarray(ub_kw, dtype=float)
+        return self.dt_h * (self.charge_efficiency * np.maximum(u, 0.0) + np.minimum(u, 0.0) / self.discharge_efficiency)
+
+    def fingerprint(self) -> str:
+        h = hashlib.sha256()
+        for name in ("pm10_a", "pm10_b", "price_eur_per_kwh", "load_kwh"):
+            h.update(np.ascontiguousarray(getattr(self, name), dtype=float).tobytes())
+        h.update(np.array([self.dt_h, self.charge_efficiency, self.discharge_efficiency, self.soc_min_kwh,
+                           self.soc_max_kwh, self.power_min_kw, self.power_max_kw, self.pm10_price,
+                           self.soc0_kwh, self.pm10_0_ugm3]).tobytes())
+        return h.hexdigest()
+
+
+def stage_data(station: Station) -> StageData:
+    """The arrays of f_t and L_t (paper §III) for the recursion."""
+    A, B = dynamics.pm10_coefficients(station)
+    if np.any(A <= 0):
+        raise ValueError("PM10 map c -> A c + B must be increasing (A > 0); reduce the time step")
+    inp, b = station.inputs, station.battery
+    uv = np.asarray(station.ventilation.powers_kw)
+    return StageData(
+        pm10_a=A,
+        pm10_b=B,
+        price_eur_per_kwh=np.array(inp.price_eur_per_kwh[1:], dtype=float),
+        load_kwh=station.dt_h * (inp.demand_kw[1:, None] + uv[None, :]),
+        dt_h=station.dt_h,
+        charge_efficiency=b.charge_efficiency,
+        discharge_efficiency=b.discharge_efficiency,
+        soc_min_kwh=b.soc_min_kwh,
+        soc_max_kwh=b.soc_max_kwh,
+        power_min_kw=b.power_min_kw,
+        power_max_kw=b.power_max_kw,
+        pm10_price=station.objective.pm10_price_eur_m3_per_ug,
+        soc0_kwh=b.initial_soc_kwh,
+        pm10_0_ugm3=station.air.initial_pm10_ugm3,
+    )
+
+
+def as_stage_data(problem: Station | StageData) -> StageData:
+    return problem if isinstance(problem, StageData) else stage_data(problem)
+
+
+@dataclass(frozen=True)
+class Grids:
+    """The discretization of states and controls (see module doc)."""
+
+    soc_kwh: np.ndarray  # (n_s,) uniform on [soc_min, soc_max]
+    pm10_ugm3: np.ndarray  # (n_c,) uniform on [c_lo, c_hi]
+    ub_kw: np.ndarray  # (n_u,) offline battery powers, contains 0
+    ub_online_kw: np.ndarray  # (n_uo,) online battery powers, contains 0
+    w_kwh: np.ndarray | None = None  # (n_w,) last-braking grid (SDPA), increasing, w[0] = 0
+    name: str = "custom"
+
+    def __post_init__(self):
+        for nm in ("soc_kwh", "pm10_ugm3"):
+            g = np.asarray(getattr(self, nm), dtype=float)
+            if g.ndim != 1 or g.size < 2 or np.any(np.diff(g) <= 0):
+                raise ValueError(f"{nm} must be an increasing 1-D grid of at least 2 points")
+            h = g[1] - g[0]
+            if np.max(np.abs(np.diff(g) - h)) > 1e-9 * max(1.0, abs(g[-1])):
+                raise ValueError(f"{nm} must be uniform")
+        for nm in ("ub_kw", "ub_online_kw"):
+            g = np.asarray(getattr(self, nm), dtype=float)
+            if g.ndim != 1 or np.any(np.diff(g) <= 0) or not np.any(g == 0.0):
+                raise ValueError(f"{nm} must be increasing and contain 0 (u^b = 0 keeps every state feasible)")
+        if self.w_kwh is not None:
+            w = np.asarray(self.w_kwh, dtype=float)
+            if w.ndim != 1 or w.size < 2 or np.any(np.diff(w) <= 0) or w[0] < 0:
+                raise ValueError("w_kwh must be an increasing grid of at least 2 non-negative points")
+
+    @property
+    def shape(self) -> tuple[int, ...]:
+        """(n_w, n_c, n_s): the layout of the value arrays (n_w = 1 without w)."""
+        nw = 1 if self.w_kwh is None else self.w_kwh.size
+        return (nw, self.pm10_ugm3.size, self.soc_kwh.size)
+
+    def sizes(self) -> dict[str, int]:
+        return {
+            "n_soc": int(self.soc_kwh.size),
+            "n_pm10": int(self.pm10_ugm3.size),
+            "n_w": 0 if self.w_kwh is None else int(self.w_kwh.size),
+            "n_ub": int(self.ub_kw.size),
+            "n_ub_online": int(self.ub_online_kw.size),
+        }
+
+    def without_w(self) -> "Grids":
+        return replace(self, w_kwh=None)
+
+    def fingerprint(self) -> str:
+        h = hashlib.sha256()
+        for g in (self.soc_kwh, self.pm10_ugm3, self.ub_kw, self.ub_online_kw):
+            h.update(np.asarray(g, dtype=float).tobytes())
+            h.update(b"|")
+        if self.w_kwh is not None:
+            h.update(np.asarray(self.w_kwh, dtype=float).tobytes())
+        return h.hexdigest()
+
+
+def power_grid(lo_kw: float, hi_kw: float, n: int) -> np.ndarray:
+    """``n`` uniform battery powers on [lo, hi], with 0 inserted if it is not a point."""
+    g = np.linspace(lo_kw, hi_kw, n)
+    g[np.abs(g) < 1e-12 * max(1.0, hi_kw - lo_kw)] = 0.0
+    if not np.any(g == 0.0):
+        g = np.sort(np.append(g, 0.0))
+    return g
+
+
+def pm10_envelope(station: Station | StageData, n_days: int = 3) -> tuple[float, float]:
+    """[min, max] of PM10 reachable from c_0 under any ventilation sequence, over n_days."""
+    d = as_stage_data(station)
+    lo = hi = d.pm10_0_ugm3
+    cmin, cmax = lo, hi
+    for _ in range(n_days):
+        for t in range(d.n_steps):
+            nxt = d.pm10_a[t] * np.array([lo, hi])[:, None] + d.pm10_b[t]
+            lo, hi = float(nxt[0].min()), float(nxt[1].max())  # A > 0: the map is increasing
+            cmin, cmax = min(cmin, lo), max(cmax, hi)
+    return cmin, cmax
+
+
+def braking_grid(samples_kwh: np.ndarray, n_w: int) -> np.ndarray:
+    """0 and n_w − 1 quantiles of the positive observed braking values (kWh)."""
+    w = np.asarray(samples_kwh, dtype=float).ravel()
+    pos = w[w > 0]
+    if n_w < 2:
+        raise ValueError("n_w must be at least 2")
+    if pos.size == 0:
+        return np.linspace(0.0, 1.0, n_w)
+    q = np.quantile(pos, np.linspace(0.0, 1.0, n_w - 1))
+    g = np.unique(np.concatenate([[0.0], q]))
+    if g.size < n_w:  # ties among quantiles: complete with uniform points
+        g = np.unique(np.concatenate([g, np.linspace(0.0, pos.max(), n_w - g.size + 2)]))[:n_w]
+        g = np.unique(np.concatenate([g[:-1], [pos.max()]]))
+    return g
+
+
+def make_grids(
+    station: Station,
+    spec: SdpGrid,
+    *,
+    braking_samples_kwh: np.ndarray | None = None,
+    pm10_bounds_ugm3: tuple[float, float] | None = None,
+    name: str = "custom",
+) -> Grids:
+    """Grids of the sizes in ``spec`` (a profiles.SdpGrid); ``braking_samples_kwh`` gives the w grid."""
+    b = station.battery
+    if pm10_bounds_ugm3 is None:
+        lo, hi = pm10_envelope(station)
+        pad = 0.05 * (hi - lo)
+        pm10_bounds_ugm3 = (max(0.0, lo - pad), hi + pad)
+    w = None if braking_samples_kwh is None else braking_grid(braking_samples_kwh, spec.n_w)
+    return Grids(
+        soc_kwh=np.linspace(b.soc_min_kwh, b.soc_max_kwh, spec.n_soc),
+        pm10_ugm3=np.linspace(*pm10_bounds_ugm3, spec.n_pm10),
+        ub_kw=power_grid(b.power_min_kw, b.power_max_kw, spec.n_ub),
+        ub_online_kw=power_grid(b.power_min_kw, b.power_max_kw, spec.n_ub_online),
+        w_kwh=w,
+        name=name,
+    )
+
+
+def profile_grids(station: Station, profile, braking_samples_kwh: np.ndarray | None = None) -> Grids:
+    """The named grid of a profile (``quick`` or ``paper``, profiles.SdpGrid)."""
+    from ems_core.profiles import get_profile
+
+    p = get_profile(profile) if isinstance(profile, str) else profile
+    return make_grids(station, p.sdp, braking_samples_kwh=braking_samples_kwh, name=p.name)
+
+
+@dataclass(frozen=True)
+class SocShifts:
+    """Per offline control: s' sits at index position i + k + θ, feasible for i in [lo, hi]."""
+
+    k: np.ndarray  # (n_u,) int64
+    theta: np.ndarray  # (n_u,) float in [0, 1)
+    lo: np.ndarray  # (n_u,) int64, first feasible SoC index
+    hi: np.ndarray  # (n_u,) int64, last feasible SoC index (hi < lo: never feasible)
+
+
+def soc_shifts(data: StageData, grids: Grids) -> SocShifts:
+    """Exact feasibility and SoC interpolation weights, once per solve (uniform SoC grid)."""
+    s = grids.soc_kwh
+    hs = s[1] - s[0]
+    if abs(s[0] - data.soc_min_kwh) > 1e-9 or abs(s[-1] - data.soc_max_kwh) > 1e-9:
+        raise ValueError("the SoC grid must span exactly [soc_min, soc_max]")
+    r = data.soc_increment_kwh(grids.ub_kw) / hs
+    k = np.floor(r).astype(np.int64)
+    theta = r - k
+    near = np.abs(r - np.round(r)) < SHIFT_SNAP
+    k[near] = np.round(r[near]).astype(np.int64)
+    theta[near] = 0.0
+    n = s.size
+    lo = np.maximum(0, -k)
+    hi = np.where(theta == 0.0, n - 1 - k, n - 2 - k)
+    hi = np.minimum(hi, n - 1)
+    return SocShifts(k, theta, lo.astype(np.int64), hi.astype(np.int64))
+
+
+def pm10_brackets(data: StageData, grids: Grids, t: int) -> tuple[np.ndarray, np.ndarray]:
+    """(q, φ), each (n_c, 2): c'(c_j, m) clamped to the grid lies at index q + φ."""
+    c = grids.pm10_ugm3
+    nxt = data.pm10_a[t][None, :] * c[:, None] + data.pm10_b[t][None, :]
+    return bracket_uniform(c, nxt)
+
+
+def bracket_uniform(grid: np.ndarray, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Clamp x to a uniform grid's range; return (left index in [0, n-2], weight in [0, 1])."""
+    h = grid[1] - grid[0]
+    pos = (np.clip(x, grid[0], grid[-1]) - grid[0]) / h
+    q = np.minimum(np.floor(pos).astype(np.int64), grid.size - 2)
+    return q, pos - q
+
+
+def interpolate(grids: Grids, values: np.ndarray, soc_kwh, pm10_ugm3, w_kwh=None) -> np.ndarray:
+    """Multilinear interpolation of one V_t (layout (n_w, n_c, n_s)); clamps outside the grids."""
+    s, c = np.broadcast_arrays(np.asarray(soc_kwh, float), np.asarray(pm10_ugm3, float))
+    qs, ts = bracket_uniform(grids.soc_kwh, s)
+    qc, tc = bracket_uniform(grids.pm10_ugm3, c)
+    V = np.asarray(values)
+    if V.ndim == 2:
+        V = V[None]
+    if grids.w_kwh is None or V.shape[0] == 1:
+        ql, tl = np.zeros(s.shape, np.int64), np.zeros(s.shape)
+        V = np.concatenate([V[:1], V[:1]])
+    else:
+        wg = grids.w_kwh
+        w = np.clip(np.broadcast_to(np.asarray(w_kwh, float), s.shape), wg[0], wg[-1])
+        ql = np.clip(np.searchsorted(wg, w, side="right") - 1, 0, wg.size - 2)
+        tl = (w - wg[ql]) / (wg[ql + 1] - wg[ql])
+    out = np.zeros(s.shape)
+    for dl, fl in ((0, 1 - tl), (1, tl)):
+        for dc, fc in ((0, 1 - tc), (1, tc)):
+            for ds, fs in ((0, 1 - ts), (1, ts)):
+                out += fl * fc * fs * V[ql + dl, qc + dc, qs + ds]
+    return out

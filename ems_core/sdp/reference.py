@@ -1,0 +1,90 @@
+"""Slow pure-NumPy Bellman references: the oracles of the jitted kernels (tests only).
+
+Straight from eq. (Bellman): for every state, every control, every atom,
+interpolate V_{t+1} at the next state. No factorization, no shift trick:
+SoC feasibility is checked on the physical s' with :data:`SOC_TOL_KWH`.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from ems_core.sdp.grids import Grids, StageData
+
+#: feasibility tolerance on s' (kWh) of the references; the kernels use exact index arithmetic,
+#: the two agree whenever no s' lies within 1e-9 kWh of a bound without being on it.
+SOC_TOL_KWH = 1e-9
+
+
+def _interp1(grid: np.ndarray, x: float) -> tuple[int, float]:
+    x = min(max(x, grid[0]), grid[-1])
+    q = int(np.clip(np.searchsorted(grid, x, side="right") - 1, 0, grid.size - 2))
+    return q, (x - grid[q]) / (grid[q + 1] - grid[q])
+
+
+def interp(grids: Grids, V: np.ndarray, s: float, c: float, w: float | None = None) -> float:
+    """Multilinear interpolation of V (n_w, n_c, n_s) at one point, clamped."""
+    qs, ts = _interp1(grids.soc_kwh, s)
+    qc, tc = _interp1(grids.pm10_ugm3, c)
+    if V.shape[0] == 1:
+        ql, tl, V = 0, 0.0, np.concatenate([V, V])
+    else:
+        ql, tl = _interp1(grids.w_kwh, w)
+    out = 0.0
+    for dl, fl in ((0, 1 - tl), (1, tl)):
+        for dc, fc in ((0, 1 - tc), (1, tc)):
+            for ds, fs in ((0, 1 - ts), (1, ts)):
+                out += fl * fc * fs * V[ql + dl, qc + dc, qs + ds]
+    return out
+
+
+def q_value(data: StageData, grids: Grids, Vnext: np.ndarray, t: int, s: float, c: float, u: float, m: int,
+            atoms: np.ndarray, probs: np.ndarray) -> float:
+    """Σ_k π_k [L_t(x, u, a_k) + V_{t+1}(f_t(x, u, a_k) [, a_k])], or inf if s' leaves the bounds."""
+    s1 = s + float(data.soc_increment_kwh(u))
+    if s1 < data.soc_min_kwh - SOC_TOL_KWH or s1 > data.soc_max_kwh + SOC_TOL_KWH:
+        return np.inf
+    c1 = data.pm10_a[t, m] * c + data.pm10_b[t, m]
+    x = data.load_kwh[t, m] + data.dt_h * u
+    total = 0.0
+    for a, p in zip(atoms, probs):
+        money = data.price_eur_per_kwh[t] * max(x - a, 0.0)
+        total += p * (money + data.pm10_price * c1 + interp(grids, Vnext, s1, c1, a))
+    return total
+
+
+def reference_values(data: StageData, grids: Grids, law, kind: str, n_atoms: int | None = None) -> np.ndarray:
+    """V_t for t = 0..T, layout (T+1, n_w, n_c, n_s), by the textbook loop."""
+    T = data.n_steps
+    g = grids if kind == "sdpa" else grids.without_w()
+    nw, nc, ns = g.shape
+    V = np.zeros((T + 1, nw, nc, ns))
+    for t in range(T - 1, -1, -1):
+        if kind == "sdpa":
+            cond = law.conditional(t + 1, g.w_kwh, n_atoms)
+            rows = [(np.asarray(cond.atoms_kwh)[l], np.asarray(cond.probs)[l]) for l in range(nw)]
+        else:
+            rows = [(np.asarray(law.atoms_kwh)[t + 1], np.asarray(law.probs)[t + 1])]
+        for l in range(nw):
+            atoms, probs = rows[l]
+            for j, c in enumerate(g.pm10_ugm3):
+                for i, s in enumerate(g.soc_kwh):
+                    V[t, l, j, i] = min(
+                        q_value(data, g, V[t + 1], t, s, c, u, m, atoms, probs) for m in (0, 1) for u in g.ub_kw
+                    )
+    return V
+
+
+def online_candidates(data: StageData, ub_grid: np.ndarray, s: float) -> np.ndarray:
+    """The online candidate powers: feasible grid points plus the two bound-hitting powers."""
+    hi = min(data.power_max_kw, (data.soc_max_kwh - s) / (data.charge_efficiency * data.dt_h))
+    lo = max(data.power_min_kw, -(s - data.soc_min_kwh) * data.discharge_efficiency / data.dt_h)
+    lo, hi = min(lo, 0.0), max(hi, 0.0)
+    return np.unique(np.concatenate([[lo, hi], ub_grid[(ub_grid > lo) & (ub_grid < hi)]]))
+
+
+def reference_online_value(data: StageData, grids: Grids, Vnext: np.ndarray, t: int, s: float, c: float,
+                           atoms: np.ndarray, probs: np.ndarray) -> float:
+    """min over the online candidates of q_value: what an online decision must attain."""
+    return min(q_value(data, grids, Vnext, t, s, c, u, m, atoms, probs)
+               for m in (0, 1) for u in online_candidates(data, grids.ub_online_kw, s))

@@ -1,0 +1,295 @@
+"""SDPO and SDPA offline: backward induction of eq. (Bellman), paper §IV-B.
+
+SDPO, state x = (s, c), offline law μ_of (per-step discrete atoms)::
+
+    V_T = 0,   V_t(s, c) = min_{u^b, m} G_t(u^b, m) + λ c'(c, m) + V_{t+1}(s'(s, u^b), c'(c, m))
+
+SDPA, state (s, c, w), W_{t+1} | W_t = w from the conditional law::
+
+    V_t(s, c, w) = min_{u^b, m} G_t(w, u^b, m) + λ c'(c, m) + (E_z V_{t+1})(s', c', w)
+
+The factorizations (../shared/SDP_NOTES.md) that this module is built on:
+
+1. The next physical state does not depend on the braking noise; only the
+   money term does. So the expected money ``G_t(u, m) = p_{t+1} E[(Δ(d_{t+1}
+   + u^v_m + u) − W_{t+1})^+]`` is tabulated once per (t, u, m) (per (t, w, u,
+   m) for SDPA) by :func:`_kernels.expected_shortfall`, not once per state.
+2. ``c'`` depends on (c, m) only and ``s'`` on (s, u) only: PM10 brackets are
+   computed once per step, SoC shifts once per solve. With a uniform SoC
+   grid, ``s' = s_i + Δs(u)`` sits at index ``i + k_u + θ_u`` for every i:
+   interpolation along SoC is a fixed shift on a contiguous row.
+3. Interpolation is linear in V, so for SDPA ``(E_z V_{t+1})(·, ·, w_l) =
+   Σ_q M_t[l, q] V_{t+1}(·, ·, w_q)`` with an (n_w × n_w) matrix M_t (linear
+   interpolation in w at the atoms of W_{t+1} | w_l, :func:`_kernels.w_transition`),
+   applied once per step as one matrix product.
+
+Operation count per step (n_s SoC, n_c PM10, n_w w, n_u powers, 2 modes, K atoms):
+
+* SDPO: 2 n_c n_s (PM10 interpolation) + 2 n_u n_c n_s · 3 flops (shift,
+  add, compare) ≈ 6 n_u n_c n_s; tabulation 2 n_u + K log n_u. On the paper
+  grid (101 × 81, n_u = 41): ≈ 2.0 M flops per step, 1.4 G for T = 720.
+* SDPA: n_w² n_c n_s (the matrix product) + n_w × the SDPO step; tabulation
+  n_w (K log n_u + K log n_w). Paper grid with n_w = 30: ≈ 68 M flops per
+  step, 49 G for T = 720.
+* The straightforward loop (state × control × atom, interpolating V at
+  every atom) costs n_w n_c n_s · 2 n_u · K · (8-point interpolation): for
+  K = 20 about 4,000 G flops on the same grid, some 80× more.
+
+Ties between controls are broken by the first minimiser in the order
+(mode, u); values, not indices, are what two correct solvers share.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+from typing import Protocol, Sequence
+
+import numpy as np
+
+from ems_core.sdp import _kernels
+from ems_core.sdp.grids import Grids, StageData, as_stage_data, pm10_brackets, soc_shifts
+
+# -- the laws the solvers accept (duck typing; ems_core.laws provides them) -------------
+
+
+class DiscreteLawLike(Protocol):
+    """μ_of: row t is the law of W_t (t = 0..T), atoms (T+1, K) and probabilities (T+1, K)."""
+
+    atoms_kwh: np.ndarray
+    probs: np.ndarray
+
+
+class ConditionalLawLike(Protocol):
+    atoms_kwh: np.ndarray  # (n, K)
+    probs: np.ndarray  # (n, K)
+
+
+class MarkovLawLike(Protocol):
+    """μ_on / f^w: conditional(t, w_prev, n_atoms) is the law of W_t given W_{t-1} = w_prev."""
+
+    def conditional(self, t: int, w_prev_kwh: np.ndarray, n_atoms: int | None = None) -> ConditionalLawLike: ...
+
+
+#: Relative tolerance on Σ probs = 1 of a law handed to the solvers.
+PROB_SUM_TOL = 1e-9
+
+
+def _check_law_rows(atoms: np.ndarray, probs: np.ndarray, what: str) -> None:
+    if atoms.shape != probs.shape:
+        raise ValueError(f"{what}: atoms {atoms.shape} and probs {probs.shape} differ in shape")
+    if not (np.all(np.isfinite(atoms)) and np.all(np.isfinite(probs))):
+        raise ValueError(f"{what}: non-finite atoms or probabilities")
+    if np.any(probs < 0) or np.any(np.abs(probs.sum(axis=-1) - 1.0) > PROB_SUM_TOL):
+        raise ValueError(f"{what}: probabilities must be non-negative and sum to 1 per row")
+    if np.any(atoms < 0):
+        raise ValueError(f"{what}: braking atoms must be non-negative (kWh)")
+
+
+@dataclass
+class SdpResult:
+    """Value functions of one solve, with what made them.
+
+    ``values[t, l, j, i] = V_t(s_i, c_j, w_l)`` for t = 0..T (V_T = 0); SDPO has
+    n_w = 1 (no w axis). ``policy[t, l, j, i]`` (optional, int16) is the code
+    ``m * n_u + u`` of the first minimiser on the offline grids, −1 never.
+    """
+
+    kind: str  # "sdpo" | "sdpa"
+    grids: Grids
+    values: np.ndarray  # (T+1, n_w, n_c, n_s) float64
+    policy: np.ndarray | None = None  # (T, n_w, n_c, n_s) int16
+    timings: dict = field(default_factory=dict)  # tabulate_s, bellman_s, total_s (and load_s from a cache)
+    key: str = ""  # hash of every input (cache key)
+    from_cache: bool = False
+
+    @property
+    def n_steps(self) -> int:
+        return self.values.shape[0] - 1
+
+    @property
+    def offline_time_s(self) -> float:
+        return float(self.timings.get("total_s", np.nan))
+
+    def value_at(self, t: int, soc_kwh, pm10_ugm3, w_kwh=None) -> np.ndarray:
+        """V_t interpolated at states (clamped to the grids)."""
+        from ems_core.sdp.grids import interpolate
+
+        g = self.grids if self.kind == "sdpa" else self.grids.without_w()
+        return interpolate(g, self.values[t], soc_kwh, pm10_ugm3, w_kwh)
+
+    def decode(self, codes: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(u^b kW, mode) of policy codes."""
+        nu = self.grids.ub_kw.size
+        codes = np.asarray(codes)
+        return self.grids.ub_kw[codes % nu], codes // nu
+
+
+# -- tabulation -------------------------------------------------------------------------
+
+
+def _x_rows(data: StageData, grids: Grids, t: int) -> np.ndarray:
+    """(2, n_u): grid energy before braking, Δ(d_{t+1} + u^v_m + u), increasing in u."""
+    return data.load_kwh[t][:, None] + data.dt_h * grids.ub_kw[None, :]
+
+
+def tabulate_sdpo(data: StageData, grids: Grids, law_of: DiscreteLawLike) -> np.ndarray:
+    """G[t, m, u] = p_{t+1} E_{μ_of}[(Δ(d + u^v_m + u) − W_{t+1})^+], (T, 2, n_u)."""
+    T = data.n_steps
+    atoms = np.asarray(law_of.atoms_kwh, dtype=float)
+    probs = np.asarray(law_of.probs, dtype=float)
+    if atoms.ndim != 2 or atoms.shape[0] != T + 1:
+        raise ValueError(f"μ_of must have T+1 = {T + 1} rows (row t: law of W_t), got atoms {atoms.shape}")
+    _check_law_rows(atoms, probs, "μ_of")
+    nu = grids.ub_kw.size
+    x = np.empty((T, 2, nu))
+    for t in range(T):
+        x[t] = _x_rows(data, grids, t)
+    out = np.empty((2 * T, nu))
+    a2 = np.ascontiguousarray(np.repeat(atoms[1:], 2, axis=0))
+    p2 = np.ascontiguousarray(np.repeat(probs[1:], 2, axis=0))
+    _kernels.expected_shortfall(x.reshape(2 * T, nu), a2, p2, out)
+    return out.reshape(T, 2, nu) * data.price_eur_per_kwh[:, None, None]
+
+
+def tabulate_sdpa_step(data: StageData, grids: Grids, law, t: int, n_atoms: int | None):
+    """(G (n_w, 2, n_u), M (n_w, n_w), atoms, probs) for the transition t → t+1."""
+    w = grids.w_kwh
+    cond = law.conditional(t + 1, w, n_atoms)
+    atoms = np.ascontiguousarray(cond.atoms_kwh, dtype=float)
+    probs = np.ascontiguousarray(cond.probs, dtype=float)
+    if atoms.ndim != 2 or atoms.shape[0] != w.size:
+        raise ValueError(f"conditional({t + 1}, w grid) must return one row per w point, got {atoms.shape}")
+    _check_law_rows(atoms, probs, f"conditional law at t={t + 1}")
+    nw, nu = w.size, grids.ub_kw.size
+    x = np.ascontiguousarray(np.broadcast_to(_x_rows(data, grids, t), (nw, 2, nu)).reshape(2 * nw, nu))
+    G = np.empty((2 * nw, nu))
+    _kernels.expected_shortfall(x, np.repeat(atoms, 2, axis=0), np.repeat(probs, 2, axis=0), G)
+    M = np.empty((nw, nw))
+    _kernels.w_transition(w, atoms, probs, M)
+    return G.reshape(nw, 2, nu) * data.price_eur_per_kwh[t], M, atoms, probs
+
+
+@dataclass(frozen=True)
+class SdpTables:
+    """What the backward recursion consumes, tabulated from the laws."""
+
+    kind: str
+    money: np.ndarray  # SDPO (T, 2, n_u); SDPA (T, n_w, 2, n_u)
+    wmap: np.ndarray | None  # SDPA (T, n_w, n_w)
+    law_digest: str  # sha256 of the law arrays consumed
+    tabulate_s: float
+
+
+def tabulate(data: StageData, grids: Grids, law, kind: str, n_atoms: int | None = None) -> SdpTables:
+    import hashlib
+
+    t0 = time.perf_counter()
+    h = hashlib.sha256()
+    if kind == "sdpo":
+        money = tabulate_sdpo(data, grids, law)
+        h.update(np.ascontiguousarray(law.atoms_kwh, float).tobytes())
+        h.update(np.ascontiguousarray(law.probs, float).tobytes())
+        wmap = None
+    elif kind == "sdpa":
+        if grids.w_kwh is None:
+            raise ValueError("SDPA needs a w grid (Grids.w_kwh)")
+        T, nw, nu = data.n_steps, grids.w_kwh.size, grids.ub_kw.size
+        money = np.empty((T, nw, 2, nu))
+        wmap = np.empty((T, nw, nw))
+        for t in range(T):
+            money[t], wmap[t], atoms, probs = tabulate_sdpa_step(data, grids, law, t, n_atoms)
+            h.update(atoms.tobytes())
+            h.update(probs.tobytes())
+        h.update(repr(n_atoms).encode())
+    else:
+        raise ValueError(f"kind must be 'sdpo' or 'sdpa', got {kind!r}")
+    return SdpTables(kind, money, wmap, h.hexdigest(), time.perf_counter() - t0)
+
+
+# -- the backward recursion ----------------------------------------------------------------
+
+
+def backward(data: StageData, grids: Grids, tables: SdpTables, *, store_policy: bool = False):
+    """Backward induction from V_T = 0; returns (values, policy or None, seconds)."""
+    T = data.n_steps
+    g = grids if tables.kind == "sdpa" else grids.without_w()
+    nw, nc, ns = g.shape
+    nu = grids.ub_kw.size
+    if 2 * nu > np.iinfo(np.int16).max:
+        raise ValueError("too many controls for int16 policy codes")
+    sh = soc_shifts(data, grids)
+    lam_c = np.empty((nc, 2))
+    values = np.empty((T + 1, nw, nc, ns))
+    values[T] = 0.0
+    policy = np.empty((T, nw, nc, ns), dtype=np.int16) if store_policy else None
+    dummy_arg = np.empty((1, 1, 1), dtype=np.int16)
+    ev = np.empty((nw, nc, ns))
+    t0 = time.perf_counter()
+    for t in range(T - 1, -1, -1):
+        cq, cphi = pm10_brackets(data, grids, t)
+        np.multiply(data.pm10_price, data.pm10_a[t][None, :] * grids.pm10_ugm3[:, None] + data.pm10_b[t][None, :], out=lam_c)
+        if tables.kind == "sdpa":
+            np.matmul(tables.wmap[t], values[t + 1].reshape(nw, nc * ns), out=ev.reshape(nw, nc * ns))
+            nxt, money = ev, tables.money[t]
+        else:
+            nxt, money = values[t + 1], tables.money[t][None]
+        _kernels.bellman_step(
+            nxt, money, lam_c, cq, cphi, sh.k, sh.theta, sh.lo, sh.hi,
+            values[t], policy[t] if store_policy else dummy_arg, store_policy,
+        )
+    return values, policy, time.perf_counter() - t0
+
+
+def solve(
+    problem,
+    grids: Grids,
+    law,
+    kind: str,
+    *,
+    n_atoms: int | None = None,
+    store_policy: bool = False,
+) -> SdpResult:
+    """Solve SDPO (``law`` = μ_of) or SDPA (``law`` with ``conditional``) without any cache."""
+    data = as_stage_data(problem)
+    t0 = time.perf_counter()
+    tables = tabulate(data, grids, law, kind, n_atoms)
+    values, policy, bellman_s = backward(data, grids, tables, store_policy=store_policy)
+    timings = {"tabulate_s": tables.tabulate_s, "bellman_s": bellman_s, "total_s": time.perf_counter() - t0}
+    g = grids if kind == "sdpa" else grids.without_w()
+    return SdpResult(kind, g, values, policy, timings)
+
+
+def solve_sdpo(problem, grids: Grids, law_of: DiscreteLawLike, *, store_policy: bool = False) -> SdpResult:
+    """SDPO offline: V_t(s, c) on grids.soc × grids.pm10 with the per-step law μ_of."""
+    return solve(problem, grids, law_of, "sdpo", store_policy=store_policy)
+
+
+def solve_sdpa(problem, grids: Grids, law: MarkovLawLike, *, n_atoms: int | None = None,
+               store_policy: bool = False) -> SdpResult:
+    """SDPA offline: V_t(s, c, w) with W_{t+1} | W_t = w from ``law.conditional(t+1, w_grid, n_atoms)``."""
+    return solve(problem, grids, law, "sdpa", n_atoms=n_atoms, store_policy=store_policy)
+
+
+def policy_at(result: SdpResult, problem, law, t: int, *, n_atoms: int | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """(u^b kW, mode) on the offline grids at step t, recomputed from V_{t+1}: (n_w, n_c, n_s) each."""
+    data = as_stage_data(problem)
+    grids = result.grids
+    nw, nc, ns = grids.shape
+    if result.kind == "sdpa":
+        money, M, _, _ = tabulate_sdpa_step(data, grids, law, t, n_atoms)
+        ev = (M @ result.values[t + 1].reshape(nw, -1)).reshape(nw, nc, ns)
+    else:
+        money = tabulate_sdpo(data, grids, law)[t][None]
+        ev = result.values[t + 1]
+    cq, cphi = pm10_brackets(data, grids, t)
+    lam_c = data.pm10_price * (data.pm10_a[t][None, :] * grids.pm10_ugm3[:, None] + data.pm10_b[t][None, :])
+    sh = soc_shifts(data, grids)
+    v = np.empty((nw, nc, ns))
+    arg = np.empty((nw, nc, ns), dtype=np.int16)
+    _kernels.bellman_step(np.ascontiguousarray(ev), np.ascontiguousarray(money), lam_c, cq, cphi,
+                          sh.k, sh.theta, sh.lo, sh.hi, v, arg, True)
+    return result.decode(arg)
+
+
+__all__: Sequence[str] = ("SdpResult", "SdpTables", "solve", "solve_sdpo", "solve_sdpa", "tabulate", "backward", "policy_at")
