@@ -702,14 +702,17 @@ def compare_forecasts(opt_set: ScenarioSet, horizon: int, *, holdout_fraction: f
     against the realized values: MSE and MAE per lead, and the error of the
     horizon total (the energy the battery could store). The median is
     computed from ``n_paths`` simulated paths per start (vectorised).
+    ``"profile"`` is a reference: the per-step mean of the fit part, whatever
+    W_t (what a = 0 would forecast); it does not enter the mean/median verdict.
     """
     fit_part, held = holdout_split(opt_set, holdout_fraction)
     law = fit_log_ar1(fit_part, centred=centred)
     W = held.braking_kwh[:n_held_out]
     T = law.n_steps
     rng = np.random.default_rng(seed)
-    errs = {"mean": [], "median": []}
-    tot = {"mean": [], "median": [], "realized": []}
+    profile = fit_part.braking_kwh.mean(axis=0)
+    errs = {"mean": [], "median": [], "profile": []}
+    tot = {"mean": [], "median": [], "profile": [], "realized": []}
     for t in range(0, T - horizon + 1, origin_every):
         if law.p_on[t + 1 : t + horizon + 1].max() == 0:
             continue
@@ -718,14 +721,15 @@ def compare_forecasts(opt_set: ScenarioSet, horizon: int, *, holdout_fraction: f
         w = W[:, t][:, None]
         mean_fc = np.where(w > 0, A * np.where(w > 0, w, 1.0) ** b + B, C)
         med_fc = np.median(law.simulate_paths(t, W[:, t], horizon, n_paths, rng), axis=1)
-        for k, fc in (("mean", mean_fc), ("median", med_fc)):
+        prof_fc = np.broadcast_to(profile[t + 1 : t + horizon + 1], real.shape)
+        for k, fc in (("mean", mean_fc), ("median", med_fc), ("profile", prof_fc)):
             errs[k].append(fc - real)
             tot[k].append(fc.sum(axis=1))
         tot["realized"].append(real.sum(axis=1))
     out: dict[str, Any] = {"horizon": horizon, "origin_every": origin_every, "n_held_out": int(W.shape[0]),
                            "n_paths_median": n_paths, "centred": centred}
     real_tot = np.concatenate(tot["realized"])
-    for k in ("mean", "median"):
+    for k in ("mean", "median", "profile"):
         e = np.concatenate(errs[k], axis=0)
         et = np.concatenate(tot[k]) - real_tot
         out[k] = {"mse_by_lead": (e**2).mean(axis=0).tolist(), "mae_by_lead": np.abs(e).mean(axis=0).tolist(),
