@@ -69,6 +69,12 @@ def build_mpc_policy(station, profile, forecaster=None, **overrides) -> MpcPolic
     m = profile.mpc
     kw = dict(horizon_steps=m.horizon_steps, replan_steps=m.replan_steps, solver=m.solver,
               time_limit_s=m.time_limit_s, mip_gap=m.mip_gap, block_steps=m.ventilation_block_steps)
+    try:
+        from ems_core.laws import FORECAST_STATISTIC
+
+        kw["statistic"] = FORECAST_STATISTIC
+    except ImportError:
+        pass
     kw.update(overrides)
     if forecaster is None:
         forecaster = default_forecaster(station, profile)

@@ -23,7 +23,7 @@ Safety, never hidden:
 Solvers (``solver=``): ``"highs"`` is the in-memory highspy MILP of
 :mod:`ems_core.mpc.highs`; ``"highs-enum"`` the same model solved exactly by
 one hot-started LP per ventilation-block schedule (the fastest with ≤ 4
-blocks); ``"pulp-highs"`` PuLP's HiGHS interface; ``"cbc"`` PuLP's bundled CBC
+blocks; more blocks go to the MILP); ``"pulp-highs"`` PuLP's HiGHS interface; ``"cbc"`` PuLP's bundled CBC
 (the profile default, the paper's kind of MILP solve).
 """
 
@@ -42,6 +42,11 @@ from ems_core.station import Station
 #: 1e-6 kW over Δ = 2 min is ~3e-8 kWh, the order of HiGHS/CBC primal feasibility (1e-7 on rows in kWh).
 CLIP_TOL_KW = 1e-6
 
+#: "highs-enum" enumerates 2^n_blocks schedules up to this many blocks (16 LPs, ~3-5 ms at
+#: h = 30), and hands larger problems to the MILP (64 LPs at h = 60 with 10-step blocks
+#: measured 60 ms against 23 ms for the MILP).
+ENUM_MAX_BLOCKS = 4
+
 SOLVERS = ("highs-enum", "highs", "pulp-highs", "cbc")
 
 
@@ -51,7 +56,13 @@ def make_solver(name: str, *, time_limit_s: float | None, mip_gap: float | None,
     if name in ("highs", "highs-enum"):
         hs = HighsSolver(time_limit_s=time_limit_s, mip_gap=mip_gap, warm_start=warm_start, presolve=presolve)
         if name == "highs-enum":
-            return lambda d, relax=False: hs.solve(d, relax=True) if relax else hs.solve_enumerate(d)
+
+            def solve(d, relax=False):
+                if relax:
+                    return hs.solve(d, relax=True)
+                return hs.solve_enumerate(d) if d.n_blocks <= ENUM_MAX_BLOCKS else hs.solve(d)
+
+            return solve
         return hs.solve
     if name in ("cbc", "pulp-highs"):
         backend = "cbc" if name == "cbc" else "highs"
@@ -102,7 +113,7 @@ class MpcPolicy(Policy):
         self.horizon_steps = int(horizon_steps)
         self.replan_steps = int(replan_steps)
         self.solver = solver
-        self.block_steps = int(block_steps)
+        self.block_steps = block_steps if np.isscalar(block_steps) else tuple(int(b) for b in block_steps)
         self.statistic = statistic
         self.bounds = bounds
         self.time_limit_s, self.mip_gap = time_limit_s, mip_gap

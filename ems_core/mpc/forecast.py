@@ -1,8 +1,11 @@
 """Braking forecasts for the MPC: ``forecast(t, w_t_kwh, horizon, statistic) -> W̃_{t+1..t+horizon}``.
 
 The controller takes any object with this method. The paper's forecast
-(§V-B) is the log-AR(1) of :func:`ems_core.laws.fit_log_ar1`, fitted on the
-optimization set only; :func:`make_forecaster` builds it. The others here are
+(§V-B) is the log-AR(1) of :func:`ems_core.laws.fit_for_optimizers`, fitted on
+the optimization set only; :func:`make_forecaster` builds it, and the
+statistic is :data:`ems_core.laws.FORECAST_STATISTIC` (the conditional mean:
+lower squared error at every lead and an unbiased horizon total, measured by
+the laws; benchmarks/bench_mpc.py also compares the two by MPC cost). The others here are
 references and test oracles:
 
 * :class:`ExactForecast` returns the true scenario: with it (and h = T) the
@@ -75,4 +78,5 @@ def make_forecaster(opt_set, *, prefer: str = "ar1"):
         raise ValueError(f"prefer must be 'ar1' or 'profile', got {prefer!r}")
     from ems_core import laws
 
-    return laws.fit_log_ar1(opt_set if isinstance(opt_set, scenarios.ScenarioSet) else scenarios.ScenarioSet.from_array(arr))
+    sset = opt_set if isinstance(opt_set, scenarios.ScenarioSet) else scenarios.ScenarioSet.from_array(arr)
+    return laws.fit_for_optimizers(sset)

@@ -43,7 +43,8 @@ the complementary split strictly better; :attr:`Plan.complementarity_kw`
 measures what is left and the controllers apply the net power ``u⁺ + u⁻``.
 
 Ventilation blocks: ``y`` may be shared by blocks of ``block_steps`` steps
-(one binary a block, counted from ``t0``), the lever of ``../shared/MPC_NOTES.md``.
+(one binary a block, counted from ``t0``), the lever of ``../shared/MPC_NOTES.md``;
+a tuple gives the block lengths (the last one repeated), e.g. ``(5, 5, 10)``.
 ``block_steps=1`` is the paper's problem.
 
 Two back ends solve the same model: :func:`solve_pulp` (the readable PuLP
@@ -102,6 +103,22 @@ def pm10_envelope(station: Station, t0: int, h: int, pm10_0_ugm3: float) -> tupl
     return lo, hi
 
 
+def block_map(h: int, lengths) -> np.ndarray:
+    """Index of the ventilation binary of each of the h steps; ``lengths`` are the block sizes, the last repeated.
+
+    ``(10,)``: blocks of 10; ``(5, 5, 10)``: 5, 5, then 10, 10, ... (the first blocks as long
+    as the re-planning step, the far ones coarser).
+    """
+    lengths = [int(b) for b in lengths]
+    out = np.empty(h, dtype=np.int64)
+    j, k = 0, 0
+    while j < h:
+        n = lengths[min(k, len(lengths) - 1)]
+        out[j : j + n] = k
+        j, k = j + n, k + 1
+    return out
+
+
 @dataclass(frozen=True)
 class HorizonData:
     """Every number of one deterministic problem, for either back end."""
@@ -141,7 +158,7 @@ def horizon_data(
     pm10_0_ugm3: float,
     braking_kwh,
     *,
-    block_steps: int = 1,
+    block_steps: int | tuple[int, ...] = 1,
     bounds: str = "envelope",
     throughput_penalty: float = THROUGHPUT_PENALTY_EUR_PER_KWH,
 ) -> HorizonData:
@@ -154,8 +171,9 @@ def horizon_data(
     T = station.n_steps
     if not 0 <= t0 < T:
         raise ValueError(f"t0 must lie in [0, {T}), got {t0}")
-    if block_steps < 1:
-        raise ValueError("block_steps must be ≥ 1")
+    lengths = (block_steps,) if np.isscalar(block_steps) else tuple(block_steps)
+    if not lengths or any(int(b) != b or b < 1 for b in lengths):
+        raise ValueError(f"block_steps must be a positive integer or a sequence of them, got {block_steps!r}")
     h = int(min(h, T - t0))
     w = np.asarray(braking_kwh, dtype=float)[:h]
     if w.shape != (h,):
@@ -173,7 +191,7 @@ def horizon_data(
         lo, hi = np.zeros(h + 1), np.full(h + 1, pm10_upper_bound(station, pm10_0_ugm3))
     else:
         raise ValueError(f"bounds must be 'envelope' or 'bigm', got {bounds!r}")
-    block = np.arange(h) // block_steps
+    block = block_map(h, lengths)
     return HorizonData(
         t0=t0,
         h=h,

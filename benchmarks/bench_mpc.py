@@ -1,0 +1,160 @@
+"""Benchmark of the MPC's MILP: one solve and one controller day, CBC against HiGHS, and the levers.
+
+    .venv/bin/python benchmarks/bench_mpc.py --profile quick|paper
+
+Writes ``mpc_benchmark.md`` / ``.csv`` to ``paths.figures_dir(profile)``:
+
+1. *one solve* at the profile's h, blocks and gap, each solver, on the states and
+   AR(1) forecasts an MPC day met (median, p90, max ms; gap reached; the cost given up
+   against the paper's problem with one binary a step, solved by HiGHS to 1e-4);
+2. *levers*: ventilation blocks, gap, warm start, horizon, big-M against McCormick,
+   enumeration of the block schedules;
+3. *one controller day* per solver (wall time, solves, failures, the day's cost);
+4. *forecast statistic*: the MPC's day cost with the AR(1) mean against its median,
+   on optimization scenarios.
+
+Timings depend on the machine's load (recorded in the table's metadata).
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import sys
+import time
+
+import numpy as np
+
+from ems_core import policies, scenarios
+from ems_core.mpc import default_forecaster, solve_perfect_foresight
+from ems_core.mpc import timing
+from ems_core.profiles import get_profile
+from ems_core.station import default_station
+
+SOLVERS = ("cbc", "pulp-highs", "highs", "highs-enum")
+SOLVE_COLS = ["solver", "horizon_steps", "block_steps", "mip_gap_asked", "warm_start", "bounds", "n", "median_ms",
+              "p90_ms", "max_ms", "gap_reached_max", "failed", "timeouts", "given_up_vs_incumbent_eur_mean",
+              "given_up_vs_bound_rel_max", "max_complementarity_kw"]
+DAY_COLS = ["solver", "horizon_steps", "replan_steps", "block_steps", "solves", "failures", "timeouts_with_incumbent",
+            "clips", "solve_median_ms", "solve_max_ms", "solve_total_s", "day_wall_s", "objective", "money_eur",
+            "max_complementarity_kw"]
+STAT_COLS = ["statistic", "n_scenarios", "objective_mean", "money_eur_mean", "mean_pm10_ugm3", "objective_diff_vs_mean"]
+PF_COLS = ["what", "objective", "dual_bound", "lp_bound", "money_eur", "mip_gap", "solve_time_s"]
+
+SIZES = {  # instances for the solve tables, per-step references, optimization scenarios for the statistic
+    "quick": dict(instances=12, references=6, stat_scenarios=2),
+    "paper": dict(instances=36, references=36, stat_scenarios=10),
+}
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--profile", choices=["quick", "paper"], default="quick")
+    ap.add_argument("--scenario", type=int, default=0, help="assessment scenario of the benchmark day")
+    args = ap.parse_args(argv)
+    t_start = time.perf_counter()
+    station = default_station()
+    prof = get_profile(args.profile)
+    sz = SIZES[args.profile]
+    m = prof.mpc
+    h, N, bs, gap, tl = m.horizon_steps, m.replan_steps, m.ventilation_block_steps, m.mip_gap, m.time_limit_s
+    opt, ass = scenarios.load_or_make_sets(station, prof)
+    fc = default_forecaster(station, prof)
+    w = ass.braking_kwh[args.scenario]
+    n_replans = math.ceil(station.n_steps / N)
+    every = max(1, n_replans // sz["instances"])
+    inst = timing.instances_from_day(station, fc, w, horizon_steps=h, replan_steps=N, block_steps=bs,
+                                     every=every)[: sz["instances"]]
+    print(f"profile {prof.name}: h={h} N_mpc={N} blocks={bs} gap={gap} time limit={tl}s; {len(inst)} instances",
+          flush=True)
+
+    ref_inst = inst[:: max(1, len(inst) // sz["references"])][: sz["references"]]
+    ref = timing.reference_objectives(station, ref_inst, horizon_steps=h)
+    print(f"per-step reference: {len(ref_inst)} solves, median {np.median(ref['times_s']):.2f} s", flush=True)
+
+    def with_given_up(row, cfg):
+        r = timing.time_solves(station, ref_inst, **cfg) if len(ref_inst) != len(inst) else row
+        row.update(timing.given_up(r["objectives"], ref))
+        return row
+
+    solve_rows = []
+    for solver in SOLVERS:
+        cfg = dict(solver=solver, horizon_steps=h, block_steps=bs, mip_gap=gap, time_limit_s=tl)
+        row = timing.time_solves(station, inst, repeat=1 if solver == "cbc" else 3, **cfg)
+        solve_rows.append(with_given_up(row, cfg))
+        print(f"  {solver:11s} median {row['median_ms']:.1f} ms, max {row['max_ms']:.1f} ms", flush=True)
+
+    levers = [
+        dict(solver="highs", block_steps=1, mip_gap=1e-2),
+        dict(solver="highs", block_steps=1, mip_gap=1e-2, bounds="bigm"),
+        dict(solver="highs", block_steps=5, mip_gap=gap),
+        dict(solver="highs", block_steps=10, mip_gap=gap),
+        dict(solver="highs", block_steps=10, mip_gap=gap, warm_start=True),
+        dict(solver="highs", block_steps=10, mip_gap=gap, bounds="bigm"),
+        dict(solver="highs", block_steps=15, mip_gap=gap),
+        dict(solver="highs-enum", block_steps=10, mip_gap=gap),
+        dict(solver="highs-enum", block_steps=15, mip_gap=gap),
+        dict(solver="highs-enum", block_steps=20, mip_gap=gap),
+    ]
+    lever_rows = []
+    for lv in levers:
+        cfg = dict(horizon_steps=h, time_limit_s=tl, **lv)
+        row = timing.time_solves(station, inst, repeat=3, **cfg)
+        lever_rows.append(with_given_up(row, cfg))
+        print(f"  lever {lv}: median {row['median_ms']:.1f} ms", flush=True)
+    for h2, b2 in ((30, 10), (60, 20)) if h != 30 else ((60, 20), (60, 10)):
+        inst2 = timing.reforecast(inst, fc, h2)
+        for solver in ("highs", "highs-enum"):
+            row = timing.time_solves(station, inst2, solver=solver, horizon_steps=h2, block_steps=b2, mip_gap=gap,
+                                     time_limit_s=tl, repeat=3)
+            lever_rows.append(row)
+
+    day_rows = []
+    for solver in SOLVERS:
+        r = timing.time_day(station, fc, w, solver, horizon_steps=h, replan_steps=N, block_steps=bs,
+                            time_limit_s=tl, mip_gap=gap)
+        day_rows.append(r)
+        print(f"  day {solver:11s} {r['day_wall_s']:.2f} s, objective {r['objective']:.3f}", flush=True)
+
+    stat_rows = []
+    base = None
+    for stat in ("mean", "median"):
+        objs, money, pm = [], [], []
+        for k in range(sz["stat_scenarios"]):
+            r = timing.time_day(station, fc, opt.braking_kwh[k], "highs-enum", horizon_steps=h, replan_steps=N,
+                                block_steps=bs, time_limit_s=tl, mip_gap=gap, statistic=stat)
+            objs.append(r["objective"]), money.append(r["money_eur"]), pm.append(r["mean_pm10_ugm3"])
+        base = np.array(objs) if base is None else base
+        stat_rows.append({"statistic": stat, "n_scenarios": len(objs), "objective_mean": float(np.mean(objs)),
+                          "money_eur_mean": float(np.mean(money)), "mean_pm10_ugm3": float(np.mean(pm)),
+                          "objective_diff_vs_mean": float(np.mean(np.array(objs) - base))})
+
+    greedy = policies.run_day(station, policies.GreedyPolicy(station), w).trajectory
+    pf = solve_perfect_foresight(station, w, time_limit_s=30.0, mip_gap=1e-3)
+    pf_rows = [dict(what="perfect foresight (HiGHS, 720 binaries)", **pf.as_dict()),
+               dict(what="greedy", objective=float(greedy.objective), money_eur=float(greedy.cost_eur)),
+               dict(what=f"MPC {day_rows[-1]['solver']}", objective=day_rows[-1]["objective"],
+                    money_eur=day_rows[-1]["money_eur"])]
+
+    meta = {"profile": prof.describe(), "machine": timing.machine(), "scenario": f"assessment #{args.scenario}",
+            "scenario_key": ass.key, "instances": f"{len(inst)} re-planning states of that day's MPC, every {every}",
+            "reference": f"one binary a step, HiGHS gap {timing.REFERENCE_GAP}, limit {timing.REFERENCE_TIME_LIMIT_S}s, "
+                         f"{len(ref_inst)} instances; median {np.median(ref['times_s']):.2f} s, "
+                         f"max {np.max(ref['times_s']):.2f} s, statuses {sorted(set(ref['statuses']))}",
+            "forecast": type(fc).__name__, "wall_s": round(time.perf_counter() - t_start, 1)}
+    sections = [
+        ("One solve at the profile's settings", solve_rows, SOLVE_COLS),
+        ("Levers (HiGHS)", lever_rows, SOLVE_COLS),
+        ("One controller day", day_rows, DAY_COLS),
+        ("Forecast statistic (MPC on optimization scenarios)", stat_rows, STAT_COLS),
+        ("The benchmark day: perfect foresight, greedy, MPC", pf_rows, PF_COLS),
+    ]
+    csv_path, md_path = timing.write_tables(sections, timing.figures_path(prof.name, "mpc_benchmark"), meta,
+                                            f"MPC solve times, profile {prof.name}")
+    print(md_path.read_text())
+    print(f"wrote {md_path} and {csv_path}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
