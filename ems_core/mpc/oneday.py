@@ -1,0 +1,119 @@
+"""One day, every strategy of notebook 04 on the same scenario: reference, greedy, MPC, perfect foresight.
+
+:func:`run_one_day` plays them through :func:`ems_core.policies.run_day` on
+one assessment scenario and keeps what the figures need (trajectories, the
+MPC's forecasts and solve log, the clairvoyant plan and its bounds);
+:func:`write_day_costs` writes the day's costs to ``day_costs.json`` / ``.csv``
+under ``paths.figures_dir(profile)``; :func:`solver_days` runs the same MPC day
+with each solver for the timing comparison.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from ems_core import dynamics, paths, policies, scenarios
+from ems_core.mpc import build_mpc_policy, build_perfect_foresight_policy, default_forecaster
+from ems_core.mpc.controller import MpcPolicy
+from ems_core.mpc.foresight import PerfectForesightPolicy
+from ems_core.profiles import Profile, get_profile
+from ems_core.station import Station
+
+
+@dataclass
+class OneDay:
+    profile: str
+    scenario: str  # which scenario, e.g. "assessment #0"
+    braking_kwh: np.ndarray  # (T+1,)
+    trajectories: dict[str, dynamics.Trajectory]  # name -> closed-loop trajectory
+    decision_ms: dict[str, float]  # name -> mean decision time
+    mpc: MpcPolicy
+    foresight: PerfectForesightPolicy
+    meta: dict = field(default_factory=dict)
+
+    def costs(self) -> list[dict]:
+        rows = []
+        ref = self.trajectories["reference"]
+        for name, tr in self.trajectories.items():
+            rows.append({
+                "strategy": name,
+                "objective": float(tr.objective),
+                "money_eur": float(tr.cost_eur),
+                "discomfort": float(tr.discomfort.sum()),
+                "energy_kwh": float(tr.energy_kwh),
+                "mean_pm10_ugm3": float(tr.mean_pm10_ugm3),
+                "money_saving_vs_reference_eur": float(tr.cost_eur - ref.cost_eur),
+                "decision_mean_ms": self.decision_ms.get(name, float("nan")),
+            })
+        r = self.foresight.result
+        rows.append({"strategy": "perfect_foresight_dual_bound", "objective": r.dual_bound})
+        rows.append({"strategy": "perfect_foresight_lp_bound", "objective": r.lp_bound})
+        return rows
+
+
+def run_one_day(station: Station, profile: Profile | str, scenario: int = 0, *, solver: str = "highs-enum") -> OneDay:
+    """Reference (no braking), greedy, MPC (the profile's settings, ``solver``) and perfect foresight on one day."""
+    prof = get_profile(profile) if isinstance(profile, str) else profile
+    _, ass = scenarios.load_or_make_sets(station, prof)
+    w = np.asarray(ass.braking_kwh[scenario])
+    fc = default_forecaster(station, prof)
+    mpc = build_mpc_policy(station, prof, fc, solver=solver)
+    pf = build_perfect_foresight_policy(station, prof, relaxation=True)
+    trs, dec = {}, {}
+    runs = [("reference", policies.ReferencePolicy(), False), ("greedy", policies.GreedyPolicy(station), True),
+            ("mpc", mpc, True), ("perfect_foresight", pf, True)]
+    for name, pol, recover in runs:
+        res = policies.run_day(station, pol, w, recover_braking=recover)
+        trs[name] = res.trajectory
+        dec[name] = float(res.decision_times_s.mean() * 1e3)
+    meta = {"profile": prof.describe(), "scenario": f"assessment #{scenario}", "scenario_key": ass.key,
+            "forecaster": type(fc).__name__, "mpc": mpc.summary(), "perfect_foresight": pf.result.as_dict()}
+    return OneDay(prof.name, f"assessment #{scenario}", w, trs, dec, mpc, pf, meta)
+
+
+def write_day_costs(day: OneDay) -> tuple:
+    """``day_costs.json`` (rows + metadata) and ``day_costs.csv`` in ``paths.figures_dir(profile)``."""
+    d = paths.figures_dir(day.profile)
+    rows = day.costs()
+    cols = list(dict.fromkeys(k for r in rows for k in r))
+    with (d / "day_costs.csv").open("w", newline="") as f:
+        wr = csv.DictWriter(f, fieldnames=cols)
+        wr.writeheader()
+        wr.writerows(rows)
+    (d / "day_costs.json").write_text(json.dumps({"rows": rows, "meta": day.meta}, indent=1, default=str))
+    return d / "day_costs.json", d / "day_costs.csv"
+
+
+def solver_days(station: Station, profile: Profile | str, braking_kwh, solvers=("cbc", "highs", "highs-enum")) -> list[dict]:
+    """The same MPC day with each solver: per-solve times (ms), day wall time, the day's objective."""
+    prof = get_profile(profile) if isinstance(profile, str) else profile
+    fc = default_forecaster(station, prof)
+    rows = []
+    for solver in solvers:
+        pol = build_mpc_policy(station, prof, fc, solver=solver)
+        t0 = time.perf_counter()
+        res = policies.run_day(station, pol, braking_kwh)
+        row = pol.summary()
+        row.update({"day_wall_s": time.perf_counter() - t0, "objective": float(res.trajectory.objective),
+                    "solve_times_ms": (pol.solve_times_s() * 1e3).tolist()})
+        rows.append(row)
+    return rows
+
+
+def write_solver_days(rows: list[dict], profile: str) -> tuple:
+    """The solver comparison (without the per-solve lists) as ``mpc_solver_days.csv`` / ``.json``."""
+    d = paths.figures_dir(profile)
+    slim = [{k: v for k, v in r.items() if k != "solve_times_ms"} for r in rows]
+    cols = list(dict.fromkeys(k for r in slim for k in r))
+    with (d / "mpc_solver_days.csv").open("w", newline="") as f:
+        wr = csv.DictWriter(f, fieldnames=cols)
+        wr.writeheader()
+        wr.writerows(slim)
+    (d / "mpc_solver_days.json").write_text(json.dumps({"rows": slim, "profile": get_profile(profile).describe()},
+                                                       indent=1, default=str))
+    return d / "mpc_solver_days.json", d / "mpc_solver_days.csv"
