@@ -195,8 +195,9 @@ def quantize_1d(x: np.ndarray, n_atoms: int, random_state: int = 0, n_init: int 
     kept), with Lloyd's step done exactly on sorted data, which 1-D allows.
     Why not ``KMeans`` itself: on this 2-core machine it took 0.05 to 1.3 s
     a step (threads contend with the other jobs), minutes for 720 steps; this
-    takes about 10 ms and reaches an inertia at most that of ``KMeans`` with
-    the same ``n_init`` (tested in tests/test_laws.py).
+    takes about 10 ms. Both are local searches from random seeds: on 26
+    braking samples (K = 7 and 19) the inertia reached was between 0.97 and
+    1.03 times KMeans's, median 0.998 (tests/test_laws.py holds it within 5 %).
 
     Atoms are the means of their clusters, so ``Σ p_k atom_k`` equals the
     sample mean up to rounding. A sample with at most ``n_atoms`` distinct
@@ -380,7 +381,8 @@ class LogAR1:
         (w_prev = 0). ``n_atoms=None`` uses every sample (the paper's μ_on);
         an int quantizes each of the two laws by k-means into that many
         atoms (cached per t; the residual law on e^z, so that the conditional
-        mean is exact for every w_prev).
+        mean is exact for every w_prev); a law with fewer samples than
+        ``n_atoms`` keeps its samples. Row width: 1 + the larger of the two laws' atom counts.
         """
         t = self._check_t(t)
         w = np.atleast_1d(np.asarray(w_prev_kwh, dtype=float))

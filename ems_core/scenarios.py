@@ -170,13 +170,23 @@ class ScenarioSet:
         return self.braking_kwh.shape[0]
 
     @property
+    def seed(self) -> dict[str, Any]:
+        """The seed this set was drawn from: root entropy and spawn key of its child SeedSequence."""
+        return {"entropy": self.seed_entropy, "spawn_key": list(self.spawn_key)}
+
+    @property
     def n_steps(self) -> int:
         """T (the arrays have T+1 entries)."""
         return self.braking_kwh.shape[1] - 1
 
     @classmethod
     def from_array(cls, braking_kwh, role: Role = "optimization", *, description: str = "user array") -> "ScenarioSet":
-        """Wrap an array (synthetic series, tests) as a set; its role must still be stated."""
+        """Wrap an array (synthetic series, tests) as a set.
+
+        The role defaults to "optimization": wrapping an array is a deliberate
+        act, and the seal protects sets, not arrays. Pass the sets that
+        :func:`make_sets` returns wherever possible.
+        """
         return cls(np.asarray(braking_kwh), role, None, (), {"rule": description}, "")
 
     def subset(self, rows) -> "ScenarioSet":

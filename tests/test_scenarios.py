@@ -103,6 +103,13 @@ def test_scales_to_paper_sets_in_seconds(station):
     assert time.perf_counter() - t0 < 10.0  # 15,000 take ~1.5 s here; 3,000 in 10 s is a generous bound
 
 
+@pytest.mark.slow
+def test_paper_sized_sets_in_seconds(station):
+    t0 = time.perf_counter()
+    w = generate_braking(station, 15_000, np.random.default_rng(5))
+    assert time.perf_counter() - t0 < 15.0 and w.shape == (15_000, station.n_steps + 1)
+
+
 def test_generator_rejects_bad_arguments(station):
     with pytest.raises(TypeError, match="Generator"):
         generate_braking(station, 3, np.random.RandomState(0))
@@ -124,6 +131,7 @@ def test_roles_have_independent_streams_and_share_no_scenario(sets):
     opt, ass = sets
     assert (opt.role, ass.role) == ("optimization", "assessment")
     assert opt.spawn_key != ass.spawn_key and opt.seed_entropy == ass.seed_entropy == SMALL.seed
+    assert opt.seed == {"entropy": SMALL.seed, "spawn_key": [0]} and ass.seed["spawn_key"] == [1]
     rows_opt = {r.tobytes() for r in opt.braking_kwh}
     rows_ass = {r.tobytes() for r in ass.braking_kwh}
     assert len(rows_opt) == opt.n and len(rows_ass) == ass.n
