@@ -55,7 +55,14 @@ returns about 0.76 and so lends ``w`` more memory than the data have.
 :func:`fit_for_optimizers`): it has the lower out-of-sample one-step error,
 both on ``log W`` (positive pairs) and on ``W`` in kWh (all service pairs,
 zero rule included), on a held-out fifth of the optimization set; measured
-by :func:`compare_forms`, written by notebook 02 to ``braking_laws.json``.
+by :func:`compare_forms`, written by notebook 02 to ``braking_laws.json``
+(paper profile, 4,000 scenarios fitted, 1,000 held out: a = 0.221 against
+0.758; one-step MSE 6.76 against 8.74 kWh², on log W 0.461 against 0.600).
+The notebook fails if a new measurement disagrees with this choice.
+
+A limit of the model, shown in notebook 02: the autocorrelation of centred
+log W decays like the latent receptivity factor (0.9^k), not like a^k, so
+the one-lag AR(1) captures the one-step memory and forgets the rest.
 
 Forecast statistic (MPC)
 ------------------------
@@ -65,7 +72,10 @@ seed). **Use the mean** (:data:`FORECAST_STATISTIC`): it has the lower
 squared error at every lead and an unbiased horizon total, while the median
 sits below the mean of these skewed laws (zero when the zero share exceeds
 one half) and under-forecasts the energy to store; measured by
-:func:`compare_forecasts`, recorded in ``braking_laws.json``.
+:func:`compare_forecasts`, recorded in ``braking_laws.json`` (paper profile,
+h = 60: RMSE 2.54 against 2.60 kWh a step, horizon-total bias +0.9 against
+−31 kWh; the median wins on absolute error, 1.76 against 1.81). Beyond
+three steps the mean forecast is the per-step mean profile.
 """
 
 from __future__ import annotations
