@@ -134,6 +134,37 @@ def test_expected_shortfall_kernel_matches_direct_sum():
     np.testing.assert_allclose(out, direct, rtol=1e-12, atol=1e-15)
 
 
+def test_parallel_and_serial_kernels_agree():
+    """The solvers pick a serial twin on small grids: both compilations must give the same numbers."""
+    rng = np.random.default_rng(8)
+    nw, nc, ns, nu = 3, 7, 9, 5
+    ev = rng.uniform(0, 10, (nw, nc, ns))
+    money = rng.uniform(0, 1, (nw, 2, nu))
+    lam_c = rng.uniform(0, 1, (nc, 2))
+    cq = rng.integers(0, nc - 1, (nc, 2))
+    cphi = rng.uniform(0, 1, (nc, 2))
+    sh = soc_shifts(tiny_data(), tiny_grids(n_s=ns, n_u=nu))
+    outs = []
+    for k in (_kernels.bellman_step, _kernels.bellman_step_serial):
+        v, a = np.empty((nw, nc, ns)), np.empty((nw, nc, ns), np.int16)
+        k(ev, money, lam_c, cq, cphi, sh.k, sh.theta, sh.lo, sh.hi, v, a, True)
+        outs.append((v, a))
+    np.testing.assert_array_equal(outs[0][0], outs[1][0])
+    np.testing.assert_array_equal(outs[0][1], outs[1][1])
+    x = np.sort(rng.uniform(0, 5, (4, 6)), axis=1)
+    atoms, probs = rng.uniform(0, 5, (4, 30)), rng.dirichlet(np.ones(30), 4)
+    o1, o2 = np.empty_like(x), np.empty_like(x)
+    _kernels.expected_shortfall(x, atoms, probs, o1)
+    _kernels.expected_shortfall_serial(x, atoms, probs, o2)
+    np.testing.assert_array_equal(o1, o2)
+    wg = np.array([0.0, 1.0, 2.5, 4.0])
+    m1, m2 = np.empty((4, 4)), np.empty((4, 4))
+    _kernels.w_transition(wg, atoms, probs, m1)
+    _kernels.w_transition_serial(wg, atoms, probs, m2)
+    np.testing.assert_array_equal(m1, m2)
+    np.testing.assert_allclose(m1.sum(axis=1), 1.0, rtol=1e-14)
+
+
 # -- SDPO is the exact DP of the discrete problem --------------------------------------------
 
 

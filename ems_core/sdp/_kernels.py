@@ -7,10 +7,28 @@ check the inputs. Layout: value arrays are (n_w, n_c, n_s), SoC innermost.
 
 from __future__ import annotations
 
+import types
+
 import numpy as np
 from numba import prange
 
 from ems_core._jit import jit
+
+#: Below this much work per call (state cells × controls, or rows × atoms), the
+#: serial twin of a kernel is used: a parallel region costs a fork/join per
+#: call (720 per solve), and on a loaded 2-core machine a join waits for a
+#: descheduled thread; above it the work amortizes both.
+PARALLEL_MIN_WORK = 200_000
+
+
+def _serial_twin(kernel, name: str):
+    """The same loop compiled without threads (prange runs as range), under its own cache name."""
+    f = kernel.py_func
+    code = f.__code__.replace(co_name=name, co_qualname=name)
+    g = types.FunctionType(code, f.__globals__, name, f.__defaults__, f.__closure__)
+    g.__qualname__ = name
+    g.__doc__ = f"Serial twin of :func:`{f.__name__}`."
+    return jit(g)
 
 
 @jit(parallel=True)
@@ -259,3 +277,13 @@ def online_decision(
     out[0] = best_u
     out[1] = best_m
     out[2] = best_v
+
+
+expected_shortfall_serial = _serial_twin(expected_shortfall, "expected_shortfall_serial")
+w_transition_serial = _serial_twin(w_transition, "w_transition_serial")
+bellman_step_serial = _serial_twin(bellman_step, "bellman_step_serial")
+
+
+def pick(kernel, serial, work: int):
+    """The parallel kernel for large work, its serial twin otherwise."""
+    return kernel if work >= PARALLEL_MIN_WORK else serial

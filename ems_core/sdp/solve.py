@@ -148,7 +148,8 @@ def tabulate_sdpo(data: StageData, grids: Grids, law_of: DiscreteLawLike) -> np.
     out = np.empty((2 * T, nu))
     a2 = np.ascontiguousarray(np.repeat(atoms[1:], 2, axis=0))
     p2 = np.ascontiguousarray(np.repeat(probs[1:], 2, axis=0))
-    _kernels.expected_shortfall(x.reshape(2 * T, nu), a2, p2, out)
+    k = _kernels.pick(_kernels.expected_shortfall, _kernels.expected_shortfall_serial, a2.size)
+    k(x.reshape(2 * T, nu), a2, p2, out)
     return out.reshape(T, 2, nu) * data.price_eur_per_kwh[:, None, None]
 
 
@@ -164,9 +165,10 @@ def tabulate_sdpa_step(data: StageData, grids: Grids, law, t: int, n_atoms: int 
     nw, nu = w.size, grids.ub_kw.size
     x = np.ascontiguousarray(np.broadcast_to(_x_rows(data, grids, t), (nw, 2, nu)).reshape(2 * nw, nu))
     G = np.empty((2 * nw, nu))
-    _kernels.expected_shortfall(x, np.repeat(atoms, 2, axis=0), np.repeat(probs, 2, axis=0), G)
+    k = _kernels.pick(_kernels.expected_shortfall, _kernels.expected_shortfall_serial, 2 * atoms.size)
+    k(x, np.repeat(atoms, 2, axis=0), np.repeat(probs, 2, axis=0), G)
     M = np.empty((nw, nw))
-    _kernels.w_transition(w, atoms, probs, M)
+    _kernels.pick(_kernels.w_transition, _kernels.w_transition_serial, atoms.size)(w, atoms, probs, M)
     return G.reshape(nw, 2, nu) * data.price_eur_per_kwh[t], M, atoms, probs
 
 
@@ -225,6 +227,7 @@ def backward(data: StageData, grids: Grids, tables: SdpTables, *, store_policy: 
     policy = np.empty((T, nw, nc, ns), dtype=np.int16) if store_policy else None
     dummy_arg = np.empty((1, 1, 1), dtype=np.int16)
     ev = np.empty((nw, nc, ns))
+    step = _kernels.pick(_kernels.bellman_step, _kernels.bellman_step_serial, nw * nc * ns * 2 * nu)
     t0 = time.perf_counter()
     for t in range(T - 1, -1, -1):
         cq, cphi = pm10_brackets(data, grids, t)
@@ -234,7 +237,7 @@ def backward(data: StageData, grids: Grids, tables: SdpTables, *, store_policy: 
             nxt, money = ev, tables.money[t]
         else:
             nxt, money = values[t + 1], tables.money[t][None]
-        _kernels.bellman_step(
+        step(
             nxt, money, lam_c, cq, cphi, sh.k, sh.theta, sh.lo, sh.hi,
             values[t], policy[t] if store_policy else dummy_arg, store_policy,
         )

@@ -1,0 +1,205 @@
+"""Timing the SDP solvers: offline (1 and 2 threads), online per decision, memory, growth.
+
+Used by ``benchmarks/bench_sdp.py`` and by notebook 03. Times are wall
+clock, best of ``repeat``, JIT compilation excluded (one warm-up solve); the
+CPU time of the process is recorded beside it, because on a shared 2-core
+machine other processes steal cycles (the load average is recorded too).
+Peak memory is the peak of NumPy allocations during one solve
+(``tracemalloc``; the value arrays dominate) and the process's maximum RSS.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import os
+import resource
+import time
+import tracemalloc
+from pathlib import Path
+
+import numba
+import numpy as np
+
+from ems_core.profiles import get_profile
+from ems_core.sdp.build import sdp_cache_dir, solve_cached
+from ems_core.sdp.grids import Grids, as_stage_data, make_grids
+from ems_core.sdp.policy import SdpaPolicy, SdpoPolicy
+from ems_core.sdp.solve import backward, tabulate
+
+#: the paper's Table (Core i7, Julia): offline and online times
+PAPER_TIMES = {
+    "SDPO": {"offline_s": 6 * 60.0, "online_ms": 0.25},
+    "SDPA": {"offline_s": 3 * 3600.0 + 47 * 60.0, "online_ms": 4.0},
+}
+
+
+def _blas_limit(n: int):
+    try:
+        from threadpoolctl import threadpool_limits
+
+        return threadpool_limits(limits=n)
+    except ImportError:  # pragma: no cover
+        import contextlib
+
+        return contextlib.nullcontext()
+
+
+def time_offline(station, grids: Grids, law, kind: str, *, threads: int, repeat: int = 3) -> dict:
+    """Best-of-``repeat`` wall and CPU times of tabulation + backward induction."""
+    data = as_stage_data(station)
+    numba.set_num_threads(threads)
+    best = None
+    with _blas_limit(threads):
+        for _ in range(repeat):
+            c0, w0 = time.process_time(), time.perf_counter()
+            tables = tabulate(data, grids, law, kind)
+            _, _, bellman_s = backward(data, grids, tables)
+            wall, cpu = time.perf_counter() - w0, time.process_time() - c0
+            row = {"wall_s": wall, "cpu_s": cpu, "tabulate_s": tables.tabulate_s, "bellman_s": bellman_s}
+            if best is None or wall < best["wall_s"]:
+                best = row
+    numba.set_num_threads(numba.config.NUMBA_NUM_THREADS)
+    return best
+
+
+def peak_memory(station, grids: Grids, law, kind: str) -> float:
+    """Peak MB of NumPy allocations during one solve."""
+    data = as_stage_data(station)
+    tracemalloc.start()
+    tables = tabulate(data, grids, law, kind)
+    backward(data, grids, tables)
+    _, peak = tracemalloc.get_traced_memory()
+    tracemalloc.stop()
+    return peak / 1e6
+
+
+def time_online(policy, station, scenarios: np.ndarray) -> dict:
+    from ems_core.policies import run_day
+
+    times = np.concatenate([run_day(station, policy, w).decision_times_s for w in scenarios])
+    return {"online_mean_ms": 1e3 * times.mean(), "online_median_ms": 1e3 * np.median(times),
+            "online_p99_ms": 1e3 * np.quantile(times, 0.99), "online_max_ms": 1e3 * times.max(),
+            "n_decisions": int(times.size)}
+
+
+def run_benchmark(profile: str = "quick", *, repeat: int = 3, growth: bool = True, n_days: int = 3,
+                  log=print) -> dict:
+    """Every measurement of the SDP benchmark for one profile, as rows of tables."""
+    from ems_core import laws
+    from ems_core.scenarios import load_or_make_sets
+    from ems_core.station import default_station
+
+    prof = get_profile(profile)
+    station = default_station()
+    opt, ass = load_or_make_sets(station, prof)
+    law_of = laws.kmeans_law(opt, prof.scenarios.n_atoms)
+    law = laws.fit_for_optimizers(opt)
+    base = make_grids(station, prof.sdp, braking_samples_kwh=opt.braking_kwh, name=prof.name)
+    out: dict = {"profile": profile, "grid": base.sizes(), "T": station.n_steps, "n_atoms_mu_of": prof.scenarios.n_atoms,
+                 "cpu_count": os.cpu_count(), "load_average_start": os.getloadavg()}
+
+    # warm-up: JIT compilation (or loading numba's on-disk cache) excluded from every time below
+    for kind, lw in (("sdpo", law_of), ("sdpa", law)):
+        small = make_grids(station, dataclasses.replace(prof.sdp, n_soc=5, n_pm10=5, n_w=3, n_ub=5),
+                           braking_samples_kwh=opt.braking_kwh)
+        backward(as_stage_data(station), small, tabulate(as_stage_data(station), small, lw, kind))
+
+    rows = []
+    for kind, lw in (("sdpo", law_of), ("sdpa", law)):
+        g = base if kind == "sdpa" else base.without_w()
+        by_threads = {}
+        for threads in (1, 2):
+            r = time_offline(station, g, lw, kind, threads=threads, repeat=repeat)
+            by_threads[threads] = r
+            log(f"{kind} offline, {threads} thread(s): {r['wall_s']:.3f} s wall ({r['cpu_s']:.3f} s CPU)")
+        mem = peak_memory(station, g, lw, kind)
+        rows.append({
+            "method": kind.upper(), **g.sizes(),
+            "offline_1thread_s": by_threads[1]["wall_s"], "offline_2threads_s": by_threads[2]["wall_s"],
+            "speedup_2_over_1": by_threads[1]["wall_s"] / by_threads[2]["wall_s"],
+            "bellman_2threads_s": by_threads[2]["bellman_s"], "tabulate_2threads_s": by_threads[2]["tabulate_s"],
+            "cpu_1thread_s": by_threads[1]["cpu_s"],
+            "peak_numpy_MB": mem, "values_MB": (station.n_steps + 1) * int(np.prod(g.shape)) * 8 / 1e6,
+        })
+    out["offline"] = rows
+
+    # cache: recompute vs save vs load (SDPA, the big one)
+    cdir = sdp_cache_dir(prof)
+    numba.set_num_threads(numba.config.NUMBA_NUM_THREADS)
+    r1 = solve_cached(station, base, law, "sdpa", cache_dir=cdir, recompute=True)
+    r2 = solve_cached(station, base, law, "sdpa", cache_dir=cdir)
+    out["cache"] = [{"method": "SDPA", "values_MB": r1.values.nbytes / 1e6, "recompute_s": r1.timings["total_s"],
+                     "save_s": r1.timings.get("save_s", np.nan), "load_s": r2.timings["load_s"],
+                     "tabulate_on_hit_s": r2.timings["tabulate_now_s"]}]
+    log(f"cache: recompute {r1.timings['total_s']:.2f} s, save {r1.timings.get('save_s', 0):.2f} s, "
+        f"load {r2.timings['load_s']:.2f} s ({r1.values.nbytes / 1e6:.0f} MB)")
+    r0 = solve_cached(station, base.without_w(), law_of, "sdpo", cache_dir=cdir)
+
+    # online
+    online = []
+    for pol in (SdpoPolicy(r0, station, law), SdpaPolicy(r2, station, law)):
+        o = time_online(pol, station, ass.braking_kwh[:n_days])
+        online.append({"method": pol.name, "n_ub_online": base.ub_online_kw.size, **o})
+        log(f"{pol.name} online: median {o['online_median_ms']:.4f} ms, p99 {o['online_p99_ms']:.4f} ms")
+    out["online"] = online
+
+    # growth with each grid size (2 threads, best of repeat)
+    grow = []
+    if growth:
+        spec = prof.sdp
+        axes = {"sdpo": ("n_soc", "n_pm10", "n_ub"), "sdpa": ("n_soc", "n_w", "n_ub")}
+        for kind, lw in (("sdpo", law_of), ("sdpa", law)):
+            for axis in axes[kind]:
+                n0 = getattr(spec, axis)
+                for f in (0.5, 1.0, 2.0):
+                    n = max(3, int(round(n0 * f)) | 1) if axis != "n_w" else max(3, int(round(n0 * f)))
+                    if kind == "sdpa" and f == 2.0 and profile == "paper" and axis != "n_w":
+                        continue  # a 2.8 GB value array: skip on the paper grid
+                    s2 = dataclasses.replace(spec, **{axis: n})
+                    g = make_grids(station, s2, braking_samples_kwh=opt.braking_kwh, name="growth")
+                    g = g if kind == "sdpa" else g.without_w()
+                    r = time_offline(station, g, lw, kind, threads=2, repeat=max(1, repeat - 1))
+                    grow.append({"method": kind.upper(), "axis": axis, "n": n, "factor": f, "wall_s": r["wall_s"],
+                                 "bellman_s": r["bellman_s"], "cells_x_controls": int(np.prod(g.shape)) * g.ub_kw.size})
+                    log(f"growth {kind} {axis}={n}: {r['wall_s']:.3f} s")
+    out["growth"] = grow
+    out["load_average_end"] = os.getloadavg()
+    out["max_rss_MB"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1e3
+    return out
+
+
+def timing_rows(bench: dict) -> list[dict]:
+    """Offline and online times beside the paper's, one row per method."""
+    on = {r["method"]: r for r in bench["online"]}
+    rows = []
+    for r in bench["offline"]:
+        m = r["method"]
+        rows.append({
+            "method": m,
+            "offline_s (2 threads)": r["offline_2threads_s"],
+            "offline_s (1 thread)": r["offline_1thread_s"],
+            "paper_offline_s": PAPER_TIMES[m]["offline_s"],
+            "offline_speedup_vs_paper": PAPER_TIMES[m]["offline_s"] / r["offline_2threads_s"],
+            "online_median_ms": on[m]["online_median_ms"],
+            "online_p99_ms": on[m]["online_p99_ms"],
+            "paper_online_ms": PAPER_TIMES[m]["online_ms"],
+        })
+    return rows
+
+
+def write_benchmark(bench: dict, out_dir: Path) -> list[Path]:
+    from ems_core.outputs import write_json, write_table
+
+    prof = bench["profile"]
+    g = bench["grid"]
+    pre = (f"SDP benchmark, profile {prof}: grid SoC {g['n_soc']} × PM10 {g['n_pm10']} × w {g['n_w']} × u^b {g['n_ub']}"
+           f" × 2 modes, T = {bench['T']}; {bench['cpu_count']} cores, load average {bench['load_average_start'][0]:.2f}"
+           f" at start (other processes share the machine). Best of repeats, JIT excluded.")
+    files = list(write_table(out_dir / "sdp_benchmark", timing_rows(bench), preamble=pre))
+    files += list(write_table(out_dir / "sdp_benchmark_offline", bench["offline"], preamble=pre))
+    files += list(write_table(out_dir / "sdp_benchmark_online", bench["online"], preamble=pre))
+    files += list(write_table(out_dir / "sdp_benchmark_cache", bench["cache"], preamble=pre))
+    if bench["growth"]:
+        files += list(write_table(out_dir / "sdp_benchmark_growth", bench["growth"], preamble=pre))
+    files.append(write_json(out_dir / "sdp_benchmark.json", bench, profile=prof))
+    return files

@@ -1,0 +1,66 @@
+"""Figures of notebook 03: value-function slices and policy maps (paper §IV-B, §V-C)."""
+
+from __future__ import annotations
+
+import matplotlib.pyplot as plt
+import numpy as np
+
+from ems_core.sdp.solve import SdpResult, policy_at
+
+
+def step_of_hour(station, hour: float) -> int:
+    return int(round(hour / station.dt_h)) % station.n_steps
+
+
+def value_slices(result: SdpResult, station, hours=(3.0, 8.0, 18.0), w_kwh: float | None = None):
+    """V_t over SoC (lines: PM10 values) and over PM10 (lines: SoC values) at a few hours."""
+    g = result.grids
+    fig, axes = plt.subplots(2, len(hours), figsize=(4 * len(hours), 6.5), sharey="row", squeeze=False)
+    l = 0 if result.kind == "sdpo" else int(np.argmin(np.abs(g.w_kwh - (w_kwh or 0.0))))
+    for k, h in enumerate(hours):
+        t = step_of_hour(station, h)
+        V = result.values[t, l]
+        for j in np.linspace(0, g.pm10_ugm3.size - 1, 4).astype(int):
+            axes[0, k].plot(g.soc_kwh, V[j], label=f"c = {g.pm10_ugm3[j]:.0f} µg/m³")
+        for i in np.linspace(0, g.soc_kwh.size - 1, 4).astype(int):
+            axes[1, k].plot(g.pm10_ugm3, V[:, i], label=f"s = {g.soc_kwh[i]:.0f} kWh")
+        axes[0, k].set_title(f"{result.kind.upper()} $V_t$ at {h:g} h" + ("" if result.kind == "sdpo" else f", w = {g.w_kwh[l]:.2f} kWh"))
+        axes[0, k].set_xlabel("state of charge (kWh)")
+        axes[1, k].set_xlabel("PM10 (µg/m³)")
+    axes[0, 0].set_ylabel("expected cost to go (€)")
+    axes[1, 0].set_ylabel("expected cost to go (€)")
+    axes[0, -1].legend(fontsize=8)
+    axes[1, -1].legend(fontsize=8)
+    fig.tight_layout()
+    return fig
+
+
+def policy_maps(result: SdpResult, station, law, hours=(3.0, 8.0, 18.0), w_values_kwh=(None,)):
+    """u^b (kW) and ventilation mode over (s, c) at a few hours; for SDPA one row pair per w value."""
+    g = result.grids
+    rows = []
+    for w in w_values_kwh:
+        l = 0 if result.kind == "sdpo" else int(np.argmin(np.abs(g.w_kwh - w)))
+        rows.append(l)
+    fig, axes = plt.subplots(2 * len(rows), len(hours), figsize=(4 * len(hours), 3.3 * 2 * len(rows)), squeeze=False)
+    ext = [g.soc_kwh[0], g.soc_kwh[-1], g.pm10_ugm3[0], g.pm10_ugm3[-1]]
+    for k, h in enumerate(hours):
+        t = step_of_hour(station, h)
+        ub, mode = policy_at(result, station, law, t)
+        for r, l in enumerate(rows):
+            wtxt = "" if result.kind == "sdpo" else f", w = {g.w_kwh[l]:.2f} kWh"
+            a1, a2 = axes[2 * r, k], axes[2 * r + 1, k]
+            im = a1.imshow(ub[l], origin="lower", aspect="auto", extent=ext, cmap="coolwarm",
+                           vmin=g.ub_kw[0], vmax=g.ub_kw[-1])
+            a1.set_title(f"$u^b$ (kW) at {h:g} h{wtxt}", fontsize=9)
+            im2 = a2.imshow(mode[l], origin="lower", aspect="auto", extent=ext, cmap="Greys", vmin=0, vmax=1)
+            a2.set_title(f"ventilation (0 low, 1 high) at {h:g} h{wtxt}", fontsize=9)
+            for a in (a1, a2):
+                a.set_xlabel("SoC (kWh)")
+                a.set_ylabel("PM10 (µg/m³)")
+            if k == len(hours) - 1:
+                fig.colorbar(im, ax=a1)
+                fig.colorbar(im2, ax=a2, ticks=[0, 1])
+    fig.suptitle(f"{result.kind.upper()} policy on the offline grids")
+    fig.tight_layout()
+    return fig
