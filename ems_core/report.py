@@ -71,6 +71,7 @@ def results_rows(res: AssessmentResult) -> list[dict]:
                 "online_time_ms": float(m["decision_mean_s"].mean() * 1e3),
                 "online_time_max_ms": float(m["decision_max_s"].max() * 1e3),
                 "money_cost_eur": float(cost.mean()),
+                "criterion_eur": float(m["objective"][: len(cost)].mean()),
                 "money_savings_eur": float(money.mean()),
                 "money_savings_std_eur": float(money.std(ddof=1)) if len(money) > 1 else 0.0,
                 "pm10_mean_ugm3": float(m["mean_pm10_ugm3"].mean()),
@@ -110,9 +111,21 @@ def table_markdown(rows: list[dict], meta: dict) -> str:
     return head + "\n".join(body) + "\n" + note
 
 
-def win_counts(res: AssessmentResult, metric: str = "cost_eur") -> list[dict]:
-    """Pairwise: on how many scenarios each strategy costs strictly less; paired 95 % t interval."""
+def win_counts(res: AssessmentResult, metrics: tuple[str, ...] = ("objective", "cost_eur")) -> list[dict]:
+    """Pairwise: on how many scenarios each strategy costs strictly less; paired 95 % t interval.
+
+    ``objective`` (money + λ·c, the criterion every strategy minimizes) is the fair
+    comparison when strategies end at different PM10; ``cost_eur`` (money alone) is
+    the paper's economic comparison.
+    """
     names = [s for s in res.strategies if s != "reference"]
+    rows = []
+    for metric in metrics:
+        rows += _win_counts(res, names, metric)
+    return rows
+
+
+def _win_counts(res: AssessmentResult, names: list[str], metric: str) -> list[dict]:
     rows = []
     for i, a in enumerate(names):
         for b in names[i + 1 :]:
@@ -122,6 +135,7 @@ def win_counts(res: AssessmentResult, metric: str = "cost_eur") -> list[dict]:
             half = stats.t.ppf(0.975, n - 1) * d.std(ddof=1) / np.sqrt(n) if n > 1 else np.nan
             rows.append(
                 {
+                    "metric": metric,
                     "a": LABELS[a],
                     "b": LABELS[b],
                     "scenarios": n,
@@ -131,7 +145,7 @@ def win_counts(res: AssessmentResult, metric: str = "cost_eur") -> list[dict]:
                     "mean_a_minus_b_eur": float(d.mean()),
                     "ci95_low_eur": float(d.mean() - half),
                     "ci95_high_eur": float(d.mean() + half),
-                    "paper_a_wins_of_10000": PAPER_WINS.get((a, b), ""),
+                    "paper_a_wins_of_10000": PAPER_WINS.get((a, b), "") if metric == "cost_eur" else "",
                 }
             )
     return rows
@@ -288,17 +302,20 @@ def conclusions(results: dict) -> str:
             + ", ".join(f"{k} {100 * v:.0f} %" for k, v in shares.items())
             + " (paper: 44–46 %, 'of the order of one third' in its abstract)."
         )
-    if opt:
-        ranked = sorted(opt, key=lambda k: S[k]["money_savings_eur"])
-        agree = ranked == [k for k in ("SDPA", "SDPO", "MPC") if k in opt]
-        lines.append(
-            "Ranking by mean money savings: " + " > ".join(ranked)
-            + (" — the paper's ranking (SDPA > SDPO > MPC)." if agree else " — the paper found SDPA > SDPO > MPC; ours differs.")
-        )
+    paper_rank = [k for k in ("SDPA", "SDPO", "MPC") if k in opt]
+    for key, what in (("money_savings_eur", "mean money savings"), ("criterion_eur", "mean criterion (money + λ·PM10, what each minimizes)")):
+        if opt:
+            ranked = sorted(opt, key=lambda k: S[k][key])
+            agree = ranked == paper_rank
+            lines.append(
+                f"Ranking by {what}: " + " > ".join(ranked)
+                + (" — the paper's ranking." if agree else " — the paper found SDPA > SDPO > MPC; ours differs.")
+            )
     for w in results.get("win_counts", []):
         if {w["a"], w["b"]} <= {"SDPA", "SDPO", "MPC"}:
+            what = "money" if w["metric"] == "cost_eur" else "criterion (money + λ·PM10)"
             lines.append(
-                f"{w['a']} costs less than {w['b']} on {w['a_wins']:,} of {w['scenarios']:,} scenarios "
+                f"On the daily {what}, {w['a']} costs less than {w['b']} on {w['a_wins']:,} of {w['scenarios']:,} scenarios "
                 f"(paired mean difference {w['mean_a_minus_b_eur']:.2f} €, 95 % CI [{w['ci95_low_eur']:.2f}, {w['ci95_high_eur']:.2f}])"
                 + (f"; paper: {w['paper_a_wins_of_10000']:,} of 10,000." if w["paper_a_wins_of_10000"] != "" else ".")
             )
