@@ -195,19 +195,38 @@ def _lloyd_1d(xs: np.ndarray, csum: np.ndarray, centres: np.ndarray, max_iter: i
     return c, cnt, inertia
 
 
+def _kmeans_plusplus_1d(xs: np.ndarray, n_atoms: int, rs: np.random.RandomState) -> np.ndarray:
+    """Greedy k-means++ seeding (Arthur & Vassilvitskii 2007, with scikit-learn's 2 + ⌊ln K⌋ local trials)."""
+    n = xs.size
+    n_trials = 2 + int(np.log(n_atoms))
+    centres = np.empty(n_atoms)
+    centres[0] = xs[rs.randint(n)]
+    closest = (xs - centres[0]) ** 2
+    pot = closest.sum()
+    for i in range(1, n_atoms):
+        ids = np.searchsorted(np.cumsum(closest), rs.uniform(size=n_trials) * pot)
+        ids = np.minimum(ids, n - 1)
+        d = np.minimum(closest[None, :], (xs[None, :] - xs[ids][:, None]) ** 2)
+        pots = d.sum(axis=1)
+        best = int(np.argmin(pots))
+        centres[i], closest, pot = xs[ids[best]], d[best], pots[best]
+    return centres
+
+
 def quantize_1d(x: np.ndarray, n_atoms: int, random_state: int = 0, n_init: int = N_INIT,
                 max_iter: int = 1000) -> tuple[np.ndarray, np.ndarray]:
     """k-means quantization of a 1-D sample into at most ``n_atoms`` atoms: (atoms ascending, probs).
 
-    k-means as scikit-learn's ``KMeans`` does it (``n_init`` k-means++
-    seedings by ``sklearn.cluster.kmeans_plusplus`` from
-    ``RandomState(random_state)``, Lloyd's iterations, the lowest inertia
-    kept), with Lloyd's step done exactly on sorted data, which 1-D allows.
-    Why not ``KMeans`` itself: on this 2-core machine it took 0.05 to 1.3 s
-    a step (threads contend with the other jobs), minutes for 720 steps; this
-    takes about 10 ms. Both are local searches from random seeds: on 26
-    braking samples (K = 7 and 19) the inertia reached was between 0.97 and
-    1.03 times KMeans's, median 0.998 (tests/test_laws.py holds it within 5 %).
+    k-means as scikit-learn's ``KMeans`` does it (``n_init`` greedy k-means++
+    seedings drawn from ``RandomState(random_state)``, Lloyd's iterations,
+    the lowest inertia kept), written for 1-D: Lloyd's step is exact on
+    sorted data (no tolerance). Why not ``KMeans`` itself: on this 2-core
+    machine it took 0.05 to 1.3 s a step (threads contend with the other
+    jobs), minutes for 720 steps; this takes a few ms. Both are local
+    searches from random seeds, so they reach slightly different optima:
+    tests/test_laws.py holds the inertia within 5 % of ``KMeans``'s with the
+    same ``n_init`` (measured on 26 braking samples: 0.96 to 1.04 times, median
+    about 1).
 
     Atoms are the means of their clusters, so ``Σ p_k atom_k`` equals the
     sample mean up to rounding. A sample with at most ``n_atoms`` distinct
@@ -219,15 +238,12 @@ def quantize_1d(x: np.ndarray, n_atoms: int, random_state: int = 0, n_init: int 
     values, counts = np.unique(x, return_counts=True)
     if values.size <= n_atoms:
         return values, counts / x.size
-    from sklearn.cluster import kmeans_plusplus
-
     xs = np.sort(x)
     csum = np.concatenate([[0.0], np.cumsum(xs)])
     rs = np.random.RandomState(random_state)
     best = None
     for _ in range(n_init):
-        seeds, _ = kmeans_plusplus(xs.reshape(-1, 1), n_atoms, random_state=rs)
-        c, cnt, inertia = _lloyd_1d(xs, csum, seeds.ravel(), max_iter)
+        c, cnt, inertia = _lloyd_1d(xs, csum, _kmeans_plusplus_1d(xs, n_atoms, rs), max_iter)
         if best is None or inertia < best[2]:
             best = (c, cnt, inertia)
     c, cnt, _ = best

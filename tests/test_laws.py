@@ -110,7 +110,7 @@ def test_kmeans_is_deterministic(braking_sets, mu6):
 
 
 #: Two k-means local searches from different k-means++ seeds end in different local optima:
-#: on braking samples the inertia ratio to scikit-learn's ranged over 0.97-1.03 (laws.quantize_1d).
+#: on braking samples the inertia ratio to scikit-learn's ranged over 0.96-1.04 (laws.quantize_1d).
 KMEANS_INERTIA_RTOL = 0.05
 
 
