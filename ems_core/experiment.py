@@ -36,7 +36,7 @@ PM10_TOLERANCE_UGM3 = 1.0
 #: λ candidates (€·m³/µg per step), from "air quality is free" to "always high airflow"
 LAMBDA_GRID = (0.0, 1e-5, 2e-5, 5e-5, 1e-4, 2e-4, 3e-4, 5e-4, 7e-4, 1e-3, 2e-3, 5e-3)
 #: optimization scenarios the sweep runs on, per profile
-N_TUNING = {"quick": 40, "paper": 300}
+N_TUNING = {"quick": 20, "paper": 300}
 
 
 @dataclass(frozen=True)

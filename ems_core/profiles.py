@@ -61,10 +61,10 @@ class Profile:
 
 QUICK = Profile(
     name="quick",
-    scenarios=ScenarioSizes(n_optimization=500, n_assessment=200, n_atoms=8),
+    scenarios=ScenarioSizes(n_optimization=500, n_assessment=100, n_atoms=8),
     sdp=SdpGrid(n_soc=21, n_pm10=21, n_w=8, n_ub=11, n_ub_online=21),
     mpc=MpcSettings(horizon_steps=30, replan_steps=5),
-    assess=AssessSettings(chunk_size=50, n_mpc_scenarios=20, n_foresight_scenarios=20),
+    assess=AssessSettings(chunk_size=25, n_mpc_scenarios=10, n_foresight_scenarios=10),
     notes="small counts and coarse grids: for tests and CI, never for conclusions",
 )
 
