@@ -159,10 +159,12 @@ def test_parallel_and_serial_kernels_agree():
     np.testing.assert_array_equal(o1, o2)
     wg = np.array([0.0, 1.0, 2.5, 4.0])
     m1, m2 = np.empty((4, 4)), np.empty((4, 4))
-    _kernels.w_transition(wg, atoms, probs, m1)
-    _kernels.w_transition_serial(wg, atoms, probs, m2)
-    np.testing.assert_array_equal(m1, m2)
+    _kernels.w_transition(wg, _kernels.w_lookup(wg, 3), atoms, probs, m1)
+    _kernels.w_transition_serial(wg, _kernels.w_lookup(wg), atoms, probs, m2)
+    np.testing.assert_array_equal(m1, m2)  # the lookup table's size changes nothing
     np.testing.assert_allclose(m1.sum(axis=1), 1.0, rtol=1e-14)
+    # each atom's weights interpolate it linearly: Σ_q M[l, q] w_q = E[clamp(atom)]
+    np.testing.assert_allclose(m1 @ wg, (probs * np.clip(atoms, 0, 4)).sum(1), rtol=1e-13)
 
 
 # -- SDPO is the exact DP of the discrete problem --------------------------------------------

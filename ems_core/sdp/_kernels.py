@@ -7,12 +7,21 @@ check the inputs. Layout: value arrays are (n_w, n_c, n_s), SoC innermost.
 
 from __future__ import annotations
 
+import os
 import types
 
-import numpy as np
-from numba import prange
+# Threads that wait at the end of a parallel region sleep instead of spinning.
+# On this 2-core machine, shared with other processes, spinning (libgomp's
+# default) made 2 threads 5-20x slower than 1 (SDPO paper grid: 2-4 s against
+# 0.2-0.4 s) because the spinning thread starves the one it waits for;
+# passive waiting gave 0.2-0.5 s. libgomp reads this when numba first loads
+# it (the first parallel launch), so it is set at import, before any kernel runs.
+os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
 
-from ems_core._jit import jit
+import numpy as np  # noqa: E402
+from numba import prange  # noqa: E402
+
+from ems_core._jit import jit  # noqa: E402
 
 #: Below this much work per call (state cells × controls, or rows × atoms), the
 #: serial twin of a kernel is used: a parallel region costs a fork/join per
@@ -67,38 +76,102 @@ def expected_shortfall(x, atoms, probs, out):
 
 
 @jit(parallel=True)
-def w_transition(wgrid, atoms, probs, out):
+def expected_money_modes(du, du_step, load, atoms, probs, out):
+    """out[r, m, i] = Σ_k probs[r, k] (load[m] + du[i] − atoms[r, k])^+, both modes in one pass.
+
+    ``du`` (n_u,) = Δ·u^b grid, increasing; ``du_step > 0`` says it is uniform
+    with that step: each atom's bin is then found in O(1) instead of by
+    binary search (an atom binned one off at an exact tie contributes
+    (x − a)^+ = 0 either way). Same running sums as :func:`expected_shortfall`.
+    """
+    n, K = atoms.shape
+    nu = du.size
+    for r in prange(n):
+        for m in range(2):
+            P = np.zeros(nu + 1)
+            S = np.zeros(nu + 1)
+            lm = load[m]
+            for k in range(K):
+                p = probs[r, k]
+                if p == 0.0:
+                    continue
+                a = atoms[r, k]
+                y = a - lm  # atom contributes to every i with du[i] > y
+                if du_step > 0.0:
+                    f = (y - du[0]) / du_step
+                    if f < 0.0:
+                        lo = 0
+                    elif f >= nu:
+                        lo = nu
+                    else:
+                        lo = int(f) + 1
+                        if lo > nu:
+                            lo = nu
+                else:
+                    lo = 0
+                    hi = nu
+                    while lo < hi:
+                        mid = (lo + hi) // 2
+                        if du[mid] > y:
+                            hi = mid
+                        else:
+                            lo = mid + 1
+                P[lo] += p
+                S[lo] += p * a
+            cp = 0.0
+            cs = 0.0
+            for i in range(nu):
+                cp += P[i]
+                cs += S[i]
+                v = (lm + du[i]) * cp - cs
+                out[r, m, i] = v if v > 0.0 else 0.0
+
+
+@jit(parallel=True)
+def w_transition(wgrid, lut, atoms, probs, out):
     """out[l, q]: weight of grid point w_q in E_z V(·, f^w(w_l, z)) under linear interpolation in w.
 
     Atoms are clamped to [w_0, w_{n-1}] (constant extrapolation). Rows sum to
-    Σ_k probs[l, k].
+    Σ_k probs[l, k]. ``lut`` (L,) maps L uniform cells of [w_0, w_{n-1}] to
+    the grid interval holding each cell's left edge (:func:`w_lookup`), so an
+    atom's interval is found in O(1) plus a short forward scan.
     """
     n = atoms.shape[0]
     nw = wgrid.size
     K = atoms.shape[1]
+    L = lut.size
+    w0 = wgrid[0]
+    scale = L / (wgrid[nw - 1] - w0)
     for l in prange(n):
         for q in range(nw):
             out[l, q] = 0.0
         for k in range(K):
             a = atoms[l, k]
             p = probs[l, k]
-            if a <= wgrid[0]:
+            if p == 0.0:
+                continue
+            if a <= w0:
                 out[l, 0] += p
                 continue
             if a >= wgrid[nw - 1]:
                 out[l, nw - 1] += p
                 continue
-            lo = 0
-            hi = nw - 1
-            while hi - lo > 1:  # wgrid[lo] <= a < wgrid[hi]
-                mid = (lo + hi) // 2
-                if wgrid[mid] <= a:
-                    lo = mid
-                else:
-                    hi = mid
+            cell = int((a - w0) * scale)
+            if cell >= L:
+                cell = L - 1
+            lo = lut[cell]
+            while wgrid[lo + 1] <= a:  # wgrid[lo] <= a < wgrid[lo + 1]
+                lo += 1
+            hi = lo + 1
             psi = (a - wgrid[lo]) / (wgrid[hi] - wgrid[lo])
             out[l, lo] += p * (1.0 - psi)
             out[l, hi] += p * psi
+
+
+def w_lookup(wgrid: np.ndarray, n_cells: int = 4096) -> np.ndarray:
+    """For :func:`w_transition`: interval index (0..n-2) of each uniform cell's left edge."""
+    edges = wgrid[0] + (wgrid[-1] - wgrid[0]) * np.arange(n_cells) / n_cells
+    return np.clip(np.searchsorted(wgrid, edges, side="right") - 1, 0, wgrid.size - 2).astype(np.int64)
 
 
 @jit(parallel=True)
@@ -280,6 +353,7 @@ def online_decision(
 
 
 expected_shortfall_serial = _serial_twin(expected_shortfall, "expected_shortfall_serial")
+expected_money_modes_serial = _serial_twin(expected_money_modes, "expected_money_modes_serial")
 w_transition_serial = _serial_twin(w_transition, "w_transition_serial")
 bellman_step_serial = _serial_twin(bellman_step, "bellman_step_serial")
 

@@ -13,22 +13,28 @@ def step_of_hour(station, hour: float) -> int:
 
 
 def value_slices(result: SdpResult, station, hours=(3.0, 8.0, 18.0), w_kwh: float | None = None):
-    """V_t over SoC (lines: PM10 values) and over PM10 (lines: SoC values) at a few hours."""
+    """V_t − min V_t over SoC (lines: PM10 values) and over PM10 (lines: SoC values) at a few hours.
+
+    The level of V_t falls through the day (less day left to pay for); its
+    shape is what a decision reads, so each panel shows V_t minus its minimum
+    over the grid, with the minimum in the title.
+    """
     g = result.grids
-    fig, axes = plt.subplots(2, len(hours), figsize=(4 * len(hours), 6.5), sharey="row", squeeze=False)
+    fig, axes = plt.subplots(2, len(hours), figsize=(4 * len(hours), 6.5), squeeze=False)
     l = 0 if result.kind == "sdpo" else int(np.argmin(np.abs(g.w_kwh - (w_kwh or 0.0))))
     for k, h in enumerate(hours):
         t = step_of_hour(station, h)
-        V = result.values[t, l]
+        V = result.values[t, l] - result.values[t, l].min()
         for j in np.linspace(0, g.pm10_ugm3.size - 1, 4).astype(int):
             axes[0, k].plot(g.soc_kwh, V[j], label=f"c = {g.pm10_ugm3[j]:.0f} µg/m³")
         for i in np.linspace(0, g.soc_kwh.size - 1, 4).astype(int):
             axes[1, k].plot(g.pm10_ugm3, V[:, i], label=f"s = {g.soc_kwh[i]:.0f} kWh")
-        axes[0, k].set_title(f"{result.kind.upper()} $V_t$ at {h:g} h" + ("" if result.kind == "sdpo" else f", w = {g.w_kwh[l]:.2f} kWh"))
+        axes[0, k].set_title(f"{result.kind.upper()} at {h:g} h: min $V_t$ = {result.values[t, l].min():.1f} €"
+                             + ("" if result.kind == "sdpo" else f", w = {g.w_kwh[l]:.2f} kWh"), fontsize=9)
         axes[0, k].set_xlabel("state of charge (kWh)")
         axes[1, k].set_xlabel("PM10 (µg/m³)")
-    axes[0, 0].set_ylabel("expected cost to go (€)")
-    axes[1, 0].set_ylabel("expected cost to go (€)")
+    axes[0, 0].set_ylabel("$V_t - \\min V_t$ (€)")
+    axes[1, 0].set_ylabel("$V_t - \\min V_t$ (€)")
     axes[0, -1].legend(fontsize=8)
     axes[1, -1].legend(fontsize=8)
     fig.tight_layout()

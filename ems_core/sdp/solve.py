@@ -45,6 +45,7 @@ import time
 from dataclasses import dataclass, field
 from typing import Protocol, Sequence
 
+import numba
 import numpy as np
 
 from ems_core.sdp import _kernels
@@ -163,13 +164,17 @@ def tabulate_sdpa_step(data: StageData, grids: Grids, law, t: int, n_atoms: int 
         raise ValueError(f"conditional({t + 1}, w grid) must return one row per w point, got {atoms.shape}")
     _check_law_rows(atoms, probs, f"conditional law at t={t + 1}")
     nw, nu = w.size, grids.ub_kw.size
-    x = np.ascontiguousarray(np.broadcast_to(_x_rows(data, grids, t), (nw, 2, nu)).reshape(2 * nw, nu))
-    G = np.empty((2 * nw, nu))
-    k = _kernels.pick(_kernels.expected_shortfall, _kernels.expected_shortfall_serial, 2 * atoms.size)
-    k(x, np.repeat(atoms, 2, axis=0), np.repeat(probs, 2, axis=0), G)
+    du = data.dt_h * grids.ub_kw
+    steps = np.diff(du)
+    du_step = float(steps[0]) if np.allclose(steps, steps[0], rtol=1e-12, atol=0) else 0.0
+    G = np.empty((nw, 2, nu))
+    work = 2 * atoms.size
+    _kernels.pick(_kernels.expected_money_modes, _kernels.expected_money_modes_serial, work)(
+        du, du_step, np.ascontiguousarray(data.load_kwh[t]), atoms, probs, G)
     M = np.empty((nw, nw))
-    _kernels.pick(_kernels.w_transition, _kernels.w_transition_serial, atoms.size)(w, atoms, probs, M)
-    return G.reshape(nw, 2, nu) * data.price_eur_per_kwh[t], M, atoms, probs
+    _kernels.pick(_kernels.w_transition, _kernels.w_transition_serial, 4 * atoms.size)(
+        w, _kernels.w_lookup(w), atoms, probs, M)
+    return G * data.price_eur_per_kwh[t], M, atoms, probs
 
 
 @dataclass(frozen=True)
@@ -179,7 +184,7 @@ class SdpTables:
     kind: str
     money: np.ndarray  # SDPO (T, 2, n_u); SDPA (T, n_w, 2, n_u)
     wmap: np.ndarray | None  # SDPA (T, n_w, n_w)
-    law_digest: str  # sha256 of the law arrays consumed
+    law_digest: str  # sha256 of the law arrays (SDPO) or of the tables (SDPA) the recursion consumes
     tabulate_s: float
 
 
@@ -200,9 +205,11 @@ def tabulate(data: StageData, grids: Grids, law, kind: str, n_atoms: int | None 
         money = np.empty((T, nw, 2, nu))
         wmap = np.empty((T, nw, nw))
         for t in range(T):
-            money[t], wmap[t], atoms, probs = tabulate_sdpa_step(data, grids, law, t, n_atoms)
-            h.update(atoms.tobytes())
-            h.update(probs.tobytes())
+            money[t], wmap[t], _, _ = tabulate_sdpa_step(data, grids, law, t, n_atoms)
+        # the key covers what the recursion reads: a change of the law that leaves
+        # these tables unchanged cannot change the values either
+        h.update(money.tobytes())
+        h.update(wmap.tobytes())
         h.update(repr(n_atoms).encode())
     else:
         raise ValueError(f"kind must be 'sdpo' or 'sdpa', got {kind!r}")
@@ -229,6 +236,27 @@ def backward(data: StageData, grids: Grids, tables: SdpTables, *, store_policy: 
     ev = np.empty((nw, nc, ns))
     step = _kernels.pick(_kernels.bellman_step, _kernels.bellman_step_serial, nw * nc * ns * 2 * nu)
     t0 = time.perf_counter()
+    with _blas_threads(numba.get_num_threads()):
+        _backward_loop(data, grids, tables, values, policy, store_policy, sh, lam_c, ev, step, dummy_arg)
+    return values, policy, time.perf_counter() - t0
+
+
+def _blas_threads(n: int):
+    """Limit the BLAS pool (E_z V matrix product) to the numba thread count: its spinning
+    threads otherwise compete with the kernel's on a 2-core machine."""
+    try:
+        from threadpoolctl import threadpool_limits
+
+        return threadpool_limits(limits=n, user_api="blas")
+    except ImportError:  # pragma: no cover
+        import contextlib
+
+        return contextlib.nullcontext()
+
+
+def _backward_loop(data, grids, tables, values, policy, store_policy, sh, lam_c, ev, step, dummy_arg):
+    T = data.n_steps
+    nw, nc, ns = ev.shape
     for t in range(T - 1, -1, -1):
         cq, cphi = pm10_brackets(data, grids, t)
         np.multiply(data.pm10_price, data.pm10_a[t][None, :] * grids.pm10_ugm3[:, None] + data.pm10_b[t][None, :], out=lam_c)
@@ -241,7 +269,6 @@ def backward(data: StageData, grids: Grids, tables: SdpTables, *, store_policy: 
             nxt, money, lam_c, cq, cphi, sh.k, sh.theta, sh.lo, sh.hi,
             values[t], policy[t] if store_policy else dummy_arg, store_policy,
         )
-    return values, policy, time.perf_counter() - t0
 
 
 def solve(
