@@ -289,7 +289,10 @@ def assess(
     caps = dict(n_scenarios or {})
     sdict = station.to_dict()
     root = Path(cache_root) if cache_root else paths.cache_dir(profile.name, "assess")
-    key = _digest(sdict, profile.describe(), w)
+    # Everything a policy's decisions depend on; not the assessment's own settings
+    # (chunk size, caps), so that changing a cap reuses every finished chunk.
+    d = profile.describe()
+    key = _digest(sdict, d["name"], d["scenarios"], d["sdp"], d["mpc"], w)
     run_dir = root / key
     run_dir.mkdir(parents=True, exist_ok=True)
 
