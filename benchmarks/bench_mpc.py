@@ -43,7 +43,7 @@ PF_COLS = ["what", "objective", "dual_bound", "lp_bound", "money_eur", "mip_gap"
 
 SIZES = {  # instances for the solve tables, per-step references, optimization scenarios for the statistic
     "quick": dict(instances=12, references=6, stat_scenarios=2),
-    "paper": dict(instances=36, references=36, stat_scenarios=10),
+    "paper": dict(instances=24, references=12, stat_scenarios=10),
 }
 
 

@@ -187,3 +187,15 @@ def test_horizon_truncated_at_day_end(station):
     assert d.h == 3
     with pytest.raises(ValueError):
         milp.horizon_data(station, 0, 30, 30.0, 80.0, np.ones(5))
+
+
+def test_lp_time_limit_is_per_solve_on_a_reused_solver(station):
+    """HiGHS counts an LP's time limit on the object's cumulative clock: after MIPs that used up
+    more than the limit, the enumeration's LPs and the relaxation must still run (regression)."""
+    hs = HighsSolver(time_limit_s=0.3, mip_gap=0.0)
+    hard = _peak_problem(station, block_steps=1, h=30)
+    while hs.h.getRunTime() < 0.7:
+        hs.solve(hard)
+    easy = _peak_problem(station, block_steps=10, h=30)
+    assert hs.solve_enumerate(easy).status == milp.OPTIMAL
+    assert hs.solve(easy, relax=True).status == milp.OPTIMAL

@@ -132,7 +132,7 @@ class HighsSolver:
         self._presolve = presolve
         if time_limit_s is not None:
             self.h.setOptionValue("time_limit", float(time_limit_s))
-        self.time_limit_s = time_limit_s
+        self.time_limit_s = None if time_limit_s is None else float(time_limit_s)
         if mip_gap is not None:
             self.h.setOptionValue("mip_rel_gap", float(mip_gap))
         for k, v in (options or {}).items():
@@ -140,6 +140,14 @@ class HighsSolver:
         self.warm_start = warm_start
         self.retries = 0  # solves rerun after a numerical error (see solve)
         self._last: Plan | None = None
+
+    def _set_time_limit(self, lp: bool) -> None:
+        """HiGHS 1.16 measures an LP's time limit on the object's cumulative run clock, a MIP's from
+        its own start (measured: after 3 s of MIPs an LP with time_limit=1 stops at once). So the LP
+        limit is set past the clock, the MIP limit as is."""
+        if self.time_limit_s is None:
+            return
+        self.h.setOptionValue("time_limit", float(self.time_limit_s) + (self.h.getRunTime() if lp else 0.0))
 
     def _model(self, d: HorizonData, relax: bool):
         hp = self._hp
@@ -203,6 +211,7 @@ class HighsSolver:
             self._set_start(d, p)
         build = time.perf_counter() - t_build
         t0 = time.perf_counter()
+        self._set_time_limit(lp=relax)
         run_status = self.h.run()
         ms = self.h.getModelStatus()
         if run_status == hp.HighsStatus.kError or ms in (hp.HighsModelStatus.kNotset, hp.HighsModelStatus.kSolveError):
@@ -258,6 +267,7 @@ class HighsSolver:
         y = np.zeros(nb)
         best_obj, best_x = np.inf, None
         limit = self.time_limit_s if self.time_limit_s is not None else np.inf
+        self._set_time_limit(lp=True)
         timed_out = False
         for k in range(2**nb):
             if k:
@@ -293,7 +303,6 @@ class HighsSolver:
         yb = np.zeros(p.nb)
         for b in range(p.nb):
             yb[b] = float(np.round(modes[p.block == b].mean()))
-        sol = self._hp.HighsSolution()
         idx = np.arange(p.o["y"], p.o["y"] + p.nb, dtype=np.int32)
         # a sparse start: only the binaries; HiGHS fixes them and solves the LP for the rest
         self.h.setSolution(int(p.nb), idx, yb)

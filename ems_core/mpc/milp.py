@@ -277,7 +277,7 @@ def plan_from_values(data: HorizonData, status, solver, ubp, ubm, soc, c, a, e, 
     a_all = np.concatenate([[ys[0] * data.pm10_0_ugm3], np.asarray(a, dtype=float)])
     e = np.asarray(e, dtype=float)
     obj = float(np.dot(data.price, e) + data.lam * c_all[1:].sum())
-    return Plan(status, solver, data.t0, obj, ubp + ubm, ubp, ubm, mode if not relaxed else mode, soc_all, c_all,
+    return Plan(status, solver, data.t0, obj, ubp + ubm, ubp, ubm, mode, soc_all, c_all,
                 a_all, e, solve_time_s, build_time_s, float(mip_gap), float(dual_bound), relaxed)
 
 
