@@ -65,7 +65,9 @@ def paths_for(cache_dir: Path, kind: str, grids: Grids) -> tuple[Path, Path]:
 def save(npz: Path, sidecar: Path, *, key: str, values: np.ndarray, timings: dict, meta: dict) -> None:
     """Write values then the sidecar (the sidecar last: a crash leaves no valid pair)."""
     npz.parent.mkdir(parents=True, exist_ok=True)
-    tmp = npz.with_suffix(".tmp.npz")
+    # per-process temporary names, then atomic renames: several assessment
+    # workers may solve and write the same key at once
+    tmp = npz.with_name(f"{npz.stem}.{os.getpid()}.tmp.npz")
     np.savez(tmp, values=values)
     os.replace(tmp, npz)
     info = {
@@ -78,7 +80,9 @@ def save(npz: Path, sidecar: Path, *, key: str, values: np.ndarray, timings: dic
         "timings": timings,
         **meta,
     }
-    sidecar.write_text(json.dumps(info, indent=2, sort_keys=True, default=str))
+    tmp_side = sidecar.with_name(f"{sidecar.stem}.{os.getpid()}.tmp.json")
+    tmp_side.write_text(json.dumps(info, indent=2, sort_keys=True, default=str))
+    os.replace(tmp_side, sidecar)
 
 
 def read_sidecar(sidecar: Path) -> dict | None:

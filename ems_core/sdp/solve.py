@@ -25,15 +25,19 @@ The factorizations (../shared/SDP_NOTES.md) that this module is built on:
 
 Operation count per step (n_s SoC, n_c PM10, n_w w, n_u powers, 2 modes, K atoms):
 
-* SDPO: 2 n_c n_s (PM10 interpolation) + 2 n_u n_c n_s · 3 flops (shift,
-  add, compare) ≈ 6 n_u n_c n_s; tabulation 2 n_u + K log n_u. On the paper
-  grid (101 × 81, n_u = 41): ≈ 2.0 M flops per step, 1.4 G for T = 720.
-* SDPA: n_w² n_c n_s (the matrix product) + n_w × the SDPO step; tabulation
-  n_w (K log n_u + K log n_w). Paper grid with n_w = 30: ≈ 68 M flops per
-  step, 49 G for T = 720.
+* SDPO: 2 n_c n_s (PM10 interpolation) + 2 n_u n_c n_s · 4 flops (two
+  multiply-adds, compare, select) ≈ 8 n_u n_c n_s; tabulation 2 (K log n_u
+  + n_u). On the paper grid (101 × 81, n_u = 41): ≈ 2.7 M flops per step,
+  1.9 G for T = 720.
+* SDPA: 2 n_w² n_c n_s (the matrix product) + n_w × the SDPO step;
+  tabulation 2 n_w K (each atom binned in O(1) on the uniform u^b grid and
+  on a lookup table of the w grid) + n_w (2 n_u + n_w). Paper grid with
+  n_w = 30 and all K ≈ 5,000 residual samples: ≈ 96 M flops per step and
+  0.3 M atom binnings, 69 G flops for T = 720.
 * The straightforward loop (state × control × atom, interpolating V at
-  every atom) costs n_w n_c n_s · 2 n_u · K · (8-point interpolation): for
-  K = 20 about 4,000 G flops on the same grid, some 80× more.
+  every atom) costs n_w n_c n_s · 2 n_u · K · (8-point interpolation, ≈ 20
+  flops): for K = 5,000 about 1.4·10^15 flops on the same grid; even with
+  K = 20 atoms, ≈ 5.8·10^12, 85 times the factorized recursion.
 
 Ties between controls are broken by the first minimiser in the order
 (mode, u); values, not indices, are what two correct solvers share.
