@@ -97,10 +97,47 @@ def fit_laws(opt_set, profile):
     return laws.kmeans_law(opt_set, p.scenarios.n_atoms), laws.fit_for_optimizers(opt_set)
 
 
+#: Results of the default builds in this process, by (kind, station, profile, optimization set):
+#: an assessment worker builds a policy per chunk; the k-means fit (12 s on the paper
+#: set), the tabulation and the 1.4 GB load are then paid once per process, not per chunk.
+_BUILT: dict = {}
+_BUILT_MAX = 2
+
+
+def _memo_key(kind: str, station: Station, p: Profile, opt_set) -> tuple | None:
+    import hashlib
+    import json
+
+    if not isinstance(station, Station):
+        return None
+    st = hashlib.sha256(json.dumps(station.to_dict(), sort_keys=True, default=str).encode()).hexdigest()
+    set_key = "" if opt_set is None else getattr(opt_set, "key", None)
+    if set_key is None or (opt_set is not None and not set_key):
+        return None  # an ad-hoc set without a key: do not memoize
+    return (kind, st, repr(p), set_key)
+
+
+def _remember(key, value):
+    if key is None:
+        return value
+    if len(_BUILT) >= _BUILT_MAX:
+        _BUILT.pop(next(iter(_BUILT)))
+    _BUILT[key] = value
+    return value
+
+
 def build_sdpo_policy(station: Station, profile, opt_set=None, *, law_of=None, law_on=None,
                       cache: bool = True, recompute: bool = False) -> SdpoPolicy:
-    """SDPO for a profile: μ_of = k-means(K) offline, μ_on(w_t) = log-AR(1) with all residuals online."""
+    """SDPO for a profile: μ_of = k-means(K) offline, μ_on(w_t) = log-AR(1) with all residuals online.
+
+    With the default laws, the solved result is remembered in this process
+    (a fresh policy object is returned each call).
+    """
     p = _profile(profile)
+    memo = _memo_key("sdpo", station, p, opt_set) if (law_of is None and law_on is None and cache and not recompute) else None
+    if memo is not None and memo in _BUILT:
+        res, law_on = _BUILT[memo]
+        return SdpoPolicy(res, station, law_on)
     if law_of is None or law_on is None:
         f_of, f_on = fit_laws(optimization_set(station, p, opt_set), p)
         law_of = law_of if law_of is not None else f_of
@@ -108,6 +145,7 @@ def build_sdpo_policy(station: Station, profile, opt_set=None, *, law_of=None, l
     grids = profile_grids(station, p)
     res = solve_cached(station, grids, law_of, "sdpo", cache_dir=sdp_cache_dir(p) if cache else None,
                        recompute=recompute)
+    _remember(memo, (res, law_on))
     return SdpoPolicy(res, station, law_on)
 
 
@@ -125,6 +163,11 @@ def build_sdpa_policy(station: Station, profile, opt_set=None, *, law=None, n_at
     (``n_atoms=K``), and it is the law itself rather than an approximation.
     """
     p = _profile(profile)
+    memo = _memo_key("sdpa", station, p, opt_set) if (law is None and cache and not recompute) else None
+    if memo is not None and memo in _BUILT:
+        res, law, k = _BUILT[memo]
+        if k == n_atoms:
+            return SdpaPolicy(res, station, law, n_atoms=k)
     opt_set = optimization_set(station, p, opt_set)
     if law is None:
         from ems_core.laws import fit_for_optimizers
@@ -134,6 +177,7 @@ def build_sdpa_policy(station: Station, profile, opt_set=None, *, law=None, n_at
     grids = sdpa_grids(station, p, opt_set)
     res = solve_cached(station, grids, law, "sdpa", cache_dir=sdp_cache_dir(p) if cache else None,
                        n_atoms=k, recompute=recompute)
+    _remember(memo, (res, law, k))
     return SdpaPolicy(res, station, law, n_atoms=k)
 
 
