@@ -69,27 +69,40 @@ def choose_pm10_price(
     w = optimization_braking[:n]
     ref = float(dynamics.reference_case(station).mean_pm10_ugm3)
     target = ref + PM10_TOLERANCE_UGM3
-    sweep, chosen = [], None
-    for lam in LAMBDA_GRID:
-        s = station.replace(objective__pm10_price_eur_m3_per_ug=float(lam))
-        res = assess.assess(
-            s, profile, w, [strategy], executor=executor, progress=False,
-            cache_root=paths.cache_dir(profile.name, "tuning"),
-        )
-        m = res.metrics[strategy]
-        mode = res.controls[strategy][1]
-        row = {
-            "pm10_price": lam,
-            "money_eur": float(m["cost_eur"].mean()),
-            "mean_pm10_ugm3": float(m["mean_pm10_ugm3"].mean()),
-            "low_airflow_share": float((mode == 0).mean()),
-        }
-        sweep.append(row)
-        if chosen is None and row["mean_pm10_ugm3"] <= target:
-            chosen = lam
-            break  # larger λ only ventilate more: the sweep beyond adds nothing to the choice
-    if chosen is None:
+    rows: dict[int, dict] = {}
+
+    def evaluate(i: int) -> dict:
+        if i not in rows:
+            lam = LAMBDA_GRID[i]
+            s = station.replace(objective__pm10_price_eur_m3_per_ug=float(lam))
+            res = assess.assess(
+                s, profile, w, [strategy], executor=executor, progress=False,
+                cache_root=paths.cache_dir(profile.name, "tuning"),
+            )
+            m = res.metrics[strategy]
+            rows[i] = {
+                "pm10_price": lam,
+                "money_eur": float(m["cost_eur"].mean()),
+                "mean_pm10_ugm3": float(m["mean_pm10_ugm3"].mean()),
+                "low_airflow_share": float((res.controls[strategy][1] == 0).mean()),
+            }
+        return rows[i]
+
+    # Mean PM10 decreases with λ (a dearer PM10 never buys less airflow), so bisect the
+    # grid for the first λ that meets the target: log2(len(grid)) + 2 solves, not len(grid).
+    lo, hi = 0, len(LAMBDA_GRID) - 1
+    if evaluate(hi)["mean_pm10_ugm3"] > target:
         raise RuntimeError(f"no λ in {LAMBDA_GRID} brings mean PM10 under {target:.1f} µg/m³: extend LAMBDA_GRID")
+    if evaluate(lo)["mean_pm10_ugm3"] <= target:
+        hi = lo
+    while hi - lo > 1:
+        mid = (lo + hi) // 2
+        if evaluate(mid)["mean_pm10_ugm3"] <= target:
+            hi = mid
+        else:
+            lo = mid
+    chosen = LAMBDA_GRID[hi]
+    sweep = [rows[i] for i in sorted(rows)]
     return LambdaChoice(chosen, ref, target, strategy, n, sweep)
 
 
