@@ -156,10 +156,11 @@ _POLICIES: dict[tuple, tuple[Policy, float]] = {}  # per worker process: built o
 
 
 def _policy_for(station: Station, profile: Profile, strategy: str) -> tuple[Policy, float]:
-    key = (json.dumps(station.to_dict(), sort_keys=True, default=str), profile.name, strategy)
+    builder = STRATEGIES[strategy]
+    key = (json.dumps(station.to_dict(), sort_keys=True, default=str), profile.name, strategy, builder)
     if key not in _POLICIES:
         t0 = time.perf_counter()
-        policy = STRATEGIES[strategy](station, profile)
+        policy = builder(station, profile)
         build_s = time.perf_counter() - t0
         _POLICIES[key] = (policy, getattr(policy, "offline_time_s", 0.0) or build_s)
     return _POLICIES[key]

@@ -62,7 +62,13 @@ def with_pm10_price(station: Station, lam: float) -> Station:
 
 
 def choose_pm10_price(
-    station: Station, profile: Profile, optimization_braking: np.ndarray, *, strategy: str = "sdpo", executor: str = "process"
+    station: Station,
+    profile: Profile,
+    optimization_braking: np.ndarray,
+    *,
+    strategy: str = "sdpo",
+    executor: str = "process",
+    cache_root: Path | None = None,
 ) -> LambdaChoice:
     """Sweep λ on optimization scenarios; keep the smallest that meets the PM10 target."""
     n = min(N_TUNING.get(profile.name, 100), len(optimization_braking))
@@ -77,7 +83,7 @@ def choose_pm10_price(
             s = station.replace(objective__pm10_price_eur_m3_per_ug=float(lam))
             res = assess.assess(
                 s, profile, w, [strategy], executor=executor, progress=False,
-                cache_root=paths.cache_dir(profile.name, "tuning"),
+                cache_root=cache_root or paths.cache_dir(profile.name, "tuning"),
             )
             m = res.metrics[strategy]
             rows[i] = {
