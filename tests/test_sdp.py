@@ -377,6 +377,18 @@ def test_policies_run_a_day_with_the_real_laws(tmp_path):
     pa = SdpaPolicy(solve_cached(st, grids, law, "sdpa", cache_dir=tmp_path), st, law)
     assert po.offline_time_s > 0 and pa.offline_time_s > 0
     greedy = run_day(st, GreedyPolicy(st), ass.braking_kwh[0]).trajectory.objective
+    rng = np.random.default_rng(9)
+    data = stage_data(st)
+    for pol in (po, pa):
+        assert pol.uses_fw_tables  # LogAR1 offers z_law/f_w: decisions skip law.conditional
+        for _ in range(5):  # the fast path decides as the reference does with law.conditional
+            t = int(rng.integers(0, st.n_steps))
+            s, c, w = rng.uniform(24, 72), rng.uniform(20, 200), float(ass.braking_kwh[1, t])
+            pol.decide(t, s, c, w)
+            cond = law.conditional(t + 1, [w])
+            ref = reference_online_value(data, pol.result.grids, pol.result.values[t + 1], t, s, c,
+                                         cond.atoms_kwh[0], cond.probs[0])
+            assert pol.last_value == pytest.approx(ref, rel=1e-9)
     for pol in (po, pa):
         day = run_day(st, pol, ass.braking_kwh[0])
         assert day.failures == 0 and day.decision_times_s.shape == (st.n_steps,)

@@ -234,89 +234,117 @@ def bellman_step(ev, money, lam_c, cq, cphi, sk, stheta, slo, shi, out_v, out_ar
 
 
 @jit
+def _bin(y, grid, step):
+    """First i with grid[i] > y (0..n); O(1) when the grid is uniform with ``step`` > 0."""
+    n = grid.size
+    if step > 0.0:
+        f = (y - grid[0]) / step
+        if f < 0.0:
+            return 0
+        if f >= n - 1:
+            return n if y >= grid[n - 1] else n - 1
+        return int(f) + 1
+    lo = 0
+    hi = n
+    while lo < hi:
+        mid = (lo + hi) // 2
+        if grid[mid] > y:
+            hi = mid
+        else:
+            lo = mid + 1
+    return lo
+
+
+@jit
 def online_decision(
-    soc, pm10, ub_grid, atoms, probs, vnext, wgrid, soc_lo, soc_h, pm10_lo, pm10_h,
+    soc, pm10, ub_grid, ub_step, atoms, probs, vnext, wgrid, wlut, soc_lo, soc_h, pm10_lo, pm10_h,
     a_t, b_t, price, load, dt, rho_c, rho_d, soc_min, soc_max, pmin, pmax, lam, out,
 ):
     """Best (u^b, mode) at one state against a discrete law of W_{t+1}: exhaustive search.
 
-    Candidates: the points of ``ub_grid`` that keep s' in [soc_min, soc_max]
-    exactly, plus the two powers that bring s' onto a bound. ``vnext`` is
-    V_{t+1} on (n_w, n_c, n_s); with n_w = 1 it does not depend on w (SDPO),
-    otherwise it is interpolated at each atom in w (SDPA). Writes
-    (u^b, mode, value) into ``out``.
+    Candidates: the points of ``ub_grid`` strictly inside the feasible power
+    range (s' in [soc_min, soc_max] exactly), plus the two powers that bring
+    s' onto a bound. ``vnext`` is V_{t+1} on (n_w, n_c, n_s); with n_w = 1 it
+    does not depend on w (SDPO), otherwise it is interpolated at each atom in
+    w (SDPA; ``wlut`` from :func:`w_lookup`). Expected money: atoms binned
+    once per mode on the (uniform, ``ub_step`` > 0) power grid, running sums,
+    and a direct sum for the two bound powers: O(K) per decision.
+    Writes (u^b, mode, value) into ``out``.
     """
     nw, nc, ns = vnext.shape
-    # feasible power range (as policies.feasible_power_range)
+    nu = ub_grid.size
+    K = atoms.size
     hi_u = min(pmax, (soc_max - soc) / (rho_c * dt))
     lo_u = max(pmin, -(soc - soc_min) * rho_d / dt)
     if lo_u > 0.0:
         lo_u = 0.0
     if hi_u < 0.0:
         hi_u = 0.0
-    nu = ub_grid.size
-    cand = np.empty(nu + 2)
-    nc_ = 0
-    cand[nc_] = lo_u
-    nc_ += 1
-    for u in range(nu):
-        if ub_grid[u] > lo_u and ub_grid[u] < hi_u:
-            cand[nc_] = ub_grid[u]
-            nc_ += 1
-    if hi_u > lo_u:
-        cand[nc_] = hi_u
-        nc_ += 1
     # weights of the law on the w grid
     wvec = np.zeros(nw)
-    K = atoms.size
     if nw == 1:
         wvec[0] = 1.0
     else:
+        L = wlut.size
+        w0 = wgrid[0]
+        scale = L / (wgrid[nw - 1] - w0)
         for k in range(K):
             a = atoms[k]
             p = probs[k]
-            if a <= wgrid[0]:
+            if p == 0.0:
+                continue
+            if a <= w0:
                 wvec[0] += p
             elif a >= wgrid[nw - 1]:
                 wvec[nw - 1] += p
             else:
-                lo = 0
-                hi = nw - 1
-                while hi - lo > 1:
-                    mid = (lo + hi) // 2
-                    if wgrid[mid] <= a:
-                        lo = mid
-                    else:
-                        hi = mid
-                psi = (a - wgrid[lo]) / (wgrid[hi] - wgrid[lo])
+                cell = int((a - w0) * scale)
+                if cell >= L:
+                    cell = L - 1
+                lo = wlut[cell]
+                while wgrid[lo + 1] <= a:
+                    lo += 1
+                psi = (a - wgrid[lo]) / (wgrid[lo + 1] - wgrid[lo])
                 wvec[lo] += p * (1.0 - psi)
-                wvec[hi] += p * psi
+                wvec[lo + 1] += p * psi
     best_v = np.inf
     best_u = 0.0
     best_m = 1
-    x = np.empty(nc_)
-    P = np.empty(nc_ + 1)
-    S = np.empty(nc_ + 1)
+    P = np.empty(nu + 1)
+    S = np.empty(nu + 1)
+    short = np.empty(nu)
+    du = np.empty(nu)
+    for i in range(nu):
+        du[i] = dt * ub_grid[i]
     row = np.empty(ns)
     for m in range(2):
-        # expected money over the law, at every candidate (x increasing in u)
-        for i in range(nc_):
-            x[i] = load[m] + dt * cand[i]
-        for i in range(nc_ + 1):
+        lm = load[m]
+        for i in range(nu + 1):
             P[i] = 0.0
             S[i] = 0.0
+        x_lo = lm + dt * lo_u
+        x_hi = lm + dt * hi_u
+        sh_lo = 0.0
+        sh_hi = 0.0
         for k in range(K):
+            p = probs[k]
+            if p == 0.0:
+                continue
             a = atoms[k]
-            lo = 0
-            hi = nc_
-            while lo < hi:
-                mid = (lo + hi) // 2
-                if x[mid] > a:
-                    hi = mid
-                else:
-                    lo = mid + 1
-            P[lo] += probs[k]
-            S[lo] += probs[k] * a
+            j = _bin(a - lm, du, dt * ub_step)
+            P[j] += p
+            S[j] += p * a
+            if x_lo > a:
+                sh_lo += p * (x_lo - a)
+            if x_hi > a:
+                sh_hi += p * (x_hi - a)
+        cp = 0.0
+        cs = 0.0
+        for i in range(nu):
+            cp += P[i]
+            cs += S[i]
+            v = (lm + du[i]) * cp - cs
+            short[i] = v if v > 0.0 else 0.0
         # E_w V_{t+1}(·, c') along SoC
         c1 = a_t[m] * pm10 + b_t[m]
         pos = (min(max(c1, pm10_lo), pm10_lo + pm10_h * (nc - 1)) - pm10_lo) / pm10_h
@@ -329,20 +357,25 @@ def online_decision(
                     acc += wvec[l] * ((1.0 - phi) * vnext[l, q, i] + phi * vnext[l, q + 1, i])
             row[i] = acc
         lamc = lam * c1
-        cp = 0.0
-        cs = 0.0
-        for i in range(nc_):
-            cp += P[i]
-            cs += S[i]
-            short = x[i] * cp - cs
-            if short < 0.0:
-                short = 0.0
-            u = cand[i]
+        for i in range(-1, nu + 1):  # -1: the lower bound power, nu: the upper one
+            if i == -1:
+                u = lo_u
+                sh = sh_lo
+            elif i == nu:
+                if not hi_u > lo_u:
+                    continue
+                u = hi_u
+                sh = sh_hi
+            else:
+                u = ub_grid[i]
+                if not (u > lo_u and u < hi_u):
+                    continue
+                sh = short[i]
             s1 = soc + dt * (rho_c * max(u, 0.0) + min(u, 0.0) / rho_d)
             ps = (min(max(s1, soc_lo), soc_lo + soc_h * (ns - 1)) - soc_lo) / soc_h
             qi = min(int(np.floor(ps)), ns - 2)
             th = ps - qi
-            v = price * short + lamc + (1.0 - th) * row[qi] + th * row[qi + 1]
+            v = price * sh + lamc + (1.0 - th) * row[qi] + th * row[qi + 1]
             if v < best_v:
                 best_v = v
                 best_u = u

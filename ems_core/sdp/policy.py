@@ -15,6 +15,16 @@ feasibility exactly (s' in [s_min, s_max], not on a grid).
 * :class:`SdpaPolicy`: the same conditional law (optionally quantised,
   ``n_atoms``); V_{t+1}(s, c, w) from SDPA offline, interpolated in w at
   every atom.
+
+Fast path: calling ``law.conditional`` costs 0.1-0.5 ms per decision with
+the ~5,000 residual samples of the paper profile, more than the whole
+search. A law that also offers the SDPA interface (``z_law(t, n_atoms)``,
+``f_w``, and the coefficient ``a``, as :class:`ems_core.laws.LogAR1` does)
+is therefore tabulated once at construction: per step, e^{Z⁺}, e^{Z⁰} and
+their probabilities, so that online W_{t+1} = w^a e^{Z⁺} (w > 0) or e^{Z⁰}
+(w = 0) is one multiplication per atom. The tabulation is checked against
+``conditional`` at construction (means and expected shortfalls at a few w
+and t, :data:`FAST_LAW_RTOL`); any other law goes through ``conditional``.
 """
 
 from __future__ import annotations
@@ -25,6 +35,64 @@ from ems_core.policies import Policy
 from ems_core.sdp import _kernels
 from ems_core.sdp.grids import StageData, as_stage_data
 from ems_core.sdp.solve import SdpResult
+
+#: relative agreement required between the tabulated f^w law and law.conditional
+FAST_LAW_RTOL = 1e-9
+
+
+class _FwTables:
+    """Per step t = 1..T: e^{Z⁺}, e^{Z⁰} and probabilities, flat with offsets."""
+
+    def __init__(self, law, T: int, n_atoms: int | None):
+        self.a = float(law.a)
+        parts_p, parts_0, parts_pr, off = [], [], [], [0, 0]
+        for t in range(1, T + 1):
+            z, pr = law.z_law(t, n_atoms)
+            z = np.asarray(z, dtype=float).reshape(-1, 2)
+            with np.errstate(under="ignore"):
+                parts_p.append(np.exp(z[:, 0]))
+                parts_0.append(np.exp(z[:, 1]))
+            parts_pr.append(np.asarray(pr, dtype=float))
+            off.append(off[-1] + z.shape[0])
+        self.ez_plus = np.concatenate(parts_p)
+        self.ez_zero = np.concatenate(parts_0)
+        self.probs = np.concatenate(parts_pr)
+        self.offsets = np.asarray(off)  # step t: [off[t], off[t+1])
+
+    def law(self, t: int, w: float) -> tuple[np.ndarray, np.ndarray]:
+        lo, hi = self.offsets[t], self.offsets[t + 1]
+        atoms = (w ** self.a) * self.ez_plus[lo:hi] if w > 0 else self.ez_zero[lo:hi]
+        return atoms, self.probs[lo:hi]
+
+
+def _same_law(a1, p1, a2, p2, rtol: float) -> bool:
+    m1, m2 = float(np.dot(p1, a1)), float(np.dot(p2, a2))
+    if not np.isclose(p1.sum(), p2.sum(), rtol=rtol) or not np.isclose(m1, m2, rtol=rtol, atol=1e-12):
+        return False
+    for x in np.quantile(np.concatenate([a1, a2]), [0.25, 0.5, 0.9]):
+        s1 = float(np.dot(p1, np.maximum(x - a1, 0)))
+        s2 = float(np.dot(p2, np.maximum(x - a2, 0)))
+        if not np.isclose(s1, s2, rtol=rtol, atol=1e-12):
+            return False
+    return True
+
+
+def fw_tables(law, T: int, n_atoms: int | None) -> _FwTables | None:
+    """The fast-path tables of a law with z_law/f_w/a, checked against conditional; None otherwise."""
+    if not all(hasattr(law, k) for k in ("z_law", "f_w", "a", "conditional")):
+        return None
+    try:
+        tab = _FwTables(law, T, n_atoms)
+    except Exception:  # noqa: BLE001 - any failure: use conditional
+        return None
+    for t in sorted({1, T // 3, T // 2, (3 * T) // 4, T}):
+        for w in (0.0, 0.3, 2.0, 7.0):
+            cond = law.conditional(t, np.array([w]), n_atoms)
+            a2, p2 = np.asarray(cond.atoms_kwh, float)[0], np.asarray(cond.probs, float)[0]
+            a1, p1 = tab.law(t, w)
+            if not _same_law(a1, p1, a2, p2, FAST_LAW_RTOL):
+                return None
+    return tab
 
 
 class _SdpPolicy(Policy):
@@ -44,7 +112,11 @@ class _SdpPolicy(Policy):
         g = result.grids
         d = self.data
         self._ub = np.ascontiguousarray(g.ub_online_kw, dtype=float)
-        self._wgrid = np.zeros(1) if g.w_kwh is None else np.ascontiguousarray(g.w_kwh, dtype=float)
+        steps = np.diff(self._ub)
+        self._ub_step = float(steps[0]) if np.allclose(steps, steps[0], rtol=1e-12, atol=0) else 0.0
+        self._wgrid = np.zeros(2) if g.w_kwh is None else np.ascontiguousarray(g.w_kwh, dtype=float)
+        self._wlut = _kernels.w_lookup(self._wgrid) if g.w_kwh is not None else np.zeros(1, dtype=np.int64)
+        self._fw = fw_tables(law, self.data.n_steps, n_atoms)
         self._soc = (float(g.soc_kwh[0]), float(g.soc_kwh[1] - g.soc_kwh[0]))
         self._pm10 = (float(g.pm10_ugm3[0]), float(g.pm10_ugm3[1] - g.pm10_ugm3[0]))
         self._consts = (d.dt_h, d.charge_efficiency, d.discharge_efficiency, d.soc_min_kwh, d.soc_max_kwh,
@@ -55,17 +127,26 @@ class _SdpPolicy(Policy):
 
     def decide(self, t, soc_kwh, pm10_ugm3, last_braking_kwh):
         d = self.data
-        self._w1[0] = last_braking_kwh
-        cond = self.law.conditional(t + 1, self._w1, self.n_atoms)
-        atoms = np.asarray(cond.atoms_kwh, dtype=float)[0]
-        probs = np.asarray(cond.probs, dtype=float)[0]
+        if self._fw is not None:
+            atoms, probs = self._fw.law(t + 1, float(last_braking_kwh))
+        else:
+            self._w1[0] = last_braking_kwh
+            cond = self.law.conditional(t + 1, self._w1, self.n_atoms)
+            atoms = np.asarray(cond.atoms_kwh, dtype=float)[0]
+            probs = np.asarray(cond.probs, dtype=float)[0]
         _kernels.online_decision(
-            float(soc_kwh), float(pm10_ugm3), self._ub, atoms, probs, self.result.values[t + 1], self._wgrid,
+            float(soc_kwh), float(pm10_ugm3), self._ub, self._ub_step, atoms, probs, self.result.values[t + 1],
+            self._wgrid, self._wlut,
             self._soc[0], self._soc[1], self._pm10[0], self._pm10[1], d.pm10_a[t], d.pm10_b[t],
             d.price_eur_per_kwh[t], d.load_kwh[t], *self._consts, self._out,
         )
         self.last_value = self._out[2]
         return float(self._out[0]), int(self._out[1])
+
+    @property
+    def uses_fw_tables(self) -> bool:
+        """True when decisions use the tabulated f^w law instead of calling law.conditional."""
+        return self._fw is not None
 
 
 class SdpoPolicy(_SdpPolicy):

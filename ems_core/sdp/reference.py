@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from ems_core.sdp.grids import Grids, StageData
+from ems_core.sdp.grids import Grids, StageData, interpolate
 
 #: feasibility tolerance on s' (kWh) of the references; the kernels use exact index arithmetic,
 #: the two agree whenever no s' lies within 1e-9 kWh of a bound without being on it.
@@ -46,11 +46,13 @@ def q_value(data: StageData, grids: Grids, Vnext: np.ndarray, t: int, s: float, 
         return np.inf
     c1 = data.pm10_a[t, m] * c + data.pm10_b[t, m]
     x = data.load_kwh[t, m] + data.dt_h * u
-    total = 0.0
-    for a, p in zip(atoms, probs):
-        money = data.price_eur_per_kwh[t] * max(x - a, 0.0)
-        total += p * (money + data.pm10_price * c1 + interp(grids, Vnext, s1, c1, a))
-    return total
+    atoms, probs = np.asarray(atoms, float), np.asarray(probs, float)
+    money = data.price_eur_per_kwh[t] * np.maximum(x - atoms, 0.0)
+    if Vnext.shape[0] == 1:  # V_{t+1} does not depend on w: one interpolation
+        ev = interp(grids, Vnext, s1, c1)
+    else:  # one trilinear interpolation per atom (vectorized over atoms)
+        ev = interpolate(grids, Vnext, np.full(atoms.size, s1), np.full(atoms.size, c1), atoms)
+    return float(np.sum(probs * (money + data.pm10_price * c1 + ev)))
 
 
 def reference_values(data: StageData, grids: Grids, law, kind: str, n_atoms: int | None = None) -> np.ndarray:
