@@ -118,7 +118,7 @@ def run_benchmark(profile: str = "quick", *, repeat: int = 3, growth: bool = Tru
             "offline_1thread_s": by_threads[1]["wall_s"], "offline_2threads_s": by_threads[2]["wall_s"],
             "speedup_2_over_1": by_threads[1]["wall_s"] / by_threads[2]["wall_s"],
             "bellman_2threads_s": by_threads[2]["bellman_s"], "tabulate_2threads_s": by_threads[2]["tabulate_s"],
-            "cpu_1thread_s": by_threads[1]["cpu_s"],
+            "cpu_1thread_s": by_threads[1]["cpu_s"], "cpu_2threads_s": by_threads[2]["cpu_s"],
             "peak_numpy_MB": mem, "values_MB": (station.n_steps + 1) * int(np.prod(g.shape)) * 8 / 1e6,
         })
     out["offline"] = rows
@@ -155,6 +155,8 @@ def run_benchmark(profile: str = "quick", *, repeat: int = 3, growth: bool = Tru
                     n = max(3, int(round(n0 * f)) | 1) if axis != "n_w" else max(3, int(round(n0 * f)))
                     if kind == "sdpa" and f == 2.0 and profile == "paper" and axis != "n_w":
                         continue  # a 2.8 GB value array: skip on the paper grid
+                    if kind == "sdpa" and f == 1.0 and profile == "paper" and axis != "n_soc":
+                        continue  # the same base grid again: measured once (n_soc) on the paper grid
                     s2 = dataclasses.replace(spec, **{axis: n})
                     g = make_grids(station, s2, braking_samples_kwh=opt.braking_kwh, name="growth")
                     g = g if kind == "sdpa" else g.without_w()
