@@ -49,7 +49,6 @@ import time
 from dataclasses import dataclass, field
 from typing import Protocol, Sequence
 
-import numba
 import numpy as np
 
 from ems_core.sdp import _kernels
@@ -240,14 +239,17 @@ def backward(data: StageData, grids: Grids, tables: SdpTables, *, store_policy: 
     ev = np.empty((nw, nc, ns))
     step = _kernels.pick(_kernels.bellman_step, _kernels.bellman_step_serial, nw * nc * ns * 2 * nu)
     t0 = time.perf_counter()
-    with _blas_threads(numba.get_num_threads()):
+    with _blas_threads(1):
         _backward_loop(data, grids, tables, values, policy, store_policy, sh, lam_c, ev, step, dummy_arg)
     return values, policy, time.perf_counter() - t0
 
 
 def _blas_threads(n: int):
-    """Limit the BLAS pool (E_z V matrix product) to the numba thread count: its spinning
-    threads otherwise compete with the kernel's on a 2-core machine."""
+    """Limit the BLAS pool (the E_z V matrix product, ~10 % of SDPA's work) during the recursion.
+
+    One BLAS thread: OpenBLAS workers spin after each of the 720 products and
+    took the cores from the numba threads (SDPA paper grid, 2 threads: 27 s wall
+    and 27 s CPU against 12 s CPU for one thread)."""
     try:
         from threadpoolctl import threadpool_limits
 
