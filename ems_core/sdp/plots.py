@@ -70,3 +70,22 @@ def policy_maps(result: SdpResult, station, law, hours=(3.0, 8.0, 18.0), w_value
     fig.suptitle(f"{result.kind.upper()} policy on the offline grids")
     fig.tight_layout()
     return fig
+
+
+def value_in_w(result: SdpResult, station, hours=(3.0, 8.0, 18.0)):
+    """SDPA: V_t(s, c_0, w) − V_t(s, c_0, 0) over the last braking w, for a few SoC values."""
+    g = result.grids
+    fig, axes = plt.subplots(1, len(hours), figsize=(4 * len(hours), 3.2), squeeze=False)
+    c0 = station.air.initial_pm10_ugm3
+    for k, h in enumerate(hours):
+        t = step_of_hour(station, h)
+        ax = axes[0, k]
+        for s in np.linspace(g.soc_kwh[0], g.soc_kwh[-1], 4):
+            v = result.value_at(t, np.full(g.w_kwh.size, s), np.full(g.w_kwh.size, c0), g.w_kwh)
+            ax.plot(g.w_kwh, v - v[0], marker=".", label=f"s = {s:.0f} kWh")
+        ax.set_title(f"SDPA at {h:g} h, c = {c0:.0f} µg/m³", fontsize=9)
+        ax.set_xlabel("last braking w (kWh)")
+    axes[0, 0].set_ylabel("$V_t(s, c, w) - V_t(s, c, 0)$ (€)")
+    axes[0, -1].legend(fontsize=8)
+    fig.tight_layout()
+    return fig
