@@ -38,12 +38,16 @@ SOLVE_COLS = ["solver", "horizon_steps", "block_steps", "mip_gap_asked", "warm_s
 DAY_COLS = ["solver", "horizon_steps", "replan_steps", "block_steps", "solves", "failures", "timeouts_with_incumbent",
             "clips", "solve_median_ms", "solve_max_ms", "solve_total_s", "day_wall_s", "objective", "money_eur",
             "max_complementarity_kw"]
+LOOP_COLS = ["horizon_steps", "block_steps", "solver", "n_scenarios", "objective_mean", "objective_diff_vs_first",
+             "day_wall_s_mean", "failures"]
+#: closed-loop configurations (h, blocks, solver) compared on optimization scenarios
+LOOP_CFGS = [(30, 10, "highs-enum"), (30, 5, "highs"), (30, 1, "highs"), (60, 20, "highs-enum"), (60, 10, "highs")]
 STAT_COLS = ["statistic", "n_scenarios", "objective_mean", "money_eur_mean", "mean_pm10_ugm3", "objective_diff_vs_mean"]
 PF_COLS = ["what", "objective", "dual_bound", "lp_bound", "money_eur", "mip_gap", "solve_time_s"]
 
 SIZES = {  # instances for the solve tables, per-step references, optimization scenarios for the statistic
-    "quick": dict(instances=12, references=6, stat_scenarios=2),
-    "paper": dict(instances=24, references=12, stat_scenarios=10),
+    "quick": dict(instances=12, references=6, stat_scenarios=2, loop_scenarios=2),
+    "paper": dict(instances=24, references=12, stat_scenarios=10, loop_scenarios=5),
 }
 
 
@@ -116,6 +120,20 @@ def main(argv=None) -> int:
         day_rows.append(r)
         print(f"  day {solver:11s} {r['day_wall_s']:.2f} s, objective {r['objective']:.3f}", flush=True)
 
+    loop_rows = []
+    for h3, b3, solver in LOOP_CFGS:
+        days = [timing.time_day(station, fc, opt.braking_kwh[k], solver, horizon_steps=h3, replan_steps=N,
+                                block_steps=b3, time_limit_s=tl, mip_gap=1e-2 if b3 == 1 else gap)
+                for k in range(sz["loop_scenarios"])]
+        objs = np.array([r["objective"] for r in days])
+        first = objs if not loop_rows else loop_rows[0]["_objs"]
+        loop_rows.append({"horizon_steps": h3, "block_steps": b3, "solver": solver + (" gap 1e-2" if b3 == 1 else ""),
+                          "n_scenarios": len(days), "objective_mean": float(objs.mean()),
+                          "objective_diff_vs_first": float(np.mean(objs - first)),
+                          "day_wall_s_mean": float(np.mean([r["day_wall_s"] for r in days])),
+                          "failures": int(sum(r["failures"] for r in days)), "_objs": objs})
+        print(f"  loop h={h3} blocks={b3} {solver}: {objs.mean():.3f}", flush=True)
+
     stat_rows = []
     base = None
     for stat in ("mean", "median"):
@@ -146,6 +164,8 @@ def main(argv=None) -> int:
         ("One solve at the profile's settings", solve_rows, SOLVE_COLS),
         ("Levers (HiGHS)", lever_rows, SOLVE_COLS),
         ("One controller day", day_rows, DAY_COLS),
+        ("Horizon, blocks and solver in closed loop (MPC days on optimization scenarios, N_mpc of the profile)",
+         loop_rows, LOOP_COLS),
         ("Forecast statistic (MPC on optimization scenarios)", stat_rows, STAT_COLS),
         ("The benchmark day: perfect foresight, greedy, MPC", pf_rows, PF_COLS),
     ]
