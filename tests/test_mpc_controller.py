@@ -150,3 +150,17 @@ def test_build_mpc_policy_reads_the_profile(station):
     assert pol.replan_steps == prof.mpc.replan_steps
     assert pol.block_steps == prof.mpc.ventilation_block_steps
     assert pol.solver == "highs-enum"
+
+
+def test_forecaster_is_fitted_on_the_optimization_set_only(station):
+    from ems_core import scenarios
+    from ems_core.mpc import make_forecaster
+    from ems_core.profiles import get_profile
+
+    opt, ass = scenarios.load_or_make_sets(station, get_profile("quick"))
+    with pytest.raises(scenarios.SealedSetError):
+        make_forecaster(ass)
+    fc = make_forecaster(opt)
+    T = station.n_steps
+    f = fc.forecast(T - 4, 2.0, 30, statistic="mean")
+    assert f.shape == (4,) and np.all(f >= 0)
