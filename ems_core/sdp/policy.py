@@ -40,29 +40,43 @@ from ems_core.sdp.solve import SdpResult
 FAST_LAW_RTOL = 1e-9
 
 
+def _merge_equal(values: np.ndarray, probs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """One atom per distinct value (probabilities summed): a coupled column repeats values."""
+    order = np.argsort(values, kind="stable")
+    v, p = values[order], probs[order]
+    if v.size == 0:
+        return v, p
+    starts = np.concatenate([[0], np.flatnonzero(np.diff(v) != 0) + 1])
+    return v[starts], np.add.reduceat(p, starts)
+
+
 class _FwTables:
-    """Per step t = 1..T: e^{Z⁺}, e^{Z⁰} and probabilities, flat with offsets."""
+    """Per step t = 1..T: the law of e^{Z⁺} (used after w > 0) and of e^{Z⁰} (after w = 0), flat with offsets."""
 
     def __init__(self, law, T: int, n_atoms: int | None):
         self.a = float(law.a)
-        parts_p, parts_0, parts_pr, off = [], [], [], [0, 0]
+        cols = {0: ([], [], [0, 0]), 1: ([], [], [0, 0])}
         for t in range(1, T + 1):
             z, pr = law.z_law(t, n_atoms)
             z = np.asarray(z, dtype=float).reshape(-1, 2)
-            with np.errstate(under="ignore"):
-                parts_p.append(np.exp(z[:, 0]))
-                parts_0.append(np.exp(z[:, 1]))
-            parts_pr.append(np.asarray(pr, dtype=float))
-            off.append(off[-1] + z.shape[0])
-        self.ez_plus = np.concatenate(parts_p)
-        self.ez_zero = np.concatenate(parts_0)
-        self.probs = np.concatenate(parts_pr)
-        self.offsets = np.asarray(off)  # step t: [off[t], off[t+1])
+            pr = np.asarray(pr, dtype=float)
+            for c, (vals, prs, off) in cols.items():
+                with np.errstate(under="ignore"):
+                    v, p = _merge_equal(np.exp(z[:, c]), pr)
+                vals.append(v)
+                prs.append(p)
+                off.append(off[-1] + v.size)
+        self.ez_plus, self.p_plus, self.off_plus = (np.concatenate(cols[0][0]), np.concatenate(cols[0][1]),
+                                                    np.asarray(cols[0][2]))
+        self.ez_zero, self.p_zero, self.off_zero = (np.concatenate(cols[1][0]), np.concatenate(cols[1][1]),
+                                                    np.asarray(cols[1][2]))
 
     def law(self, t: int, w: float) -> tuple[np.ndarray, np.ndarray]:
-        lo, hi = self.offsets[t], self.offsets[t + 1]
-        atoms = (w ** self.a) * self.ez_plus[lo:hi] if w > 0 else self.ez_zero[lo:hi]
-        return atoms, self.probs[lo:hi]
+        if w > 0:
+            lo, hi = self.off_plus[t], self.off_plus[t + 1]
+            return (w ** self.a) * self.ez_plus[lo:hi], self.p_plus[lo:hi]
+        lo, hi = self.off_zero[t], self.off_zero[t + 1]
+        return self.ez_zero[lo:hi], self.p_zero[lo:hi]
 
 
 def _same_law(a1, p1, a2, p2, rtol: float) -> bool:
