@@ -105,7 +105,7 @@ def refinement_table(study: SdpStudy) -> list[dict]:
         for r in rows:
             if r["method"] == m:
                 r["V0_minus_finest_eur"] = r["V0_eur"] - finest
-    write_table(study.out_dir / "sdp_grid_refinement", rows, digits=4,
+    write_table(study.out_dir / "sdp_grid_refinement", rows, digits=7,
                 preamble=f"V_0(s_0, c_0) as the grids are refined (profile {prof.name}); SDPA: mean over w_0 of the optimization set.")
     return rows
 
