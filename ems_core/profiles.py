@@ -73,7 +73,7 @@ PAPER = Profile(
     scenarios=ScenarioSizes(n_optimization=5_000, n_assessment=10_000, n_atoms=20),
     sdp=SdpGrid(n_soc=101, n_pm10=81, n_w=30, n_ub=41, n_ub_online=81),
     mpc=MpcSettings(horizon_steps=60, replan_steps=5),
-    assess=AssessSettings(chunk_size=250, n_mpc_scenarios=300, n_foresight_scenarios=200),
+    assess=AssessSettings(chunk_size=250, n_mpc_scenarios=200, n_foresight_scenarios=100),
     notes="the paper's counts (5,000 / 10,000) and the SDP_NOTES.md grids",
 )
 
