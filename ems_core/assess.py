@@ -300,8 +300,11 @@ def assess(
     tasks, files = [], {s: [] for s in strategies}
     for s in strategies:
         n = min(caps.get(s, len(w)), len(w))
-        for start in range(0, n, chunk_size):
-            stop = min(start + chunk_size, n)
+        # at least four chunks per worker, so that a capped strategy (MPC on a few
+        # hundred scenarios) still keeps every worker busy
+        size = min(chunk_size, max(1, -(-n // (4 * n_workers))))
+        for start in range(0, n, size):
+            stop = min(start + size, n)
             out = run_dir / f"{s}_{start:06d}_{stop:06d}.npz"
             files[s].append(out)
             if not out.is_file():
