@@ -3,7 +3,7 @@
 :func:`run_one_day` plays them through :func:`ems_core.policies.run_day` on
 one assessment scenario and keeps what the figures need (trajectories, the
 MPC's forecasts and solve log, the clairvoyant plan and its bounds);
-:func:`write_day_costs` writes the day's costs to ``day_costs.json`` / ``.csv``
+:func:`write_day_costs` writes the day's costs to ``mpc_day_costs.json`` / ``.csv``
 under ``paths.figures_dir(profile)``; :func:`solver_days` runs the same MPC day
 with each solver for the timing comparison.
 """
@@ -77,16 +77,16 @@ def run_one_day(station: Station, profile: Profile | str, scenario: int = 0, *, 
 
 
 def write_day_costs(day: OneDay) -> tuple:
-    """``day_costs.json`` (rows + metadata) and ``day_costs.csv`` in ``paths.figures_dir(profile)``."""
+    """``mpc_day_costs.json`` (rows + metadata) and ``mpc_day_costs.csv`` in ``paths.figures_dir(profile)``."""
     d = paths.figures_dir(day.profile)
     rows = day.costs()
     cols = list(dict.fromkeys(k for r in rows for k in r))
-    with (d / "day_costs.csv").open("w", newline="") as f:
+    with (d / "mpc_day_costs.csv").open("w", newline="") as f:
         wr = csv.DictWriter(f, fieldnames=cols)
         wr.writeheader()
         wr.writerows(rows)
-    (d / "day_costs.json").write_text(json.dumps({"rows": rows, "meta": day.meta}, indent=1, default=str))
-    return d / "day_costs.json", d / "day_costs.csv"
+    (d / "mpc_day_costs.json").write_text(json.dumps({"rows": rows, "meta": day.meta}, indent=1, default=str))
+    return d / "mpc_day_costs.json", d / "mpc_day_costs.csv"
 
 
 def solver_days(station: Station, profile: Profile | str, braking_kwh, solvers=("cbc", "highs", "highs-enum")) -> list[dict]:
