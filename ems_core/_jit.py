@@ -10,7 +10,17 @@ checks inside hot loops).
 
 from __future__ import annotations
 
-import numba
+import os
+
+# Threads that wait at the end of a parallel region sleep instead of spinning.
+# On a 2-core machine shared with other processes, spinning (libgomp's default)
+# made 2 threads 5-20x slower than 1 (SDPO paper grid: 2-4 s against 0.2-0.4 s)
+# because the spinning thread starves the one it waits for. libgomp reads this
+# when numba first loads it, so it is set here, before numba is imported by any
+# kernel module of ems_core (they all import this one).
+os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
+
+import numba  # noqa: E402
 
 JIT_OPTIONS = dict(cache=True, fastmath=False, error_model="numpy", nogil=True)
 

@@ -7,21 +7,12 @@ check the inputs. Layout: value arrays are (n_w, n_c, n_s), SoC innermost.
 
 from __future__ import annotations
 
-import os
 import types
 
-# Threads that wait at the end of a parallel region sleep instead of spinning.
-# On this 2-core machine, shared with other processes, spinning (libgomp's
-# default) made 2 threads 5-20x slower than 1 (SDPO paper grid: 2-4 s against
-# 0.2-0.4 s) because the spinning thread starves the one it waits for;
-# passive waiting gave 0.2-0.5 s. libgomp reads this when numba first loads
-# it (the first parallel launch), so it is set at import, before any kernel runs.
-os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
+import numpy as np
+from numba import prange
 
-import numpy as np  # noqa: E402
-from numba import prange  # noqa: E402
-
-from ems_core._jit import jit  # noqa: E402
+from ems_core._jit import jit
 
 #: Below this much work per call (state cells × controls, or rows × atoms), the
 #: serial twin of a kernel is used: a parallel region costs a fork/join per
