@@ -227,6 +227,17 @@ def _run_dask(tasks, progress, scheduler, n_workers):
 # -- the runner ------------------------------------------------------------------------
 
 
+def strategy_settings_key(strategy: str, profile: Profile) -> str:
+    """The profile settings a strategy's decisions depend on, hashed into its chunk names.
+
+    Only those: changing the MPC horizon recomputes MPC's chunks and no other, and
+    the assessment's own settings (chunk size, caps) change nothing that is cached.
+    """
+    d = profile.describe()
+    section = {"sdpo": "sdp", "sdpa": "sdp", "mpc": "mpc"}.get(strategy)
+    return _digest(strategy, d[section] if section else None)[:8]
+
+
 def _digest(*parts) -> str:
     h = hashlib.sha256()
     for p in parts:
@@ -290,11 +301,7 @@ def assess(
     caps = dict(n_scenarios or {})
     sdict = station.to_dict()
     root = Path(cache_root) if cache_root else paths.cache_dir(profile.name, "assess")
-    # Everything a policy's decisions depend on; not the assessment's own settings
-    # (chunk size, caps), so that changing a cap reuses every finished chunk.
-    d = profile.describe()
-    key = _digest(sdict, d["name"], d["scenarios"], d["sdp"], d["mpc"], w)
-    run_dir = root / key
+    run_dir = root / _digest(sdict, profile.name, profile.describe()["scenarios"], w)
     run_dir.mkdir(parents=True, exist_ok=True)
 
     tasks, files = [], {s: [] for s in strategies}
@@ -305,7 +312,7 @@ def assess(
         size = min(chunk_size, max(1, -(-n // (4 * n_workers))))
         for start in range(0, n, size):
             stop = min(start + size, n)
-            out = run_dir / f"{s}_{start:06d}_{stop:06d}.npz"
+            out = run_dir / f"{s}_{strategy_settings_key(s, profile)}_{start:06d}_{stop:06d}.npz"
             files[s].append(out)
             if not out.is_file():
                 tasks.append(ChunkTask(sdict, profile.name, s, start, w[start:stop], str(out)))

@@ -118,7 +118,8 @@ def tuned_station(profile: str | Profile, station: Station | None = None) -> tup
 
     profile = get_profile(profile) if isinstance(profile, str) else profile
     station = station or default_station()
-    key = assess._digest(station.to_dict(), profile.describe(), LAMBDA_GRID, PM10_TOLERANCE_UGM3, N_TUNING)
+    key = assess._digest(station.to_dict(), profile.name, profile.describe()["scenarios"], profile.describe()["sdp"],
+                         LAMBDA_GRID, PM10_TOLERANCE_UGM3, N_TUNING)
     path = paths.cache_dir(profile.name, "tuning") / f"lambda_{key}.json"
     if path.is_file():
         choice = LambdaChoice(**json.loads(path.read_text()))
