@@ -249,16 +249,19 @@ def write_all(station: Station, res: AssessmentResult, out_dir: Path, meta: dict
         outputs.write_table(out_dir / "win_counts", wins)
     if share:
         outputs.write_table(out_dir / "foresight_share", share)
-    # per-scenario metrics, long format
+    # per-scenario metrics, long format, gzipped; 9 significant digits (cents of a € and
+    # µs of a decision are far inside that; exact costs are in controls.npz)
     import csv
+    import gzip
 
-    with (out_dir / "per_scenario_metrics.csv").open("w", newline="") as f:
+    with gzip.open(out_dir / "per_scenario_metrics.csv.gz", "wt", newline="") as f:
         wr = csv.writer(f)
         wr.writerow(["strategy", "scenario", *METRICS])
         for s in res.strategies:
             m = res.metrics[s]
+            cols = [np.char.mod("%.9g", m[k]) for k in METRICS]
             for i in range(res.n_scenarios(s)):
-                wr.writerow([s, i, *(m[k][i].item() for k in METRICS)])
+                wr.writerow([s, i, *(c[i] for c in cols)])
     station.to_toml(out_dir / "station_used.toml")
     export_dir = Path(export_dir or out_dir)
     export_dir.mkdir(parents=True, exist_ok=True)
