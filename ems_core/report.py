@@ -97,8 +97,13 @@ def table_markdown(rows: list[dict], meta: dict) -> str:
         key = inv.get(r["strategy"], r["strategy"])
         p = PAPER_TABLE.get(key)
         paper = f"{p['money'][0]} ± {p['money'][1]} / {p['pm10'][0]} / {p['energy'][0]} ± {p['energy'][1]}" if p else ""
+        offline, online = r["offline_time"], f"{r['online_time_ms']:.3g}"
+        if key == "perfect_foresight":  # not a policy: one day-long MILP per scenario, knowing it all
+            offline, online = "a day-long MILP per scenario", "–"
+        elif key == "reference":
+            offline, online = "–", "–"
         body.append(
-            f"| {r['strategy']} | {r['scenarios']:,} | {r['offline_time']} | {r['online_time_ms']:.3g} | "
+            f"| {r['strategy']} | {r['scenarios']:,} | {offline} | {online} | "
             f"{r['money_savings_eur']:.1f} ± {r['money_savings_std_eur']:.2f} | "
             f"{r['pm10_mean_ugm3']:.1f} ± {r['pm10_std_ugm3']:.2f} | "
             f"{r['energy_savings_kwh']:.0f} ± {r['energy_savings_std_kwh']:.1f} | {paper} |"
@@ -106,7 +111,9 @@ def table_markdown(rows: list[dict], meta: dict) -> str:
     note = (
         f"\nProfile `{meta['profile']}`: {meta['n_assessment']:,} assessment scenarios "
         f"(seed {meta['seed']}), λ = {meta['pm10_price']:.3g} €·m³/µg per step. Savings are against the "
-        "reference case on the same scenarios (negative = saved), ± one standard deviation.\n"
+        "reference case on the same scenarios (negative = saved), ± one standard deviation. "
+        "A strategy run on fewer scenarios ran on the first ones of the set. Online time is the mean "
+        "wall time of one decision in the closed loop, on 2 shared cores.\n"
     )
     return head + "\n".join(body) + "\n" + note
 
