@@ -7,9 +7,10 @@ command line and the notebook produce the same files.
 it "by trial and error" and ended with optimized strategies at a mean PM10 of
 106–107 µg/m³ against 108 for the reference: comparable air quality. In our
 model PM10 does not depend on the battery or on braking recovery (the paper's
-footnote: generation is not reduced by recovery), and more airflow always
-lowers it, so any low-airflow step raises the day's mean above the
-reference's. We therefore make the paper's choice explicit: λ is the smallest
+footnote: generation is not reduced by recovery), and more airflow never
+raises it, so no strategy can end below the reference's mean: a low-airflow
+step costs air quality, little when c is near c^o (at night), much at rush
+hour. We therefore make the paper's choice explicit: λ is the smallest
 value on a grid for which SDPO's mean PM10 over optimization scenarios stays
 within ``PM10_TOLERANCE_UGM3`` of the reference case's (the same tolerance as
 our reproduction of the paper's reference mean). The sweep (money against
