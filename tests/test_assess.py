@@ -99,3 +99,22 @@ def test_bad_inputs_are_refused(station, braking, tmp_path):
         assess.assess(station, QUICK, braking, ["greedy"], executor="mpi", cache_root=tmp_path)
     with pytest.raises(ValueError, match="shape"):
         assess.assess(station, QUICK, braking[:, :10], ["greedy"], cache_root=tmp_path)
+
+
+def test_perfect_foresight_is_below_every_strategy_on_each_scenario(station, tmp_path):
+    """The clairvoyant plan bounds every non-anticipative strategy, scenario by scenario.
+
+    The plan is solved to the quick profile's 1 % gap; the margin to the best
+    strategy is tens of euros on the criterion, far beyond that gap.
+    """
+    from ems_core.scenarios import load_or_make_sets
+
+    _, sealed = load_or_make_sets(station, QUICK)
+    w = sealed.braking_kwh[:2]
+    res = assess.assess(
+        station, QUICK, w, ["greedy", "mpc", "sdpo", "perfect_foresight"], executor="serial",
+        cache_root=tmp_path, progress=False,
+    )
+    pf = res.metrics["perfect_foresight"]["objective"]
+    for s in ("greedy", "mpc", "sdpo"):
+        assert np.all(pf < res.metrics[s]["objective"]), s
