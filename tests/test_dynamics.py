@@ -118,3 +118,24 @@ EULER_MEAN_REL_ERROR_MAX_PCT = 1.0
 def test_euler_against_adaptive_solver_on_the_reference_day():
     err = dynamics.euler_error(default_station())
     assert 0.0 < err.mean_relative_error_pct < EULER_MEAN_REL_ERROR_MAX_PCT
+
+
+def test_one_step_f_and_L_agree_with_the_simulator():
+    """f_t (soc_next, pm10_next) and L_t (stage_cost) step by step give the simulated day."""
+    s = default_station()
+    T = s.n_steps
+    rng = np.random.default_rng(3)
+    # 10 steps charging 23 kW, 10 discharging 20 kW: the SoC drifts up by 0.27 kWh a cycle
+    ub = np.where((np.arange(T) // 10) % 2 == 0, 23.0, -20.0)
+    mode = rng.integers(0, 2, T)
+    w = rng.gamma(2.0, 1.5, T + 1)
+    tr = simulate(s, ub, mode, w)
+    soc, c = tr.soc_kwh[0], tr.pm10_ugm3[0]
+    for t in range(T):
+        c_next = dynamics.pm10_next(s, t, c, mode[t])
+        money, discomfort = dynamics.stage_cost(s, t, ub[t], mode[t], w[t + 1], c_next)
+        soc, c = dynamics.soc_next(s, soc, ub[t]), c_next
+        assert soc == pytest.approx(tr.soc_kwh[t + 1], abs=FLOAT_TOL)
+        assert c == pytest.approx(tr.pm10_ugm3[t + 1], rel=1e-12)
+        assert money == pytest.approx(tr.money_eur[t], abs=FLOAT_TOL)
+        assert discomfort == pytest.approx(tr.discomfort[t], rel=1e-12)
