@@ -340,30 +340,29 @@ class LogAR1:
         return int(t)
 
     # -- the law of Z_t and f^w ---------------------------------------------------------
+    def _sample_law(self, kind: str, t: int, x: np.ndarray, n_atoms: int | None) -> tuple[np.ndarray, np.ndarray]:
+        """The empirical law of samples ``x`` (equal weights), or its mean-preserving
+        quantization to ``n_atoms`` (cached per kind, t and n_atoms)."""
+        if x.size == 0:
+            return x, x
+        if n_atoms is None:
+            return x, np.full(x.size, 1.0 / x.size)
+        key = (kind, t, n_atoms)
+        if key not in self._cache:
+            self._cache[key] = quantize_1d(x, min(n_atoms, x.size))
+        return self._cache[key]
+
     def _residual_law(self, t: int, n_atoms: int | None) -> tuple[np.ndarray, np.ndarray]:
         """(log-factors z, probs) of Z_t given on-after-on; quantized on e^z so E[e^Z] is kept."""
         z = self.residuals(t)
-        if z.size == 0:
-            return z, z
-        if n_atoms is None:
-            return z, np.full(z.size, 1.0 / z.size)
-        key = ("res", t, n_atoms)
-        if key not in self._cache:
-            v, p = quantize_1d(np.exp(z), min(n_atoms, z.size))
-            self._cache[key] = (np.log(v), p)
-        return self._cache[key]
+        if n_atoms is None or z.size == 0:
+            return self._sample_law("res", t, z, None)
+        v, p = self._sample_law("res", t, np.exp(z), n_atoms)
+        return np.log(v), p
 
     def _positive_law(self, t: int, n_atoms: int | None) -> tuple[np.ndarray, np.ndarray]:
         """(values kWh, probs) of W_t given on-after-off; quantized preserving the mean."""
-        y = self.positives(t)
-        if y.size == 0:
-            return y, y
-        if n_atoms is None:
-            return y, np.full(y.size, 1.0 / y.size)
-        key = ("pos", t, n_atoms)
-        if key not in self._cache:
-            self._cache[key] = quantize_1d(y, min(n_atoms, y.size))
-        return self._cache[key]
+        return self._sample_law("pos", t, self.positives(t), n_atoms)
 
     def z_law(self, t: int, n_atoms: int | None = None) -> tuple[np.ndarray, np.ndarray]:
         """The law of Z_t, stagewise independent, for SDPA: (atoms (K, 2), probs (K,)).
