@@ -25,6 +25,7 @@ Ventilation decisions are mode indices (0 = low airflow, 1 = high airflow);
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import lru_cache
 
 import numpy as np
 from scipy.integrate import solve_ivp
@@ -51,8 +52,13 @@ def soc_next(station: Station, soc_kwh, ub_kw):
     return soc_kwh + station.dt_h * (b.charge_efficiency * np.maximum(ub, 0.0) + np.minimum(ub, 0.0) / b.discharge_efficiency)
 
 
+@lru_cache(maxsize=32)
 def pm10_coefficients(station: Station) -> tuple[np.ndarray, np.ndarray]:
-    """(A, B), each (T, 2): c_{t+1} = A[t, m] c_t + B[t, m], Euler on (Cidyn)."""
+    """(A, B), each (T, 2): c_{t+1} = A[t, m] c_t + B[t, m], Euler on (Cidyn).
+
+    Computed once per station (stations are frozen and hashable) and returned
+    read-only, since every step function and every simulated day asks for them.
+    """
     inp, air, dt = station.inputs, station.air, station.dt_h
     n = inp.trains_per_h[1:, None]
     co = inp.outdoor_pm10_ugm3[1:, None]
@@ -60,6 +66,8 @@ def pm10_coefficients(station: Station) -> tuple[np.ndarray, np.ndarray]:
     k = station.ventilation.efficiency_m3_per_kwh / air.volume_m3 * uv + air.natural_ventilation_per_train * n
     A = 1.0 - dt * air.deposition_per_h - dt * k
     B = dt * air.generation_ug_h_per_m3 * n**2 + dt * k * co
+    A.setflags(write=False)
+    B.setflags(write=False)
     return A, B
 
 
