@@ -41,6 +41,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ems_core import dynamics
+from ems_core._jit import jit
 from ems_core.station import Station
 
 
@@ -63,6 +64,42 @@ class DecisionStats:
     def reset(self) -> None:
         self.decision_times_s.clear()
         self.failures = self.fallback_decisions = self.clips = 0
+
+
+#: Ties between controls. A search over a finite set of controls (the SDP policies' online
+#: search, enum-dp's ventilation schedules) decides for the first control, in its own search
+#: order, whose value is within this relative tolerance of the minimum. Two controls whose
+#: values differ only by rounding then give the same decision on every machine, whatever
+#: SIMD path NumPy, OpenBLAS or Numba take there (``benchmarks/cross_cpu.py`` measures how
+#: far apart two builds' numbers are). 1e-9 is far above rounding (a day's criterion sums
+#: 720 stage costs, each a few float64 operations, so it carries errors of order 1e-13
+#: relative) and far below anything the models can resolve (the value functions are
+#: interpolated on grids of a few kWh and µg/m³). The greedy rule makes no choice among
+#: controls: its power is a continuous function of the state, the same in both branches
+#: where they meet (no braking surplus nor shortfall gives 0 kW), so it needs no tie rule.
+DECISION_TIE_RTOL = 1e-9
+
+
+@jit
+def first_within_tolerance(values, rtol):
+    """Index of the first of ``values`` within ``rtol`` (relative) of their minimum; −1 if none is finite.
+
+    The decision rule of every exhaustive search (:data:`DECISION_TIE_RTOL`):
+    values that differ by rounding only (another CPU's SIMD path, another summation order)
+    tie, and the tie goes to the first in the search's own order, which is the same everywhere.
+    """
+    n = values.size
+    vmin = np.inf
+    for i in range(n):
+        if values[i] < vmin:
+            vmin = values[i]
+    if not vmin < np.inf:
+        return -1
+    limit = vmin + rtol * abs(vmin)
+    for i in range(n):
+        if values[i] <= limit:
+            return i
+    return -1
 
 
 class Policy(ABC):

@@ -1,8 +1,9 @@
 """The MPC with the operable-policy costs (issue 13): switching cost, minimum dwell, battery wear.
 
 The defaults (no switching cost, a one-step dwell, no wear cost) are the paper's
-model: with them every MPC solver must return, bit for bit, the plans it returned
-before these features existed. ``data/golden_mpc.npz`` holds them, computed by
+model: with them every MPC solver must return the plans it returned before these
+features existed: the same modes, and floats equal to the cross-machine tolerance of
+:mod:`ems_core.ulps`. ``data/golden_mpc.npz`` holds them, computed by
 :func:`golden_plans` with the code of commit 2ae0064 (main before issue 13 was merged: before the MPC side of
 issue 13): regenerate it only on purpose, with
 
@@ -126,15 +127,26 @@ def station():
     return default_station()
 
 
-# -- defaults: the plans of before, bit for bit ---------------------------------------------------
+# -- defaults: the plans of before, the same decisions and floats to ulps ---------------------------
 
 
-def test_defaults_reproduce_the_golden_plans_bit_for_bit(station):
+def test_defaults_reproduce_the_golden_plans(station):
+    """Every mode exactly, every float to the cross-machine tolerance (``ems_core.ulps``): the
+    golden file was written on another machine, whose NumPy and BLAS round otherwise."""
+    from ems_core.ulps import disagreement, power_scale_kw
+
     golden, states, w = _load_golden()
     now = golden_plans(station, states, w)
-    for key, val in now.items():
-        assert np.array_equal(val, golden[key], equal_nan=True), f"{key} differs from the plans before issue 13"
     assert sorted(now) == sorted(k for k in golden if not k.startswith("state__") and k != "braking_kwh")
+    power_kw = power_scale_kw(station)
+    scales = {"battery_kw": power_kw, "charge_kw": power_kw, "discharge_kw": power_kw, "ub_kw": power_kw,
+              "grid_kwh": power_kw * station.dt_h}  # a step's grid energy can cancel to near zero
+    problems = {}
+    for key, val in now.items():
+        field = key.rpartition("__")[2]
+        problems[key] = disagreement(val, golden[key], exact=field == "mode", scale=scales.get(field, 0.0))
+    problems = {k: v for k, v in problems.items() if v}
+    assert not problems, "differs from the plans before issue 13:\n" + "\n".join(f"{k}: {v}" for k, v in problems.items())
 
 
 # -- a MILP worked by hand: one forced switch ----------------------------------------------------

@@ -1,8 +1,9 @@
 """Operable policies (issue 13): switching cost, minimum dwell, battery wear.
 
 The defaults (no switching cost, a one-step dwell, no wear cost) are the
-paper's model: with them every strategy must give, bit for bit, the controls
-and daily costs it gave before these features existed. ``golden_defaults.npz``
+paper's model: with them every strategy must give the controls and daily costs
+it gave before these features existed: the same decisions, and floats equal to
+the cross-machine tolerance of :mod:`ems_core.ulps`. ``golden_defaults.npz``
 holds them, computed by :func:`golden_runs` with the code of commit 2ae0064,
 main just before issue 13 was merged.
 """
@@ -64,14 +65,29 @@ def golden_runs(station=None) -> dict[str, np.ndarray]:
 
 
 @pytest.mark.slow
-def test_defaults_reproduce_the_golden_runs_bit_for_bit():
+def test_defaults_reproduce_the_golden_runs():
+    """Every decision exactly, every float to the cross-machine tolerance (``ems_core.ulps``).
+
+    The golden file was written on another machine (its NumPy had AVX-512 ``exp`` and ``log``),
+    so its braking values, powers and costs may differ from this machine's in their last bits.
+    """
+    from ems_core.ulps import disagreement, power_scale_kw
+
+    station = default_station()
     golden = dict(np.load(GOLDEN_PATH))
-    now = golden_runs()
-    np.testing.assert_array_equal(now["braking_kwh"], golden["braking_kwh"],
-                                  err_msg="the quick assessment scenarios changed: the golden runs no longer apply")
+    now = golden_runs(station)
     assert sorted(now) == sorted(golden)
+    problems = {}
     for key in golden:
-        assert np.array_equal(now[key], golden[key]), f"{key} differs from the run before issue 13"
+        field = key.rpartition("__")[2]
+        if field == "mode":
+            problems[key] = disagreement(now[key], golden[key], exact=True)
+        elif field == "ub_kw":
+            problems[key] = disagreement(now[key], golden[key], scale=power_scale_kw(station))
+        else:  # braking_kwh, cost_eur, objective
+            problems[key] = disagreement(now[key], golden[key])
+    problems = {k: v for k, v in problems.items() if v}
+    assert not problems, "differs from the golden runs (issue 13's defaults):\n" + "\n".join(f"{k}: {v}" for k, v in problems.items())
 
 
 # -- the station's three fields ------------------------------------------------------------

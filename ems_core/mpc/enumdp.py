@@ -46,6 +46,7 @@ from ems_core._jit import jit
 from ems_core.dynamics import SOC_ROUNDING_TOL_KWH
 from ems_core.mpc.battery import _backward, _controls, _forward, _value_at, _Workspace, tie_code
 from ems_core.mpc.milp import OPTIMAL, HorizonData, Plan, operating_costs
+from ems_core.policies import DECISION_TIE_RTOL, first_within_tolerance
 
 #: Most ventilation blocks enumerated (2^12 = 4096 backward passes); past it the controller
 #: solves the MILP.
@@ -87,16 +88,16 @@ def _code_costs(starts, prev, held, dwell, sigma, out):
 @jit
 def _enumerate(price, base, vent_extra, braking, A0, B0, gco, g, c0, block, n_blocks, lam, xlo, xhi, smin, smax,
                rc, rd, eps, dt, pmin, pmax, s0, tie, off, lens, slopes, cnt, val, bx, bs, tl, ts, net, totals,
-               pm10_out, x_out, soc_out, u_out, e_out, code_cost):
+               pm10_out, x_out, soc_out, u_out, e_out, code_cost, tie_rtol):
     """Every schedule's optimum into totals (2^n_blocks,); the best one's trajectories into the outputs.
 
     ``code_cost`` is empty (no switching cost nor dwell) or each schedule's switching cost
     (:func:`_code_costs`, inf: skipped). Returns the best schedule's code (bit k = mode of
-    block k) and its Σ L (money + λ Σ c, no ε, no switching cost).
+    block k) and its Σ L (money + λ Σ c, no ε, no switching cost). Ties between schedules
+    (:data:`ems_core.policies.DECISION_TIE_RTOL`, ``tie_rtol``): the first schedule, in the
+    order of their codes, within ``tie_rtol`` of the best total.
     """
     h = price.size
-    best = 0
-    best_v = np.inf
     costed = code_cost.size > 0
     for code in range(1 << n_blocks):
         if costed and code_cost[code] == np.inf:
@@ -114,9 +115,9 @@ def _enumerate(price, base, vent_extra, braking, A0, B0, gco, g, c0, block, n_bl
         if costed:
             v += code_cost[code]
         totals[code] = v
-        if v < best_v:
-            best_v = v
-            best = code
+    best = first_within_tolerance(totals, tie_rtol)
+    if best < 0:  # every schedule was skipped: the caller's data admits none
+        best = 0
     c = c0
     pm10_out[0] = c
     for j in range(h):
@@ -177,7 +178,7 @@ class EnumDpSolver:
             d.block, nb, d.lam, dt * d.power_min_kw / d.rho_d, dt * d.rho_c * d.power_max_kw, d.soc_min_kwh,
             d.soc_max_kwh, d.rho_c, d.rho_d, d.battery_penalty, dt, d.power_min_kw, d.power_max_kw,
             min(max(s0, d.soc_min_kwh), d.soc_max_kwh), self._tie, ws.off, ws.lens, ws.slopes, ws.cnt, ws.val, ws.bx, ws.bs,
-            ws.tl, ws.ts, net, totals, c, x, soc, u, e, code_cost,
+            ws.tl, ws.ts, net, totals, c, x, soc, u, e, code_cost, DECISION_TIE_RTOL,
         )
         elapsed = time.perf_counter() - t0
         self.last_totals = totals

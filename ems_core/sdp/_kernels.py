@@ -14,6 +14,7 @@ from numba import prange
 
 from ems_core._jit import jit
 from ems_core.dynamics import power_range_kw, soc_change_kwh
+from ems_core.policies import first_within_tolerance
 
 #: Below this much work per call (state cells × controls, or rows × atoms), the
 #: serial twin of a kernel is used: a parallel region costs a fork/join per
@@ -311,7 +312,7 @@ def _bin(y, grid, step):
 def online_decision(
     soc, pm10, ub_grid, ub_step, atoms, probs, vnext0, vnext1, mode_cost, mode_ok, wgrid, wlut,
     soc_lo, soc_h, pm10_lo, pm10_h, a_t, b_t, price, load, dt, rho_c, rho_d, soc_min, soc_max, pmin, pmax,
-    lam, wear_dt, out,
+    lam, wear_dt, tie_rtol, out,
 ):
     """Best (u^b, mode) at one state against a discrete law of W_{t+1}: exhaustive search.
 
@@ -326,6 +327,12 @@ def online_decision(
     for one step). Expected money: atoms binned once per mode on the
     (uniform, ``ub_step`` > 0) power grid, running sums, and a direct sum for
     the two bound powers: O(K) per decision. Writes (u^b, mode, value) into ``out``.
+
+    Ties (:data:`ems_core.policies.DECISION_TIE_RTOL`, passed as ``tie_rtol``): the
+    decision is the first candidate, in the order searched (mode 0 then 1; in a mode,
+    the lower bound power, the grid powers upwards, the upper bound power), whose value
+    is within ``tie_rtol`` (relative) of the minimum, so that two candidates equal up to
+    rounding give the same decision on every machine.
     """
     nw, nc, ns = vnext0.shape
     nu = ub_grid.size
@@ -358,9 +365,10 @@ def online_decision(
                 psi = (a - wgrid[lo]) / (wgrid[lo + 1] - wgrid[lo])
                 wvec[lo] += p * (1.0 - psi)
                 wvec[lo + 1] += p * psi
-    best_v = np.inf
-    best_u = 0.0
-    best_m = 1
+    cand_v = np.empty(2 * (nu + 2))
+    cand_u = np.empty(2 * (nu + 2))
+    cand_m = np.empty(2 * (nu + 2), dtype=np.int64)
+    n_cand = 0
     P = np.empty(nu + 1)
     S = np.empty(nu + 1)
     short = np.empty(nu)
@@ -435,13 +443,19 @@ def online_decision(
                 v += extra
             if wear_dt != 0.0:
                 v += wear_dt * abs(u)
-            if v < best_v:
-                best_v = v
-                best_u = u
-                best_m = m
-    out[0] = best_u
-    out[1] = best_m
-    out[2] = best_v
+            cand_v[n_cand] = v
+            cand_u[n_cand] = u
+            cand_m[n_cand] = m
+            n_cand += 1
+    j = first_within_tolerance(cand_v[:n_cand], tie_rtol)
+    if j < 0:  # no candidate (no mode allowed): the value is +inf
+        out[0] = 0.0
+        out[1] = 1
+        out[2] = np.inf
+    else:
+        out[0] = cand_u[j]
+        out[1] = cand_m[j]
+        out[2] = cand_v[j]
 
 
 expected_shortfall_serial = _serial_twin(expected_shortfall, "expected_shortfall_serial")

@@ -50,6 +50,7 @@ from typing import Any
 import numpy as np
 
 from ems_core.laws import ConditionalLaw
+from ems_core.policies import DECISION_TIE_RTOL
 from ems_core.scenarios import ScenarioSet, require_optimization
 from ems_core.sdp import _kernels
 from ems_core.sdp.grids import Grids, StageData, as_stage_data
@@ -313,7 +314,7 @@ class SdplPolicy(_SdpPolicy):
             float(soc_kwh), float(pm10_ugm3), self._ub, self._ub_step, atoms, probs, v0, v1, self._cost2, self._ok2,
             self._mapped, lut,
             self._soc[0], self._soc[1], self._pm10[0], self._pm10[1], d.pm10_a[t], d.pm10_b[t],
-            d.price_eur_per_kwh[t], d.load_kwh[t], *self._consts, self._wear_dt, self._out,
+            d.price_eur_per_kwh[t], d.load_kwh[t], *self._consts, self._wear_dt, DECISION_TIE_RTOL, self._out,
         )
         self.last_value = self._out[2]
         return float(self._out[0]), int(self._out[1])
