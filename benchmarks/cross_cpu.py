@@ -22,7 +22,8 @@ ventilation mode, or a battery power more than :data:`ems_core.ulps.CROSS_MACHIN
 of its scale :func:`ems_core.ulps.power_scale_kw` apart), the largest per-scenario difference
 of the daily money and criterion, in € and in ulps, and whether Table I's printed digits
 (mean ± standard deviation of the money saving) are the same. It writes
-``cross_cpu.md`` / ``.csv`` / ``.json`` to ``paths.figures_dir(profile)``, or to ``--out``.
+``cross_cpu.md`` / ``.csv`` / ``.json`` and the README's ``cross_cpu_summary.md`` to
+``paths.figures_dir(profile)``, or to ``--out``.
 ``tests/test_cross_cpu.py`` runs it on a small case in ``make test``.
 """
 
@@ -175,7 +176,40 @@ def run(profile_name: str, n_scenarios: int, strategies: list[str], out_dir: Pat
                 "window's top per step, `ems_core.ulps`); costs and braking in ulps of the values.")
     outputs.write_table(out_dir / "cross_cpu", rows, digits=3, preamble=preamble)
     outputs.write_json(out_dir / "cross_cpu.json", summary, profile=profile_name)
+    (out_dir / "cross_cpu_summary.md").write_text(summary_markdown(summary))
     return summary
+
+
+def summary_markdown(summary: dict) -> str:
+    """The README's few lines: what was compared, and what differed."""
+    rows = summary["rows"]
+    plays = [r for r in rows if not r["what"].startswith("braking energy")]
+    braking = [r for r in rows if r["what"].startswith("braking energy")]
+    n_decisions = sum(r["values"] for r in plays)
+    worst_cost = max(plays, key=lambda r: r["max_cost_eur_ulps"])
+    worst_obj = max(plays, key=lambda r: r["max_objective_ulps"])
+    worst_power = max(plays, key=lambda r: r["max_power_ulps"])
+    lines = [
+        f"{summary['n_scenarios']:,} sealed assessment scenarios of the {summary['profile']} profile, "
+        f"{len(plays)} strategies, on this machine and on the second build "
+        f"(`benchmarks/cross_cpu.py`; `figures/cross_cpu.md` has a row per strategy).",
+        "",
+        "| what | value |",
+        "|---|---|",
+        f"| decisions compared (step × scenario × strategy) | {n_decisions:,} |",
+        f"| decisions that differ | {summary['decisions_differing']:,} |",
+        f"| braking values that differ, largest difference | {sum(r['values_differing'] for r in braking):,}, "
+        f"{max(r['max_ulps'] for r in braking):.3g} ulps |",
+        f"| largest difference of a battery power | {worst_power['max_power_ulps']:.3g} ulps of "
+        f"{summary['power_scale_kw']:.0f} kW ({worst_power['what']}) |",
+        f"| largest difference of a daily bill | {worst_cost['max_cost_eur_diff']:.3g} €, "
+        f"{worst_cost['max_cost_eur_ulps']:.3g} ulps ({worst_cost['what']}) |",
+        f"| largest difference of a daily criterion | {worst_obj['max_objective_diff']:.3g} €, "
+        f"{worst_obj['max_objective_ulps']:.3g} ulps ({worst_obj['what']}) |",
+        f"| tolerance (`ems_core.ulps.CROSS_MACHINE_ULPS`) | {summary['cross_machine_ulps']} ulps |",
+        f"| Table I's printed digits the same | {'yes' if summary['table_i_same'] else 'no'} |",
+    ]
+    return "\n".join(lines) + "\n"
 
 
 def main(argv=None) -> int:
