@@ -192,7 +192,7 @@ def summary_markdown(summary: dict) -> str:
     lines = [
         f"{summary['n_scenarios']:,} sealed assessment scenarios of the {summary['profile']} profile, "
         f"{len(plays)} strategies, on this machine and on the second build "
-        f"(`benchmarks/cross_cpu.py`; `figures/cross_cpu.md` has a row per strategy).",
+        f"(`benchmarks/cross_cpu.py`; `cross_cpu.md` beside this file has a row per strategy).",
         "",
         "| what | value |",
         "|---|---|",

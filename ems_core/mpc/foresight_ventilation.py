@@ -44,6 +44,7 @@ import numpy as np
 from ems_core import dynamics
 from ems_core._jit import jit
 from ems_core.mpc import milp
+from ems_core.policies import DECISION_TIE_RTOL
 from ems_core.station import Station
 
 #: Relative widening of each step's PM10 envelope: c' = A c + B from a grid point is
@@ -54,7 +55,7 @@ ENVELOPE_PAD = 1e-9
 
 
 @jit
-def _ventilation_dp(A, B, lam, cost_low, cost_high, lo, hi, W, modes, c0):
+def _ventilation_dp(A, B, lam, cost_low, cost_high, lo, hi, W, modes, c0, tie_rtol):
     """Ŵ (T+1, n) on the per-step grids [lo_t, hi_t]; the forward schedule into ``modes``.
 
     Returns Ŵ_0 at c0 (interpolated on the grid of step 0, which holds c0). The
@@ -98,22 +99,20 @@ def _ventilation_dp(A, B, lam, cost_low, cost_high, lo, hi, W, modes, c0):
     phi = pos - q
     bound = W[0, q] + phi * (W[0, q + 1] - W[0, q])
     c = c0
+    vm = np.empty(2)
     for t in range(T):
         h1 = (hi[t + 1] - lo[t + 1]) / (n - 1)
         inv1 = 1.0 / h1 if h1 > 0.0 else 0.0
-        best = np.inf
-        bm = 1
-        for m in range(1, -1, -1):  # high first: it wins ties
+        for m in range(2):
             c1 = A[t, m] * c + B[t, m]
             pos = (c1 - lo[t + 1]) * inv1
             pos = min(max(pos, 0.0), n - 1.0)
             q = min(int(pos), n - 2)
             phi = pos - q
             k = cost_high[t] if m == 1 else cost_low[t]
-            v = lam * c1 + k + W[t + 1, q] + phi * (W[t + 1, q + 1] - W[t + 1, q])
-            if v < best:
-                best = v
-                bm = m
+            vm[m] = lam * c1 + k + W[t + 1, q] + phi * (W[t + 1, q + 1] - W[t + 1, q])
+        vmin = min(vm[0], vm[1])
+        bm = 1 if vm[1] <= vmin + tie_rtol * abs(vmin) else 0  # high first: it wins ties (DECISION_TIE_RTOL)
         modes[t] = bm
         c = A[t, bm] * c + B[t, bm]
     return bound
@@ -163,7 +162,8 @@ class VentilationGrid:
         if k0.shape != (self.T,) or k1.shape != (self.T,) or not (np.all(np.isfinite(k0)) and np.all(np.isfinite(k1))):
             raise ValueError(f"mode costs must be two arrays of {self.T} finite values")
         modes = np.empty(self.T, dtype=np.int64)
-        bound = _ventilation_dp(self.A, self.B, self.lam, k0, k1, self.lo, self.hi, self._W, modes, self.c0)
+        bound = _ventilation_dp(self.A, self.B, self.lam, k0, k1, self.lo, self.hi, self._W, modes, self.c0,
+                                DECISION_TIE_RTOL)
         cost = _pm10_cost(self.A, self.B, self.lam, modes, self.c0) + float(np.where(modes == 1, k1, k0).sum())
         return VentilationDay(modes, float(bound), float(cost))
 
