@@ -34,7 +34,6 @@ import os
 import signal
 import threading
 import time
-import zipfile
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import dataclass
 from multiprocessing import get_context
@@ -297,14 +296,15 @@ def read_chunk(spec: ChunkSpec) -> dict[str, np.ndarray]:
     do not match the checksum written with them.
     """
     try:
-        with np.load(spec.path, allow_pickle=False) as z:
-            arrays = {k: z[k] for k in z.files}
-    except (OSError, ValueError, EOFError, KeyError, zipfile.BadZipFile) as e:
-        raise ChunkError(spec.path, f"unreadable ({type(e).__name__}: {e})") from e
+        arrays = fingerprint.read_npz(spec.path)
+    except fingerprint.DamagedFile as e:
+        raise ChunkError(spec.path, e.reason) from e
     try:
         header = json.loads(str(arrays.pop("header")))
     except (KeyError, json.JSONDecodeError) as e:
         raise ChunkError(spec.path, "no readable header (written by an older version?)") from e
+    if not isinstance(header, dict):
+        raise ChunkError(spec.path, "no readable header (written by an older version?)")
     for k, v in spec.header().items():
         if header.get(k) != v:
             raise ChunkError(spec.path, f"its {k} is {header.get(k)!r}, expected {v!r}")

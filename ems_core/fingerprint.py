@@ -9,6 +9,10 @@ module, at any depth and inside functions too (:func:`module_closure`). A
 change to any line of that code changes the key, so a cached number is never
 served for code that would now compute another one; a change to a module the
 computation cannot reach (a figure, the command line) leaves it valid.
+
+Every cache reads its ``.npz`` files through :func:`read_npz`, which returns
+the arrays as written or raises :class:`DamagedFile` (whatever the damage), so
+that the caller recomputes.
 """
 
 from __future__ import annotations
@@ -94,3 +98,38 @@ def code_digest(*names: str) -> str:
     for m in sorted(set().union(*(module_closure(n) for n in names))):
         h.update(m.encode() + b"\x00" + _module_file(m).read_bytes() + b"\x00")
     return h.hexdigest()
+
+
+# -- cache files: read whole or reported damaged ------------------------------------------
+
+
+class DamagedFile(ValueError):
+    """A cache file that exists but cannot be read back as it was written."""
+
+    def __init__(self, path: Path, reason: str):
+        super().__init__(f"{path}: {reason}")
+        self.path, self.reason = Path(path), reason
+
+
+def read_npz(path: str | Path) -> dict[str, np.ndarray]:
+    """Every array of an ``.npz`` file, read in full without pickle, or :class:`DamagedFile`.
+
+    Reading every member to its end makes :mod:`zipfile` check each member's CRC-32, so an
+    array that is returned is the array written. A damaged file (cut short, a flipped bit,
+    overwritten) fails in the zip reader, in zlib or in NumPy's header parser, each with its
+    own exceptions: a bit-flip test of a chunk file met ``zipfile.BadZipFile``, ``zlib.error``,
+    ``NotImplementedError`` (a flipped compression method), ``RuntimeError`` (a flipped
+    "encrypted" flag) and ``tokenize.TokenError`` (a flipped array header), beside ``OSError``,
+    ``EOFError``, ``ValueError`` and ``KeyError``. A list would miss the next one, so every
+    ``Exception`` of the read is :class:`DamagedFile`, naming the file and the error. Only
+    ``MemoryError`` passes: it says nothing about the file.
+    """
+    path = Path(path)
+    try:
+        # the file opened here, not by np.load: np.load leaks its handle when the zip cannot be opened
+        with path.open("rb") as f, np.load(f, allow_pickle=False) as z:
+            return {k: z[k] for k in z.files}
+    except MemoryError:
+        raise
+    except Exception as e:  # noqa: BLE001 -- see the docstring: any failure to parse is damage
+        raise DamagedFile(path, f"unreadable ({type(e).__name__}: {e})") from e

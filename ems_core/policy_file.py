@@ -25,7 +25,6 @@ import hashlib
 import json
 import math
 import os
-import zipfile
 from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
@@ -267,15 +266,17 @@ def load_policy(path: str | Path, *, station: Station | None = None, check_code:
     if not path.is_file():
         raise PolicyFileError(f"policy file not found: {path}")
     try:
-        with path.open("rb") as f, np.load(f, allow_pickle=False) as z:
-            if "header" not in z.files:
-                raise _refuse(path, f"not a policy file (arrays {z.files[:5]})")
-            header = json.loads(str(z["header"]))
-            arrays = {k: z[k] for k in z.files if k != "header"}
-    except PolicyFileError:
-        raise
-    except (OSError, EOFError, ValueError, zipfile.BadZipFile, KeyError) as e:
-        raise _refuse(path, f"truncated or corrupted ({type(e).__name__}: {e})") from e
+        arrays = fingerprint.read_npz(path)
+    except fingerprint.DamagedFile as e:
+        raise _refuse(path, f"truncated or corrupted ({e.reason})") from e
+    if "header" not in arrays:
+        raise _refuse(path, f"not a policy file (arrays {sorted(arrays)[:5]})")
+    try:
+        header = json.loads(str(arrays.pop("header")))
+    except json.JSONDecodeError as e:
+        raise _refuse(path, f"truncated or corrupted (its header: {e})") from e
+    if not isinstance(header, dict):
+        raise _refuse(path, "not a policy file (its header is not a JSON object)")
     if header.get("format") != FORMAT:
         raise _refuse(path, f"format {header.get('format')!r}, expected {FORMAT!r}")
     if header.get("format_version") != FORMAT_VERSION:

@@ -35,14 +35,13 @@ import hashlib
 import json
 import logging
 import os
-import zipfile
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Literal
 
 import numpy as np
 
-from ems_core import paths
+from ems_core import fingerprint, paths
 from ems_core.station import Station
 
 log = logging.getLogger(__name__)
@@ -245,15 +244,18 @@ class ScenarioSet:
         if not path.is_file():
             raise ScenarioFileError(f"scenario file not found: {path}")
         try:
-            with path.open("rb") as f, np.load(f, allow_pickle=False) as z:
-                if "braking_kwh" not in z.files or "meta" not in z.files:
-                    raise ScenarioFileError(f"{path}: not a scenario set (arrays {z.files})")
-                w = z["braking_kwh"]
-                meta = json.loads(str(z["meta"]))
-        except ScenarioFileError:
-            raise
-        except (OSError, EOFError, ValueError, zipfile.BadZipFile, KeyError) as e:
-            raise ScenarioFileError(f"{path}: truncated or corrupted scenario file ({type(e).__name__}: {e})") from e
+            arrays = fingerprint.read_npz(path)
+        except fingerprint.DamagedFile as e:
+            raise ScenarioFileError(f"{path}: truncated or corrupted scenario file ({e.reason})") from e
+        if "braking_kwh" not in arrays or "meta" not in arrays:
+            raise ScenarioFileError(f"{path}: not a scenario set (arrays {sorted(arrays)})")
+        w = arrays["braking_kwh"]
+        try:
+            meta = json.loads(str(arrays["meta"]))
+        except json.JSONDecodeError as e:
+            raise ScenarioFileError(f"{path}: truncated or corrupted scenario file (its record: {e})") from e
+        if not isinstance(meta, dict):
+            raise ScenarioFileError(f"{path}: not a scenario set (its record is not a JSON object)")
         if meta.get("format") != _FORMAT:
             raise ScenarioFileError(f"{path}: format {meta.get('format')!r}, expected {_FORMAT!r}")
         if w.ndim != 2 or w.shape != (meta.get("n"), meta.get("n_steps", -2) + 1):

@@ -127,6 +127,28 @@ def test_a_changed_file_is_refused(exported, tmp_path, edit_header, edit_arrays,
         policy_file.load_policy(bad)
 
 
+#: bits flipped in a policy file, at fixed-seed random positions
+N_FLIPS = 60
+
+
+def test_a_flipped_bit_is_refused_or_harmless(exported, tmp_path):
+    """A damaged file is refused with a PolicyFileError (a zlib, zip or header-parser error is one), or, when the
+    bit is zip metadata nobody reads, decides exactly as the intact file."""
+    _, policy, _, path = exported
+    intact = path.read_bytes()
+    expected = policy_file.load_policy(path).decide(100, 40.0, 80.0, 1.0)
+    bad = tmp_path / "flipped.npz"
+    for bit in np.random.default_rng(11).choice(len(intact) * 8, N_FLIPS, replace=False):
+        damaged = bytearray(intact)
+        damaged[bit // 8] ^= 1 << (bit % 8)
+        bad.write_bytes(bytes(damaged))
+        try:
+            loaded = policy_file.load_policy(bad)
+        except policy_file.PolicyFileError:
+            continue
+        assert loaded.decide(100, 40.0, 80.0, 1.0) == expected, bit
+
+
 def test_the_header_is_documented_json_with_everything_needed(exported):
     kind, policy, _, path = exported
     with np.load(path, allow_pickle=False) as z:

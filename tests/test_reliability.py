@@ -186,6 +186,94 @@ def test_loading_refuses_a_chunk_that_changed_after_planning(station, braking, t
         assess.load_result("quick", ["greedy"], specs, braking)
 
 
+#: bit flips per cached file, at fixed-seed random positions (the probe flipped 200 bits of a chunk: 14 raised zlib.error)
+N_FLIPS = 200
+#: per-scenario figures that are timings: a recomputed chunk measures them again
+TIMINGS = ("decision_mean_s", "decision_max_s")
+
+
+def _flipped(intact: bytes, bit: int) -> bytes:
+    damaged = bytearray(intact)
+    damaged[bit // 8] ^= 1 << (bit % 8)
+    return bytes(damaged)
+
+
+def _bits(data: bytes, seed: int = 20240601, n: int = N_FLIPS) -> np.ndarray:
+    return np.random.default_rng(seed).choice(len(data) * 8, min(n, len(data) * 8), replace=False)
+
+
+def test_a_flipped_bit_anywhere_in_a_chunk_is_recomputed_or_read_as_written(station, braking, tmp_path, capfd):
+    """One bit flipped at each of N_FLIPS positions of a real chunk, then the assessment run again: it never
+    raises, and its numbers are the chunk's own, read as written (a bit of zip metadata nobody reads) or
+    recomputed (the chunk was refused, with a note)."""
+    w = braking[:1]
+    root = tmp_path / "flips"
+    good = _greedy(station, w, root, chunk_size=1)
+    (path,) = _chunk_files(root)
+    intact = path.read_bytes()
+    capfd.readouterr()
+    recomputed = 0
+    for bit in _bits(intact):
+        path.write_bytes(_flipped(intact, bit))
+        again = _greedy(station, w, root, chunk_size=1)
+        redone = f"recomputing {path.name}" in capfd.readouterr().err
+        for m in assess.METRICS:
+            if not (redone and m in TIMINGS):
+                np.testing.assert_array_equal(again.metrics["greedy"][m], good.metrics["greedy"][m], err_msg=f"bit {bit}: {m}")
+        for a, b in zip(again.controls["greedy"], good.controls["greedy"]):
+            np.testing.assert_array_equal(a, b, err_msg=f"bit {bit}")
+        recomputed += redone
+        path.write_bytes(intact)
+    assert recomputed > N_FLIPS // 2  # most bits are the arrays' compressed bytes: a flip there is always seen
+
+
+def test_a_flipped_bit_in_the_other_npz_caches_is_refused_or_harmless(station, tmp_path):
+    """The value cache (its .npz and its sidecar), the scenario sets and the study runner's job files read
+    their .npz through the same reader: a flipped bit is their own refusal (then recomputed), never a traceback."""
+    from ems_core.scenarios import ScenarioFileError, ScenarioSet
+    from ems_core.sdp import cache
+    from ems_core.studies import runner
+
+    values = np.random.default_rng(3).normal(size=(3, 1, 4, 5))
+    npz, side = tmp_path / "sdpo_tiny.npz", tmp_path / "sdpo_tiny.json"
+    cache.save(npz, side, key="k", values=values, timings={}, meta={})
+    intact, intact_side = npz.read_bytes(), side.read_bytes()
+    info = cache.read_sidecar(side)
+    for bit in _bits(intact):
+        npz.write_bytes(_flipped(intact, bit))
+        try:
+            np.testing.assert_array_equal(cache.load(npz, info)[0], values)
+        except cache.CacheCorruptedError:
+            pass
+    npz.write_bytes(intact)
+    for bit in _bits(intact_side):
+        side.write_bytes(_flipped(intact_side, bit))
+        got = cache.read_sidecar(side)  # None is a miss (recompute); a changed key or shape is a miss or refused
+        if got is not None and got.get("key") == "k":
+            try:
+                np.testing.assert_array_equal(cache.load(npz, got)[0], values)
+            except cache.CacheCorruptedError:
+                pass
+
+    sset = ScenarioSet.from_array(np.random.default_rng(4).gamma(2.0, 1.0, (3, station.n_steps + 1)))
+    f = sset.save(tmp_path / "optimization.npz")
+    intact = f.read_bytes()
+    for bit in _bits(intact):
+        f.write_bytes(_flipped(intact, bit))
+        try:
+            assert ScenarioSet.load(f).braking_kwh.tobytes() == sset.braking_kwh.tobytes()
+        except ScenarioFileError:
+            pass
+
+    job = tmp_path / "greedy_job.npz"
+    np.savez_compressed(job, header=np.array(json.dumps({"key": "k", "format": runner.JOB_FORMAT})), cost_eur=values.ravel())
+    intact = job.read_bytes()
+    for bit in _bits(intact):
+        job.write_bytes(_flipped(intact, bit))
+        got = runner._read(job, "k")  # None: recomputed
+        assert got is None or np.array_equal(got["cost_eur"], values.ravel())
+
+
 @pytest.mark.slow
 def test_chunks_do_not_depend_on_the_worker_count(station, braking, tmp_path):
     two = assess.assess(station, QUICK, braking, ["greedy"], executor="process", n_workers=2, chunk_size=4,

@@ -18,7 +18,6 @@ import hashlib
 import json
 import os
 import time
-import zipfile
 from pathlib import Path
 
 import numpy as np
@@ -85,9 +84,10 @@ def read_sidecar(sidecar: Path) -> dict | None:
     if not sidecar.is_file():
         return None
     try:
-        return json.loads(sidecar.read_text())
-    except json.JSONDecodeError:
+        info = json.loads(sidecar.read_text())
+    except (ValueError, OSError):  # not JSON, not UTF-8 (a flipped bit), unreadable
         return None  # an unreadable sidecar is a miss: recompute
+    return info if isinstance(info, dict) else None
 
 
 def load(npz: Path, info: dict) -> tuple[np.ndarray, float]:
@@ -102,10 +102,9 @@ def load(npz: Path, info: dict) -> tuple[np.ndarray, float]:
             f"Delete it (and {npz.with_suffix('.json').name}) to recompute."
         )
     try:
-        with np.load(npz, allow_pickle=False) as z:
-            values = z["values"]  # zipfile checks the CRC-32 of the whole member on read
-    except (zipfile.BadZipFile, ValueError, OSError, EOFError, KeyError) as e:
-        raise CacheCorruptedError(f"{npz} is corrupted ({type(e).__name__}: {e}). Delete it to recompute.") from e
+        values = fingerprint.read_npz(npz)["values"]  # zipfile checks the CRC-32 of the whole member on read
+    except (fingerprint.DamagedFile, KeyError) as e:
+        raise CacheCorruptedError(f"{npz} is corrupted ({e}). Delete it to recompute.") from e
     if list(values.shape) != info.get("values_shape") or str(values.dtype) != info.get("values_dtype"):
         raise CacheCorruptedError(f"{npz}: array {values.shape} {values.dtype} does not match its sidecar")
     return values, time.perf_counter() - t0

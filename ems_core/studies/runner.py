@@ -29,7 +29,6 @@ import atexit
 import json
 import os
 import time
-import zipfile
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import dataclass
 from multiprocessing import get_context
@@ -170,13 +169,12 @@ def _read(path: Path, key: str) -> dict[str, np.ndarray] | None:
     if not path.is_file():
         return None
     try:
-        with np.load(path, allow_pickle=False) as z:
-            arrays = {k: z[k] for k in z.files}
+        arrays = fingerprint.read_npz(path)
         header = json.loads(str(arrays.pop("header")))
-    except (OSError, ValueError, KeyError, EOFError, zipfile.BadZipFile, json.JSONDecodeError) as e:
-        progress.note(f"recomputing {path.name}: unreadable ({type(e).__name__})")
+    except (fingerprint.DamagedFile, KeyError, json.JSONDecodeError) as e:
+        progress.note(f"recomputing {path.name}: unreadable ({type(e.__cause__ or e).__name__})")
         return None
-    if header.get("key") != key or header.get("format") != JOB_FORMAT:
+    if not isinstance(header, dict) or header.get("key") != key or header.get("format") != JOB_FORMAT:
         return None
     return arrays
 
