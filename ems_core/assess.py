@@ -281,11 +281,10 @@ def run_chunk(task: ChunkTask) -> str:
 
 
 def write_chunk(path: Path, header: dict, arrays: dict) -> None:
-    """Write atomically (per-process temporary name, then rename): a chunk is complete or absent."""
-    path = Path(path)
-    tmp = path.with_name(f"{path.stem}.{os.getpid()}.tmp.npz")
-    np.savez_compressed(tmp, header=np.array(json.dumps(header, sort_keys=True)), **arrays)
-    os.replace(tmp, path)
+    """Write atomically (per-process temporary, then rename: :func:`ems_core.fingerprint.write_atomic`):
+    a chunk is complete or absent, and the temporaries of dead workers are removed."""
+    fingerprint.write_atomic(path, lambda tmp: np.savez_compressed(
+        tmp, header=np.array(json.dumps(header, sort_keys=True)), **arrays))
 
 
 def read_chunk(spec: ChunkSpec) -> dict[str, np.ndarray]:

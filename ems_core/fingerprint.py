@@ -10,9 +10,13 @@ change to any line of that code changes the key, so a cached number is never
 served for code that would now compute another one; a change to a module the
 computation cannot reach (a figure, the command line) leaves it valid.
 
-Every cache reads its ``.npz`` files through :func:`read_npz`, which returns
-the arrays as written or raises :class:`DamagedFile` (whatever the damage), so
-that the caller recomputes.
+The cache files themselves are read and written through two helpers, so that
+every cache treats damage and interruptions alike: :func:`read_npz` returns an
+``.npz``'s arrays as written or raises :class:`DamagedFile` (whatever the
+damage), so that the caller recomputes; :func:`write_atomic` writes a file whole
+or not at all, through a temporary that names its host and process, after
+removing the temporaries that dead processes left in the folder
+(:func:`clean_stale_temporaries`).
 """
 
 from __future__ import annotations
@@ -20,8 +24,13 @@ from __future__ import annotations
 import ast
 import hashlib
 import json
+import os
+import re
+import socket
+import time
 from functools import lru_cache
 from pathlib import Path
+from typing import Callable
 
 import numpy as np
 
@@ -100,7 +109,7 @@ def code_digest(*names: str) -> str:
     return h.hexdigest()
 
 
-# -- cache files: read whole or reported damaged ------------------------------------------
+# -- cache files: read whole or reported damaged, written whole or not at all ----------------
 
 
 class DamagedFile(ValueError):
@@ -133,3 +142,95 @@ def read_npz(path: str | Path) -> dict[str, np.ndarray]:
         raise
     except Exception as e:  # noqa: BLE001 -- see the docstring: any failure to parse is damage
         raise DamagedFile(path, f"unreadable ({type(e).__name__}: {e})") from e
+
+
+#: a temporary not modified for this long is stale whoever wrote it (a write takes seconds to
+#: minutes; a day-old temporary was left by a process that died, or whose PID was reused since)
+STALE_AFTER_S = 24 * 3600.0
+#: this host, as temporaries name it (letters, digits and dashes only)
+HOST = re.sub(r"[^A-Za-z0-9-]", "-", socket.gethostname()) or "host"
+_TEMPORARY = re.compile(r"\.tmp-(?P<host>[A-Za-z0-9-]+)-(?P<pid>\d+)(\.[A-Za-z0-9]+)?$")
+#: the temporaries of earlier versions, which named the process only (always this host's)
+_OLD_TEMPORARIES = (re.compile(r"\.(?P<pid>\d+)\.tmp\.(npz|json)$"), re.compile(r"\.npz\.tmp(?P<pid>\d+)$"),
+                    re.compile(r"\.json\.(?P<pid>\d+)\.tmp$"))
+
+
+def temporary_path(path: str | Path) -> Path:
+    """``NAME.tmp-HOST-PID.SUFFIX`` beside ``path``: this process's temporary for it (same suffix)."""
+    path = Path(path)
+    return path.with_name(f"{path.stem}.tmp-{HOST}-{os.getpid()}{path.suffix}")
+
+
+def _alive(pid: int) -> bool:
+    if os.name != "posix":  # os.kill(pid, 0) would end the process on Windows: trust the age alone
+        return True
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except (PermissionError, OverflowError, ValueError):
+        return pid > 0  # another user's live process, or not a PID at all
+    return True
+
+
+def _writer_of(name: str) -> tuple[str, int] | None:
+    m = _TEMPORARY.search(name)
+    if m:
+        return m["host"], int(m["pid"])
+    for old in _OLD_TEMPORARIES:
+        m = old.search(name)
+        if m:
+            return HOST, int(m["pid"])
+    return None
+
+
+def clean_stale_temporaries(folder: str | Path, *, max_age_s: float = STALE_AFTER_S) -> list[Path]:
+    """Remove the temporaries of dead processes from ``folder``; the files removed.
+
+    A temporary (named by :func:`temporary_path`, or by an earlier version) is stale when it
+    was written on this host by a process that is no longer alive, or when nothing has
+    written it for ``max_age_s`` seconds. A temporary of a live process (this one included),
+    or of another host's process (whose life cannot be seen from here) younger than that, is
+    never touched.
+    """
+    folder = Path(folder)
+    removed: list[Path] = []
+    try:
+        entries = list(folder.iterdir())
+    except OSError:
+        return removed
+    now = time.time()
+    for p in entries:
+        writer = _writer_of(p.name)
+        if writer is None:
+            continue
+        host, pid = writer
+        try:
+            old = now - p.stat().st_mtime > max_age_s
+            if old or (host == HOST and pid != os.getpid() and not _alive(pid)):
+                p.unlink()
+                removed.append(p)
+        except (FileNotFoundError, IsADirectoryError, PermissionError):
+            continue  # renamed or removed by its writer meanwhile, or not ours to remove
+    return removed
+
+
+def write_atomic(path: str | Path, write: Callable[[Path], object]) -> Path:
+    """Write ``path`` whole or not at all: ``write(tmp)`` fills this process's temporary, then a rename.
+
+    Several processes may write the same file at once (each has its own temporary, the last
+    rename wins). First the folder's stale temporaries are removed
+    (:func:`clean_stale_temporaries`); if ``write`` fails, its temporary is removed and ``path``
+    is left as it was.
+    """
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    clean_stale_temporaries(path.parent)
+    tmp = temporary_path(path)
+    try:
+        write(tmp)
+        os.replace(tmp, path)
+    except BaseException:
+        tmp.unlink(missing_ok=True)
+        raise
+    return path

@@ -34,7 +34,6 @@ from __future__ import annotations
 import hashlib
 import json
 import logging
-import os
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Literal
@@ -221,16 +220,16 @@ class ScenarioSet:
     def save(self, path: str | Path) -> Path:
         """Write a compressed ``.npz`` (no pickle): the array and a JSON metadata string.
 
-        Written to a temporary file and renamed, so a crash never leaves a
-        half-written file under ``path``.
+        Written to a temporary file and renamed (:func:`ems_core.fingerprint.write_atomic`),
+        so a crash never leaves a half-written file under ``path``.
         """
-        path = Path(path)
-        path.parent.mkdir(parents=True, exist_ok=True)
-        tmp = path.with_name(path.name + f".tmp{os.getpid()}")
-        with tmp.open("wb") as f:
-            np.savez_compressed(f, braking_kwh=self.braking_kwh, meta=np.array(json.dumps(self.describe())))
-        os.replace(tmp, path)
-        return path
+        meta = np.array(json.dumps(self.describe()))
+
+        def write(tmp: Path) -> None:
+            with tmp.open("wb") as f:
+                np.savez_compressed(f, braking_kwh=self.braking_kwh, meta=meta)
+
+        return fingerprint.write_atomic(path, write)
 
     @classmethod
     def load(cls, path: str | Path, *, role: Role | None = None, key: str | None = None) -> "ScenarioSet":

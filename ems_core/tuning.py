@@ -139,9 +139,7 @@ def _read_choice(path: Path) -> LambdaChoice | None:
 
 
 def _write_atomic(path: Path, text: str) -> None:
-    tmp = path.with_name(f"{path.name}.{os.getpid()}.tmp")
-    tmp.write_text(text)
-    os.replace(tmp, path)
+    fingerprint.write_atomic(path, lambda tmp: tmp.write_text(text))
 
 
 def tuned_station(profile: str | Profile, station: Station | None = None, *, executor: str = "process",

@@ -274,6 +274,77 @@ def test_a_flipped_bit_in_the_other_npz_caches_is_refused_or_harmless(station, t
         assert got is None or np.array_equal(got["cost_eur"], values.ravel())
 
 
+@pytest.fixture
+def pids():
+    """(the PID of a process that has exited, the PID of a live one): the writers of the temporaries below."""
+    dead = subprocess.Popen([sys.executable, "-c", "pass"])
+    dead.wait()
+    live = subprocess.Popen([sys.executable, "-c", "import time; time.sleep(120)"])
+    yield dead.pid, live.pid
+    live.kill()
+    live.wait()
+
+
+def _leave_temporaries(folder: Path, stem: str, pids) -> tuple[list[Path], list[Path]]:
+    """Temporaries as killed and running writers leave them: (those to remove, those to keep)."""
+    dead, live = pids
+    host = fingerprint.HOST
+    stale = [folder / f"{stem}.tmp-{host}-{dead}.npz", folder / f"{stem}.{dead}.tmp.npz",  # this version's, an earlier one's
+             folder / f"{stem}.npz.tmp{dead}", folder / f"{stem}.tmp-elsewhere-{live}.npz"]  # the last one: a day old
+    kept = [folder / f"{stem}.tmp-{host}-{live}.npz", folder / f"{stem}.{live}.tmp.json",  # a live writer's
+            fingerprint.temporary_path(folder / f"{stem}.npz"),  # this process's
+            folder / f"{stem}.tmp-elsewhere-{dead}.npz",  # another host's, young: its writer cannot be seen from here
+            folder / "notes.tmp.txt", folder / f"{stem}.npz.tmp"]  # not temporaries of ours
+    for f in stale + kept:
+        f.write_bytes(b"half a file")
+    day_old = time.time() - fingerprint.STALE_AFTER_S - 60
+    os.utime(stale[-1], (day_old, day_old))
+    return stale, kept
+
+
+def test_the_temporaries_of_dead_writers_go_when_the_chunk_folder_is_next_written(station, braking, tmp_path, pids):
+    """An interrupted write leaves NAME.tmp-HOST-PID.npz (earlier versions: NAME.PID.tmp.npz); the next chunk
+    written into the folder removes those of dead processes, and never one a live process may still be writing."""
+    _greedy(station, braking, tmp_path)
+    chunks = _chunk_files(tmp_path)
+    folder = chunks[0].parent
+    stale, kept = _leave_temporaries(folder, chunks[0].stem, pids)
+    _greedy(station, braking, tmp_path)  # nothing to write: nothing is cleaned
+    assert all(f.exists() for f in stale + kept)
+    chunks[-1].unlink()
+    _greedy(station, braking, tmp_path)  # one chunk to write again
+    assert [f.name for f in stale if f.exists()] == []
+    assert [f.name for f in kept if not f.exists()] == []
+    assert set(_chunk_files(tmp_path)) - set(kept) == set(chunks)  # and the chunk is back
+
+
+def test_every_cache_writer_removes_the_temporaries_of_dead_writers(station, tmp_path, pids):
+    from ems_core.scenarios import ScenarioSet
+    from ems_core.sdp import cache
+
+    writers = {
+        "values": lambda d: cache.save(d / "sdpo_x.npz", d / "sdpo_x.json", key="k", values=np.zeros(3), timings={}, meta={}),
+        "scenarios": lambda d: ScenarioSet.from_array(np.ones((2, station.n_steps + 1))).save(d / "optimization_k.npz"),
+        "lambda": lambda d: tuning._write_atomic(d / "lambda_k.json", "{}"),
+    }
+    for name, write in writers.items():
+        folder = tmp_path / name
+        folder.mkdir()
+        stale, kept = _leave_temporaries(folder, "any", pids)
+        write(folder)
+        assert [f.name for f in stale if f.exists()] == [], name
+        assert [f.name for f in kept if not f.exists()] == [], name
+    # a write that fails leaves no temporary of its own
+    with pytest.raises(OSError):
+        fingerprint.write_atomic(tmp_path / "values" / "y.npz", lambda tmp: (tmp.write_bytes(b"half"), _raise(OSError("disk full"))))
+    assert not fingerprint.temporary_path(tmp_path / "values" / "y.npz").exists()
+    assert not (tmp_path / "values" / "y.npz").exists()
+
+
+def _raise(e: BaseException):
+    raise e
+
+
 @pytest.mark.slow
 def test_chunks_do_not_depend_on_the_worker_count(station, braking, tmp_path):
     two = assess.assess(station, QUICK, braking, ["greedy"], executor="process", n_workers=2, chunk_size=4,

@@ -16,7 +16,6 @@ from __future__ import annotations
 
 import hashlib
 import json
-import os
 import time
 from pathlib import Path
 
@@ -59,12 +58,9 @@ def paths_for(cache_dir: Path, kind: str, grids: Grids) -> tuple[Path, Path]:
 
 def save(npz: Path, sidecar: Path, *, key: str, values: np.ndarray, timings: dict, meta: dict) -> None:
     """Write values then the sidecar (the sidecar last: a crash leaves no valid pair)."""
-    npz.parent.mkdir(parents=True, exist_ok=True)
-    # per-process temporary names, then atomic renames: several assessment
-    # workers may solve and write the same key at once
-    tmp = npz.with_name(f"{npz.stem}.{os.getpid()}.tmp.npz")
-    np.savez(tmp, values=values)
-    os.replace(tmp, npz)
+    # per-process temporaries, then atomic renames (fingerprint.write_atomic): several
+    # assessment workers may solve and write the same key at once
+    fingerprint.write_atomic(npz, lambda tmp: np.savez(tmp, values=values))
     info = {
         "key": key,
         "format": FORMAT_VERSION,
@@ -75,9 +71,8 @@ def save(npz: Path, sidecar: Path, *, key: str, values: np.ndarray, timings: dic
         "timings": timings,
         **meta,
     }
-    tmp_side = sidecar.with_name(f"{sidecar.stem}.{os.getpid()}.tmp.json")
-    tmp_side.write_text(json.dumps(info, indent=2, sort_keys=True, default=str))
-    os.replace(tmp_side, sidecar)
+    text = json.dumps(info, indent=2, sort_keys=True, default=str)
+    fingerprint.write_atomic(sidecar, lambda tmp: tmp.write_text(text))
 
 
 def read_sidecar(sidecar: Path) -> dict | None:

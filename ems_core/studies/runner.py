@@ -184,11 +184,8 @@ def _work(strategy: str, station_dict: dict, profile: Profile, braking_kwh: np.n
     t0 = time.perf_counter()
     arrays = run_job_arrays(strategy, from_dict(station_dict), profile, braking_kwh)
     arrays["compute_time_s"] = np.float64(time.perf_counter() - t0)
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f"{path.stem}.{os.getpid()}.tmp.npz")
-    np.savez_compressed(tmp, header=np.array(json.dumps({"key": key, "format": JOB_FORMAT})), **arrays)
-    os.replace(tmp, path)
+    fingerprint.write_atomic(path, lambda tmp: np.savez_compressed(
+        tmp, header=np.array(json.dumps({"key": key, "format": JOB_FORMAT})), **arrays))
     return str(path)
 
 
