@@ -93,7 +93,14 @@ def builder_of(strategy: str) -> Callable[[Station, Profile], Policy]:
     return getattr(importlib.import_module(module), func)
 
 
-def _builder_code(strategy: str) -> str:
+def strategy_code(strategy: str) -> str:
+    """The code a strategy's chunks can run: every module its builder's and the runner's imports
+    reach (:func:`ems_core.fingerprint.code_digest`); a builder from outside the package, its own source.
+
+    Part of every chunk key, and of the λ choice's key (:func:`ems_core.tuning.choice_key`), whose
+    sweep runs a strategy through the runner: neither sees a builder's imports otherwise, since
+    :data:`STRATEGIES` names them by dotted path.
+    """
     b = STRATEGIES[strategy]
     module = b.partition(":")[0] if isinstance(b, str) else getattr(b, "__module__", "")
     if module.startswith(fingerprint.PACKAGE):
@@ -121,7 +128,7 @@ def chunk_key(strategy: str, station_dict: dict, profile: Profile) -> str:
     settings = {sec: getattr(view, sec) for sec in _PROFILE_SECTIONS if getattr(view, sec) is not None}
     return fingerprint.digest(CHUNK_FORMAT, strategy, station_dict, profile.name,
                               {k: dataclasses.asdict(v) for k, v in settings.items()},
-                              _builder_code(strategy), length=64)
+                              strategy_code(strategy), length=64)
 
 
 METRICS = (

@@ -14,9 +14,11 @@ same tolerance as our reproduction of the paper's reference mean). The sweep
 optimization scenarios are used.
 
 The choice is cached as JSON, keyed on the station, the profile's scenario and
-grid settings, the rule's constants and the code it runs
-(:func:`ems_core.fingerprint.code_digest`); it is written atomically, and a
-file that cannot be read is recomputed, with a note naming it.
+grid settings, the rule's constants and the code it runs: this module's and the
+swept strategy's, its solver, laws, online policy and the runner
+(:func:`ems_core.assess.strategy_code`, as the assessment's chunks are keyed);
+it is written atomically, and a file that cannot be read is recomputed, with a
+note naming it.
 """
 
 from __future__ import annotations
@@ -41,6 +43,8 @@ PM10_TOLERANCE_UGM3 = ACCEPTED_TOLERANCE.mean_pm10_ugm3
 LAMBDA_GRID = (0.0, 1e-5, 2e-5, 5e-5, 1e-4, 2e-4, 3e-4, 5e-4, 7e-4, 1e-3, 2e-3, 5e-3)
 #: optimization scenarios the sweep runs on, per profile
 N_TUNING = {"quick": 20, "paper": 300}
+#: the strategy whose sweep chooses λ
+STRATEGY = "sdpo"
 
 
 @dataclass(frozen=True)
@@ -70,7 +74,7 @@ def choose_pm10_price(
     profile: Profile,
     optimization_braking: np.ndarray,
     *,
-    strategy: str = "sdpo",
+    strategy: str = STRATEGY,
     executor: str = "process",
     n_workers: int | None = None,
     scheduler: str | None = None,
@@ -121,11 +125,17 @@ def choose_pm10_price(
     return LambdaChoice(chosen, ref, target, strategy, n, sweep)
 
 
-def choice_key(station: Station, profile: Profile) -> str:
-    """Everything the λ choice depends on: station, scenario and grid settings, the rule, the code."""
+def choice_key(station: Station, profile: Profile, strategy: str = STRATEGY) -> str:
+    """Everything the λ choice depends on: station, scenario and grid settings, the rule, the code.
+
+    The code is this module's closure and the swept strategy's (:func:`ems_core.assess.strategy_code`):
+    the runner imports a strategy's builder by name, so the first alone misses the solver, its
+    kernels, the laws and the online policy that the sweep runs.
+    """
     d = profile.describe()
     return fingerprint.digest(station.to_dict(), profile.name, d["scenarios"], d["sdp"], LAMBDA_GRID,
-                              PM10_TOLERANCE_UGM3, N_TUNING, fingerprint.code_digest("ems_core.tuning"))
+                              PM10_TOLERANCE_UGM3, N_TUNING, strategy, fingerprint.code_digest("ems_core.tuning"),
+                              assess.strategy_code(strategy))
 
 
 def _read_choice(path: Path) -> LambdaChoice | None:

@@ -379,6 +379,32 @@ def test_the_lambda_key_holds_the_code(station, monkeypatch):
     assert tuning.choice_key(station, QUICK) != before
 
 
+#: modules the λ sweep runs (the SDP solver, kernels, online policy and value cache, the laws, the
+#: model, the decision loop, the runner, the rule), and modules it cannot run (a figure, the command line)
+SWEPT = ("sdp/policy.py", "sdp/_kernels.py", "sdp/solve.py", "sdp/build.py", "sdp/cache.py", "laws/ar1.py",
+         "laws/offline.py", "dynamics.py", "policies.py", "assess.py", "calibration.py", "tuning.py")
+NOT_SWEPT = ("plots/sdp.py", "cli.py", "report.py")
+
+
+def test_the_lambda_key_holds_the_code_of_everything_the_sweep_runs(station, tmp_path, monkeypatch):
+    """The probe: SDPO's online policy edited to force one mode, and the λ cached by the code before
+    the edit came back. An edit of any module the sweep runs must change the key; one of a module it
+    cannot run leaves the cached λ valid."""
+    tree = tmp_path / "tree"
+    shutil.copytree(paths.PACKAGE_DIR, tree / "ems_core", ignore=shutil.ignore_patterns("__pycache__"))
+    monkeypatch.setattr(paths, "PROJECT_DIR", tree)  # the code the keys read
+    fingerprint.module_closure.cache_clear()
+    try:
+        for module in SWEPT + NOT_SWEPT:
+            before = tuning.choice_key(station, QUICK)
+            with (tree / "ems_core" / module).open("a") as f:
+                f.write("\nEDITED = True\n")
+            fingerprint.module_closure.cache_clear()
+            assert (tuning.choice_key(station, QUICK) != before) == (module in SWEPT), module
+    finally:
+        fingerprint.module_closure.cache_clear()
+
+
 # -- reports: one set, or none; partial runs elsewhere ------------------------------------------
 
 
