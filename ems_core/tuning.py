@@ -16,16 +16,18 @@ optimization scenarios are used.
 The choice is cached as JSON, keyed on the station, the profile's scenario and
 grid settings, the rule's constants and the code it runs: this module's and the
 swept strategy's, its solver, laws, online policy and the runner
-(:func:`ems_core.assess.strategy_code`, as the assessment's chunks are keyed);
-it is written atomically, and a file that cannot be read is recomputed, with a
-note naming it.
+(:func:`ems_core.assess.strategy_code`, as the assessment's chunks are keyed).
+It is written atomically, with the λ grid it was chosen on and a checksum of its
+content; on read, a file that cannot be read, whose checksum does not match
+(an edit), or whose λ is not a number of the grid it records, is recomputed, with
+a note naming it: a cached λ is one the rule chose, or none.
 """
 
 from __future__ import annotations
 
 import dataclasses
 import json
-import os
+import math
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -45,6 +47,8 @@ LAMBDA_GRID = (0.0, 1e-5, 2e-5, 5e-5, 1e-4, 2e-4, 3e-4, 5e-4, 7e-4, 1e-3, 2e-3, 
 N_TUNING = {"quick": 20, "paper": 300}
 #: the strategy whose sweep chooses λ
 STRATEGY = "sdpo"
+#: the layout of a cached choice (format, choice, lambda_grid, checksum)
+CHOICE_FORMAT = "ems-subway/lambda-choice/1"
 
 
 @dataclass(frozen=True)
@@ -138,17 +142,48 @@ def choice_key(station: Station, profile: Profile, strategy: str = STRATEGY) -> 
                               assess.strategy_code(strategy))
 
 
+def _checksum(record: dict) -> str:
+    return fingerprint.digest({k: v for k, v in record.items() if k != "checksum"}, length=64)
+
+
+def _check_choice(record) -> tuple[LambdaChoice | None, str]:
+    """(the choice a cached record holds, "") or (None, what is wrong with it)."""
+    if not isinstance(record, dict) or record.get("format") != CHOICE_FORMAT:
+        return None, f"not a λ choice of format {CHOICE_FORMAT!r}"
+    if record.get("checksum") != _checksum(record):
+        return None, "its content does not match its checksum (edited?)"
+    grid = record.get("lambda_grid")
+    if grid != list(LAMBDA_GRID):
+        return None, f"chosen on the λ grid {grid}, not {list(LAMBDA_GRID)}"
+    try:
+        choice = LambdaChoice(**record["choice"])
+    except (KeyError, TypeError) as e:
+        return None, f"its choice is incomplete ({type(e).__name__}: {e})"
+    lam = choice.pm10_price
+    if isinstance(lam, bool) or not isinstance(lam, (int, float)) or not math.isfinite(lam) or lam not in grid:
+        return None, f"its λ {lam!r} is not a value of the grid it records"
+    return choice, ""
+
+
 def _read_choice(path: Path) -> LambdaChoice | None:
+    """The cached choice at ``path``, or None (absent; or damaged, edited or off the grid: said on stderr)."""
     if not path.is_file():
         return None
     try:
-        return LambdaChoice(**json.loads(path.read_text()))
-    except (json.JSONDecodeError, TypeError, UnicodeDecodeError) as e:
-        progress.note(f"the cached λ choice {path} is unreadable ({type(e).__name__}); recomputing it")
-        return None
+        record = json.loads(path.read_text())
+    except (ValueError, OSError) as e:  # not JSON, not UTF-8, unreadable
+        choice, why = None, f"unreadable ({type(e).__name__})"
+    else:
+        choice, why = _check_choice(record)
+    if choice is None:
+        progress.note(f"the cached λ choice {path} is {why}; recomputing it")
+    return choice
 
 
-def _write_atomic(path: Path, text: str) -> None:
+def _write_choice(path: Path, choice: LambdaChoice) -> None:
+    record = {"format": CHOICE_FORMAT, "choice": dataclasses.asdict(choice), "lambda_grid": list(LAMBDA_GRID)}
+    record["checksum"] = _checksum(record)
+    text = json.dumps(record, indent=2)
     fingerprint.write_atomic(path, lambda tmp: tmp.write_text(text))
 
 
@@ -166,6 +201,6 @@ def tuned_station(profile: str | Profile, station: Station | None = None, *, exe
         opt, _ = load_or_make_sets(station, profile)
         choice = choose_pm10_price(station, profile, opt.braking_kwh, executor=executor, n_workers=n_workers,
                                    scheduler=scheduler)
-        _write_atomic(path, json.dumps(choice.__dict__, indent=2))
+        _write_choice(path, choice)
         progress.note(f"λ = {choice.pm10_price:g} €·m³/µg per step")
     return with_pm10_price(station, choice.pm10_price), choice

@@ -10,18 +10,20 @@ from __future__ import annotations
 
 import json
 import os
+import re
 import shutil
 import signal
 import subprocess
 import sys
 import textwrap
 import time
+import types
 from pathlib import Path
 
 import numpy as np
 import pytest
 
-from ems_core import assess, experiment, fingerprint, outputs, paths, report, tuning
+from ems_core import assess, experiment, fingerprint, outputs, paths, report, scenarios, tuning
 from ems_core.profiles import PAPER, QUICK, with_overrides
 from ems_core.station import default_station
 
@@ -325,7 +327,7 @@ def test_every_cache_writer_removes_the_temporaries_of_dead_writers(station, tmp
     writers = {
         "values": lambda d: cache.save(d / "sdpo_x.npz", d / "sdpo_x.json", key="k", values=np.zeros(3), timings={}, meta={}),
         "scenarios": lambda d: ScenarioSet.from_array(np.ones((2, station.n_steps + 1))).save(d / "optimization_k.npz"),
-        "lambda": lambda d: tuning._write_atomic(d / "lambda_k.json", "{}"),
+        "lambda": lambda d: tuning._write_choice(d / "lambda_k.json", tuning.LambdaChoice(0.0, 108.0, 109.0, "sdpo", 3, [])),
     }
     for name, write in writers.items():
         folder = tmp_path / name
@@ -364,13 +366,55 @@ def test_a_corrupt_lambda_file_is_recomputed_naming_it(tmp_path, monkeypatch, ca
     assert tuning._read_choice(path) is None
     assert str(path) in capfd.readouterr().err
     ok = tuning.LambdaChoice(1e-3, 108.0, 109.0, "sdpo", 3, [])
-    tuning._write_atomic(path, json.dumps(ok.__dict__))
+    tuning._write_choice(path, ok)
     assert tuning._read_choice(path) == ok
     # a write that fails half-way leaves the old file whole
-    monkeypatch.setattr(tuning.os, "replace", lambda *a: (_ for _ in ()).throw(OSError("disk full")))
+    monkeypatch.setattr(os, "replace", lambda *a: (_ for _ in ()).throw(OSError("disk full")))
     with pytest.raises(OSError):
-        tuning._write_atomic(path, "garbage")
+        tuning._write_choice(path, tuning.LambdaChoice(2e-3, 108.0, 109.0, "sdpo", 3, []))
     assert tuning._read_choice(path) == ok
+
+
+@pytest.mark.parametrize("value", ["0.003", '"abc"', "NaN", "true", "null", "-0.002"])
+def test_an_edited_lambda_file_is_recomputed_not_used(station, tmp_path, monkeypatch, capfd, value):
+    """The probe edited the cached λ: 0.003 (valid JSON, off the grid) was used and reported; "abc" or NaN
+    ended in a ValueError or StationError traceback. Every edit is now recomputed, with a note naming the file."""
+    chosen = tuning.LambdaChoice(2e-3, 108.0, 109.0, "sdpo", 20, [{"pm10_price": 2e-3}])
+    sweeps = []
+
+    def sweep(*args, **kw):  # the λ rule, without its SDPO solves
+        sweeps.append(1)
+        return chosen
+
+    monkeypatch.setattr(tuning, "choose_pm10_price", sweep)
+    monkeypatch.setattr(scenarios, "load_or_make_sets", lambda st, p: (types.SimpleNamespace(braking_kwh=None), None))
+    monkeypatch.setattr(paths, "cache_dir", lambda profile, kind="": tmp_path)
+    assert tuning.tuned_station(QUICK, station)[1] == chosen
+    assert tuning.tuned_station(QUICK, station)[1] == chosen and len(sweeps) == 1  # read from the cache
+    (path,) = tmp_path.glob("lambda_*.json")
+    text = path.read_text()
+    edited = re.sub(r'"pm10_price": [^,\n]+', f'"pm10_price": {value}', text, count=1)  # the choice's, not a sweep row's
+    assert edited != text
+    path.write_text(edited)
+    capfd.readouterr()
+    tuned, choice = tuning.tuned_station(QUICK, station)
+    assert choice == chosen and tuned.objective.pm10_price_eur_m3_per_ug == 2e-3 and len(sweeps) == 2
+    assert f"the cached λ choice {path}" in capfd.readouterr().err
+    assert tuning._read_choice(path) == chosen  # and the file is whole again
+
+
+def test_a_lambda_file_is_used_only_with_its_checksum_and_a_value_of_its_grid(tmp_path):
+    path = tmp_path / "lambda.json"
+    tuning._write_choice(path, tuning.LambdaChoice(5e-4, 108.0, 109.0, "sdpo", 3, []))
+    record = json.loads(path.read_text())
+    assert record["lambda_grid"] == list(tuning.LAMBDA_GRID) and len(record["checksum"]) == 64
+    for edit in (lambda r: r["choice"].update(pm10_price=3e-3),  # checksum made to match: still off the grid
+                 lambda r: r.update(lambda_grid=[*r["lambda_grid"], 3e-3]) or r["choice"].update(pm10_price=3e-3)):
+        forged = json.loads(json.dumps(record))
+        edit(forged)
+        forged["checksum"] = tuning._checksum(forged)
+        path.write_text(json.dumps(forged))
+        assert tuning._read_choice(path) is None
 
 
 def test_the_lambda_key_holds_the_code(station, monkeypatch):
