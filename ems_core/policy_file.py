@@ -10,8 +10,9 @@ the project's own search (``SdpoPolicy.decide``), bit for bit, and
 :meth:`ExportedPolicy.decide` gives it with the expected cost-to-go.
 
 A file is refused (:class:`PolicyFileError`, saying why) when its format is
-not this one, its arrays do not match their checksums, its code version is
-not this code's (unless ``check_code=False``: another version of the online
+not this one, its header does not match its checksum (``header_sha256``, over
+every entry of the header, the arrays' own checksums among them), its arrays
+do not match their checksums, its code version is not this code's (unless ``check_code=False``: another version of the online
 search may decide otherwise), or, when the caller names the station it
 means to run, the file was solved for another station.
 
@@ -41,7 +42,8 @@ from ems_core.station import Station, StationError, from_dict
 
 FORMAT = "ems-subway/policy"
 #: Bumped whenever the file's layout or the meaning of an entry changes; a reader refuses any other.
-FORMAT_VERSION = 1
+#: Version 2: the header's ``header_sha256``, a checksum of every other entry of the header.
+FORMAT_VERSION = 2
 #: The sections the station digest covers: the station itself, not its name, λ, provenance or calibration.
 STATION_SECTIONS = ("time", "battery", "ventilation", "air", "timetable", "braking")
 #: The log-AR(1) law: scalar fields (in the header) and array fields (in the npz, prefixed "law__").
@@ -75,6 +77,12 @@ def code_version() -> str:
 
 def _sha(a: np.ndarray) -> str:
     return hashlib.sha256(np.ascontiguousarray(a).tobytes()).hexdigest()
+
+
+def header_checksum(header: dict[str, Any]) -> str:
+    """``header_sha256``: :func:`ems_core.fingerprint.digest` (sha256 of the canonical JSON, sorted keys) of
+    every entry of the header but itself, as the header's JSON reads back."""
+    return fingerprint.digest({k: v for k, v in header.items() if k != "header_sha256"}, length=64)
 
 
 def _differences(a: dict, b: dict) -> list[str]:
@@ -142,6 +150,8 @@ def export_policy(policy: SdpoPolicy | SdpaPolicy, path: str | Path, *, station:
         "built_from": built_from or {},
         "arrays": {k: {"dtype": str(v.dtype), "shape": list(v.shape), "sha256": _sha(v)} for k, v in arrays.items()},
     }
+    header = json.loads(json.dumps(header, allow_nan=True))  # the checksum of the header as a reader parses it
+    header["header_sha256"] = header_checksum(header)
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_name(path.name + f".tmp{os.getpid()}")
@@ -281,6 +291,8 @@ def load_policy(path: str | Path, *, station: Station | None = None, check_code:
         raise _refuse(path, f"format {header.get('format')!r}, expected {FORMAT!r}")
     if header.get("format_version") != FORMAT_VERSION:
         raise _refuse(path, f"format version {header.get('format_version')!r}; this code reads version {FORMAT_VERSION} only")
+    if header.get("header_sha256") != header_checksum(header):
+        raise _refuse(path, "its header does not match its checksum header_sha256: the file was changed")
     if check_code and header.get("code_version") != code_version():
         raise _refuse(path, f"written by another code version ({str(header.get('code_version'))[:12]}..., ems_core "
                             f"{header.get('ems_core_version')}); this code is {code_version()[:12]}... (ems_core {__version__}). "
@@ -305,16 +317,24 @@ def load_policy(path: str | Path, *, station: Station | None = None, check_code:
     kind = header.get("kind")
     if kind not in _KINDS:
         raise _refuse(path, f"kind {kind!r}, expected one of {sorted(_KINDS)}")
-    g = {name: arrays.get(f"grid__{name}") for name in GRID_ARRAYS}
-    grids = Grids(g["soc_kwh"], g["pm10_ugm3"], g["ub_kw"], g["ub_online_kw"], g["w_kwh"], header["grids"]["name"])
-    values = arrays["values"]
-    values.setflags(write=False)
-    result = SdpResult(kind, grids, values, None, {"total_s": header.get("offline_time_s")}, key=header.get("result_key", ""))
-    law_arrays = {name: arrays[f"law__{name}"] for name in LAW_ARRAYS}
-    for a in law_arrays.values():
-        a.setflags(write=False)
-    law = LogAR1(**{k: header["law"][k] for k in LAW_SCALARS}, **law_arrays, source=header["law"]["source"])
-    policy = _KINDS[kind](result, st, law, n_atoms=header.get("n_atoms"))
+    n_atoms = header.get("n_atoms")
+    if n_atoms is not None and (isinstance(n_atoms, bool) or not isinstance(n_atoms, int) or n_atoms < 1):
+        raise _refuse(path, f"n_atoms {n_atoms!r}, expected null or a whole number ≥ 1")
+    try:
+        g = {name: arrays.get(f"grid__{name}") for name in GRID_ARRAYS}
+        grids = Grids(g["soc_kwh"], g["pm10_ugm3"], g["ub_kw"], g["ub_online_kw"], g["w_kwh"], header["grids"]["name"])
+        values = arrays["values"]
+        values.setflags(write=False)
+        result = SdpResult(kind, grids, values, None, {"total_s": header.get("offline_time_s")}, key=header.get("result_key", ""))
+        law_arrays = {name: arrays[f"law__{name}"] for name in LAW_ARRAYS}
+        for a in law_arrays.values():
+            a.setflags(write=False)
+        law = LogAR1(**{k: header["law"][k] for k in LAW_SCALARS}, **law_arrays, source=header["law"]["source"])
+        policy = _KINDS[kind](result, st, law, n_atoms=n_atoms)
+    except (KeyError, TypeError, AttributeError) as e:
+        raise _refuse(path, f"its header or arrays lack what the policy needs ({type(e).__name__}: {e})") from None
+    if policy.name != header.get("strategy"):
+        raise _refuse(path, f"kind {kind!r} makes {policy.name}, but the header says strategy {header.get('strategy')!r}")
     stored = {k: arrays.get(f"stage__{k}") for k in STAGE_ARRAYS}
     if policy.data.fingerprint() != header.get("stage_fingerprint") or not all(
         v is not None and np.array_equal(v, getattr(policy.data, k)) for k, v in stored.items()

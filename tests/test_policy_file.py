@@ -83,7 +83,9 @@ def test_a_file_from_another_station_is_refused_with_the_differences(station, ex
     policy_file.load_policy(path, station=station.replace(objective__pm10_price_eur_m3_per_ug=1e-3))
 
 
-def _rewrite(path, out, edit_header=None, edit_arrays=None):
+def _rewrite(path, out, edit_header=None, edit_arrays=None, *, reseal=True):
+    """The file with its header or arrays edited; ``reseal``: its header checksum made to match again, as in a
+    file that another version wrote (the checks behind the checksum), else as a hand edit leaves it."""
     with np.load(path, allow_pickle=False) as z:
         header = json.loads(str(z["header"]))
         arrays = {k: z[k] for k in z.files if k != "header"}
@@ -91,6 +93,8 @@ def _rewrite(path, out, edit_header=None, edit_arrays=None):
         edit_header(header)
     if edit_arrays:
         edit_arrays(arrays)
+    if reseal:
+        header["header_sha256"] = policy_file.header_checksum(header)
     np.savez(out, header=np.array(json.dumps(header)), **arrays)
     return out
 
@@ -104,10 +108,51 @@ def test_a_file_from_another_code_version_is_refused_unless_asked(exported, tmp_
     assert loaded.decide(100, 40.0, 80.0, 1.0).battery_kw == policy.decide(100, 40.0, 80.0, 1.0)[0]
 
 
+def _scale_law_a(h):
+    h["law"]["a"] *= 0.5
+
+
+#: the probe's edits of the header's scalars: each was accepted and moved the decision or its label
+HEADER_EDITS = {
+    "law.a x 0.5": _scale_law_a,
+    "n_atoms": lambda h: h.update(n_atoms=3),
+    "kind sdpo <-> sdpa": lambda h: h.update(kind={"sdpo": "sdpa", "sdpa": "sdpo"}[h["kind"]]),
+    "stage.power_max_kw": lambda h: h["stage"].update(power_max_kw=1.0),
+    "grids.name": lambda h: h["grids"].update(name="paper"),
+    "pm10_price": lambda h: h.update(pm10_price_eur_m3_per_ug=1.0),
+    "an array's sha256 with its array": lambda h: h["arrays"]["values"].update(sha256="0" * 64),
+}
+
+
+@pytest.mark.parametrize("edit", HEADER_EDITS.values(), ids=HEADER_EDITS.keys())
+def test_an_edited_header_is_refused_with_one_line(exported, tmp_path, capsys, edit):
+    _, _, _, path = exported
+    bad = _rewrite(path, tmp_path / "bad.npz", edit, reseal=False)
+    with pytest.raises(policy_file.PolicyFileError, match="does not match its checksum header_sha256"):
+        policy_file.load_policy(bad)
+    assert main(["decide", "--policy", str(bad), "--t", "300", "--soc", "50", "--pm10", "120", "--w", "2.5"]) == 1
+    out, err = capsys.readouterr()
+    assert out == "" and err.startswith("error: policy file") and err.count("\n") == 1 and "header_sha256" in err
+
+
+@pytest.mark.parametrize("edit, message", [
+    (HEADER_EDITS["kind sdpo <-> sdpa"], "but the header says strategy"),
+    (lambda h: h.update(n_atoms="abc"), "n_atoms 'abc'"),
+    (lambda h: h.update(n_atoms=0), "n_atoms 0"),
+    (lambda h: h["law"].pop("a"), "lack what the policy needs"),
+])
+def test_a_resealed_header_that_does_not_hold_together_is_refused(exported, tmp_path, edit, message):
+    """Behind the checksum (a file another version wrote, say): what the header claims must still hold together."""
+    _, _, _, path = exported
+    with pytest.raises(policy_file.PolicyFileError, match=message):
+        policy_file.load_policy(_rewrite(path, tmp_path / "bad.npz", edit))
+
+
 @pytest.mark.parametrize(
     "edit_header, edit_arrays, message",
     [
-        (lambda h: h.update(format_version=2), None, "format version 2; this code reads version 1 only"),
+        (lambda h: h.update(format_version=policy_file.FORMAT_VERSION + 1), None,
+         f"format version {policy_file.FORMAT_VERSION + 1}; this code reads version {policy_file.FORMAT_VERSION} only"),
         (lambda h: h.update(format="something/else"), None, "format 'something/else'"),
         (lambda h: h["station"]["battery"].update(capacity_kwh=90.0), None, "does not match its station_sha256"),
         (None, lambda a: a["values"].__setitem__((1, 0, 0, 0), 1.0), "array 'values' is missing or does not match"),
