@@ -101,15 +101,17 @@ def with_imported_sets(profile: Profile, folder: str | Path) -> Profile:
 
     The counts become the imported ones and the section records the folder and the
     checksums of both sets; :func:`ems_core.scenarios.load_or_make_sets` then reads them
-    (and refuses them if they changed since). Raises ``ValueError`` naming what is wrong.
+    (and refuses them if they changed since). Two sets that are not the two sides of one split
+    (:func:`ems_core.scenarios.check_one_split`) are refused. Raises ``ValueError`` naming what is wrong.
     """
-    from ems_core.scenarios import ROLES, ScenarioFileError, ScenarioSet
+    from ems_core.scenarios import ROLES, ScenarioFileError, ScenarioSet, check_one_split
 
     folder = Path(folder).resolve()
     if not folder.is_dir():
         raise ValueError(f"imported scenarios: {folder} is not a folder (write one with `python -m ems_core scenarios import`)")
     try:
         sets = {r: ScenarioSet.load(folder / f"{r}.npz", role=r) for r in ROLES}
+        check_one_split(sets["optimization"], sets["assessment"], folder)
     except ScenarioFileError as e:
         raise ValueError(f"imported scenarios: {e}") from None
     sha = "-".join(sets[r].sha256 for r in ROLES)

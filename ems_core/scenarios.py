@@ -268,6 +268,28 @@ class ScenarioSet:
         return cls(w, meta["role"], meta["seed_entropy"], tuple(meta["spawn_key"]), meta["generator"], meta["station_name"], meta.get("key", ""))
 
 
+def check_one_split(optimization: ScenarioSet, assessment: ScenarioSet, where: str | Path) -> None:
+    """Raise :class:`ScenarioFileError` unless the two sets are the two sides of one split.
+
+    Both must record the same key, the id of the split that made them: for sets of
+    ``scenarios import``, the digest of the trace file, Δ, T, the split's seed and share
+    (:func:`ems_core.traces.import_traces`); for generated sets, of the generator's inputs
+    (:func:`sets_key`). Sets that list their days (imported ones) must share none. An
+    optimization set of one split beside the assessment set of another would assess strategies
+    on days their laws were fitted on.
+    """
+    if not optimization.key or optimization.key != assessment.key:
+        raise ScenarioFileError(
+            f"{where}: the optimization set (split {optimization.key or 'not recorded'}) and the assessment set "
+            f"(split {assessment.key or 'not recorded'}) are not the two sides of one split: write both with one "
+            "`python -m ems_core scenarios import`")
+    days = [set(map(str, s.generator.get("days", ()))) for s in (optimization, assessment)]
+    shared = sorted(days[0] & days[1])
+    if shared:
+        raise ScenarioFileError(f"{where}: {len(shared)} of the {assessment.n} assessment days are optimization days too "
+                                f"({', '.join(shared[:3])}{', ...' if len(shared) > 3 else ''}): the sets must share no day")
+
+
 def require_optimization(sset: ScenarioSet) -> ScenarioSet:
     """Return ``sset`` if it is an optimization set; raise :class:`SealedSetError` otherwise."""
     if not isinstance(sset, ScenarioSet):

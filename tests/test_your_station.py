@@ -98,6 +98,40 @@ def test_imported_sets_changed_after_setup_or_of_another_T_are_refused(imported,
         load_or_make_sets(short, prof)
 
 
+def _mixed(folder, optimization, assessment):
+    folder.mkdir()
+    optimization.save(folder / "optimization.npz")
+    assessment.save(folder / "assessment.npz")
+    return folder
+
+
+def test_sets_of_two_splits_are_refused_with_one_line(imported, tmp_path, capsys):
+    """The probe: the optimization set of one import beside the assessment set of another (the same days, split
+    with another seed) was assessed, although 7 of its 20 assessment days were optimization days."""
+    folder, result = imported
+    other = traces.import_traces(result.traces.path, default_station(), n_atoms=SIZES.n_atoms, seed=12)
+    shared = set(result.optimization.generator["days"]) & set(other.assessment.generator["days"])
+    assert shared  # the fault is there to be found
+    mixed = _mixed(tmp_path / "mixed", result.optimization, other.assessment)
+    with pytest.raises(ValueError, match="not the two sides of one split"):
+        with_imported_sets(QUICK, mixed)
+    assert main(["assess", "--scenarios", str(mixed), "--strategies", "greedy"]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("error: imported scenarios:") and err.count("\n") == 1 and "scenarios import" in err
+    # one split's key on a set whose record lists an optimization day among its own: refused too
+    days = list(result.assessment.generator["days"])
+    days[0] = result.optimization.generator["days"][0]
+    a = result.assessment
+    forged = ScenarioSet(a.braking_kwh, a.role, a.seed_entropy, a.spawn_key, dict(a.generator, days=days), a.station_name, a.key)
+    with pytest.raises(ValueError, match="1 of the .* assessment days are optimization days too"):
+        with_imported_sets(QUICK, _mixed(tmp_path / "forged", result.optimization, forged))
+    # sets that record no split at all are not the two sides of one
+    bare = [ScenarioSet(s.braking_kwh, s.role, None, (), {}, "x") for s in (result.optimization, result.assessment)]
+    with pytest.raises(ValueError, match="split not recorded"):
+        with_imported_sets(QUICK, _mixed(tmp_path / "bare", *bare))
+    assert with_imported_sets(QUICK, folder).scenarios.imported_dir == str(folder.resolve())  # one import: accepted
+
+
 def test_with_imported_sets_names_a_missing_folder(tmp_path):
     with pytest.raises(ValueError, match="scenarios import"):
         with_imported_sets(QUICK, tmp_path / "nothing")
