@@ -30,10 +30,16 @@ def _build_site_module():
 
 
 def _stand_in_executed(executed_dir, *, profile="quick", exception=False):
+    """The notebooks as a finished papermill run leaves them (its metadata, every code cell executed), without outputs."""
     executed_dir.mkdir(parents=True, exist_ok=True)
     for source in notebooks_in_order():
         nb = json.loads(source.read_text(encoding="utf-8"))
-        nb["metadata"]["papermill"] = {"parameters": {"profile": profile}, "exception": exception}
+        nb["metadata"]["papermill"] = {"parameters": {"profile": profile}, "exception": exception,
+                                       "start_time": "2026-01-01T00:00:00", "end_time": "2026-01-01T00:01:00"}
+        code = [c for c in nb["cells"] if c["cell_type"] == "code"]
+        for i, cell in enumerate(code, 1):
+            cell["execution_count"] = i
+            cell["metadata"]["papermill"] = {"status": "completed", "exception": False}
         (executed_dir / source.name).write_text(json.dumps(nb), encoding="utf-8")
 
 
@@ -60,6 +66,55 @@ def test_failed_other_profile_or_stale_copies_are_refused(tmp_path, kind):
         os.utime(first, (old, old))
     problems = _build_site_module().check_executed_notebooks(executed)
     assert len(problems) == (1 if kind == "stale" else len(notebooks_in_order())), problems
+
+
+def _interrupted(nb):
+    """As the probe found page 03's copy: papermill's metadata without an end time, no cell executed."""
+    nb["metadata"]["papermill"]["end_time"] = None
+    for cell in nb["cells"]:
+        if cell["cell_type"] == "code":
+            cell["execution_count"] = None
+            cell["metadata"]["papermill"] = {"status": "pending", "exception": None}
+
+
+def _last_cell_running(nb):
+    nb["metadata"]["papermill"]["end_time"] = None
+    code = [c for c in nb["cells"] if c["cell_type"] == "code"]
+    code[-1]["execution_count"] = None
+    code[-1]["metadata"]["papermill"]["status"] = "running"
+
+
+def _one_cell_not_executed(nb):
+    next(c for c in nb["cells"] if c["cell_type"] == "code")["execution_count"] = None
+
+
+def _no_end_time(nb):
+    del nb["metadata"]["papermill"]["end_time"]
+
+
+@pytest.mark.parametrize("doctor, says", [
+    (_interrupted, "no end time, 0 of"),
+    (_last_cell_running, "no end time, "),
+    (_one_cell_not_executed, "code cells executed"),
+    (_no_end_time, "(no end time:"),
+    (lambda nb: nb["metadata"]["papermill"].update(exception=True), "its last run failed"),
+])
+def test_a_copy_papermill_did_not_finish_is_refused_naming_it(tmp_path, doctor, says):
+    executed = tmp_path / "quick" / "notebooks"
+    _stand_in_executed(executed)
+    module = _build_site_module()
+    assert module.check_executed_notebooks(executed) == []  # a finished run passes
+    page = next(p for p in notebooks_in_order() if p.name.startswith("03"))
+    copy = executed / page.name
+    nb = json.loads(copy.read_text(encoding="utf-8"))
+    doctor(nb)
+    copy.write_text(json.dumps(nb), encoding="utf-8")
+    (problem,) = module.check_executed_notebooks(executed)
+    assert problem.startswith(page.name) and says in problem, problem
+    if "last run failed" not in problem:
+        assert "rerun `make test` or `make reproduce`" in problem and "\n" not in problem
+    r = _run(tmp_path)  # and make docs stops there, before Sphinx
+    assert r.returncode == 2 and problem in r.stderr and not (tmp_path / "docs").exists()
 
 
 def test_api_lists_every_public_module_and_no_private_one():

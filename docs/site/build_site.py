@@ -7,7 +7,8 @@ staged under ``build/docs-src/`` (so that Sphinx's generated API stubs never lan
 the repository), then Sphinx builds them with warnings as errors.
 
 Exit status: 0 when the site is built, 1 when Sphinx warned or failed, 2 when the
-executed notebooks are missing, failed or older than their source.
+executed notebooks are missing, failed, unfinished (an interrupted run leaves a copy
+with no end time and cells never executed) or older than their source.
 """
 
 from __future__ import annotations
@@ -44,6 +45,23 @@ def public_modules() -> list[str]:
     return sorted(names)
 
 
+def unfinished(nb: dict) -> str:
+    """Why papermill did not finish this executed notebook ("" if it did).
+
+    An interrupted ``reproduce`` leaves the copy papermill writes as it goes: no ``end_time``
+    in its metadata, and code cells never executed (no ``execution_count``, a papermill status
+    "pending" or "running"). Blank code cells are never executed by anyone and do not count.
+    """
+    meta = nb.get("metadata", {}).get("papermill", {})
+    code = [c for c in nb.get("cells", []) if c.get("cell_type") == "code" and "".join(c.get("source", "")).strip()]
+    executed = [c for c in code if c.get("execution_count") is not None
+                and c.get("metadata", {}).get("papermill", {}).get("status", "completed") == "completed"]
+    why = [] if meta.get("end_time") else ["no end time"]
+    if len(executed) < len(code):
+        why.append(f"{len(executed)} of {len(code)} code cells executed")
+    return ", ".join(why)
+
+
 def check_executed_notebooks(executed_dir: Path) -> list[str]:
     """What is wrong with the executed copies of ``notebooks/NN_*.ipynb`` (empty if nothing)."""
     problems = []
@@ -52,11 +70,19 @@ def check_executed_notebooks(executed_dir: Path) -> list[str]:
         if not copy.is_file():
             problems.append(f"{source.name}: no executed copy in {executed_dir}")
             continue
-        meta = json.loads(copy.read_text(encoding="utf-8")).get("metadata", {}).get("papermill", {})
+        try:
+            nb = json.loads(copy.read_text(encoding="utf-8"))
+        except ValueError as e:  # cut short, not UTF-8
+            problems.append(f"{source.name}: {copy} is not a notebook ({type(e).__name__}); rerun `make test` or `make reproduce`")
+            continue
+        meta = nb.get("metadata", {}).get("papermill", {}) if isinstance(nb, dict) else {}
         if not meta:
             problems.append(f"{source.name}: {copy} was not written by papermill")
         elif meta.get("exception"):
             problems.append(f"{source.name}: its last run failed (see {copy})")
+        elif why := unfinished(nb):
+            problems.append(f"{source.name}: papermill did not finish {copy} ({why}: an interrupted run?); "
+                            "rerun `make test` or `make reproduce`")
         elif meta.get("parameters", {}).get("profile") != "quick":
             problems.append(f"{source.name}: {copy} ran profile {meta.get('parameters', {}).get('profile')!r}, not 'quick'")
         elif copy.stat().st_mtime < source.stat().st_mtime:
