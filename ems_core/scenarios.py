@@ -332,7 +332,7 @@ def load_or_make_sets(station: Station, profile) -> tuple[ScenarioSet, ScenarioS
 
     Files are named ``{role}_{key}.npz`` where ``key`` hashes the generating
     inputs (:func:`sets_key`); a file that fails to load (truncated,
-    corrupted, another key) is regenerated and overwritten.
+    corrupted, another key) is regenerated and overwritten, with a note naming it.
     """
     sizes = profile.scenarios
     if sizes.imported_dir:
@@ -340,12 +340,14 @@ def load_or_make_sets(station: Station, profile) -> tuple[ScenarioSet, ScenarioS
     key = sets_key(station, sizes)
     d = paths.cache_dir(profile.name, "scenarios")
     files = {role: d / f"{role}_{key}.npz" for role in ROLES}
+    from ems_core import progress
+
     try:
         return tuple(ScenarioSet.load(files[r], role=r, key=key) for r in ROLES)  # type: ignore[return-value]
     except ScenarioFileError as e:
         log.info("generating scenario sets (%s)", e)
-    from ems_core import progress
-
+        if any(f.is_file() for f in files.values()):  # not a first run: a damaged file, say which
+            progress.note(f"recomputing the scenario sets: {e}")
     progress.note(f"generating {sizes.n_optimization:,} optimization and {sizes.n_assessment:,} assessment scenarios")
     opt, ass = make_sets(station, sizes, key=key)
     opt.save(files["optimization"])

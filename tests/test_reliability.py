@@ -276,6 +276,36 @@ def test_a_flipped_bit_in_the_other_npz_caches_is_refused_or_harmless(station, t
         assert got is None or np.array_equal(got["cost_eur"], values.ravel())
 
 
+def test_a_damaged_scenario_set_or_value_sidecar_is_recomputed_with_a_note(station, tmp_path, monkeypatch, capfd):
+    """Both were recomputed, but silently (the sets: a log record at INFO; the sidecar: a miss): the note names the file."""
+    import dataclasses
+
+    from ems_core import laws
+    from ems_core.profiles import ScenarioSizes, SdpGrid
+    from ems_core.sdp import make_grids, solve_cached
+
+    monkeypatch.setattr(paths, "cache_dir", lambda profile, kind="": tmp_path / kind)
+    profile = dataclasses.replace(QUICK, scenarios=ScenarioSizes(n_optimization=12, n_assessment=3, n_atoms=2, seed=5))
+    opt, ass = scenarios.load_or_make_sets(station, profile)
+    (f,) = (tmp_path / "scenarios").glob("assessment_*.npz")
+    f.write_bytes(f.read_bytes()[:300])
+    capfd.readouterr()
+    again = scenarios.load_or_make_sets(station, profile)
+    assert again[1].braking_kwh.tobytes() == ass.braking_kwh.tobytes()
+    assert f"recomputing the scenario sets: {f}" in capfd.readouterr().err
+
+    grids = make_grids(station, SdpGrid(n_soc=4, n_pm10=4, n_w=2, n_ub=3, n_ub_online=5)).without_w()
+    law = laws.kmeans_law(opt, 2)
+    first = solve_cached(station, grids, law, "sdpo", cache_dir=tmp_path / "sdp")
+    (side,) = (tmp_path / "sdp").glob("*.json")
+    side.write_bytes(b"\xa2" + side.read_bytes()[1:])  # a flipped bit: not UTF-8
+    capfd.readouterr()
+    redone = solve_cached(station, grids, law, "sdpo", cache_dir=tmp_path / "sdp")
+    assert not redone.from_cache and np.array_equal(redone.values, first.values)
+    assert f"their sidecar {side} is unreadable" in capfd.readouterr().err
+    assert solve_cached(station, grids, law, "sdpo", cache_dir=tmp_path / "sdp").from_cache
+
+
 @pytest.fixture
 def pids():
     """(the PID of a process that has exited, the PID of a live one): the writers of the temporaries below."""

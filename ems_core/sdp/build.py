@@ -56,6 +56,8 @@ def solve_cached(
     if cache_dir is not None and not recompute and not store_policy:
         npz, side = _cache.paths_for(Path(cache_dir), kind, g)
         info = _cache.read_sidecar(side)
+        if info is None and side.is_file():
+            progress.note(f"recomputing the {kind} value functions: their sidecar {side} is unreadable")
         if info is not None and info.get("key") == key:
             try:
                 values, load_s = _cache.load(npz, info)
