@@ -34,7 +34,6 @@ import os
 import signal
 import threading
 import time
-import zipfile
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import dataclass
 from multiprocessing import get_context
@@ -94,7 +93,14 @@ def builder_of(strategy: str) -> Callable[[Station, Profile], Policy]:
     return getattr(importlib.import_module(module), func)
 
 
-def _builder_code(strategy: str) -> str:
+def strategy_code(strategy: str) -> str:
+    """The code a strategy's chunks can run: every module its builder's and the runner's imports
+    reach (:func:`ems_core.fingerprint.code_digest`); a builder from outside the package, its own source.
+
+    Part of every chunk key, and of the λ choice's key (:func:`ems_core.tuning.choice_key`), whose
+    sweep runs a strategy through the runner: neither sees a builder's imports otherwise, since
+    :data:`STRATEGIES` names them by dotted path.
+    """
     b = STRATEGIES[strategy]
     module = b.partition(":")[0] if isinstance(b, str) else getattr(b, "__module__", "")
     if module.startswith(fingerprint.PACKAGE):
@@ -122,7 +128,7 @@ def chunk_key(strategy: str, station_dict: dict, profile: Profile) -> str:
     settings = {sec: getattr(view, sec) for sec in _PROFILE_SECTIONS if getattr(view, sec) is not None}
     return fingerprint.digest(CHUNK_FORMAT, strategy, station_dict, profile.name,
                               {k: dataclasses.asdict(v) for k, v in settings.items()},
-                              _builder_code(strategy), length=64)
+                              strategy_code(strategy), length=64)
 
 
 METRICS = (
@@ -282,11 +288,10 @@ def run_chunk(task: ChunkTask) -> str:
 
 
 def write_chunk(path: Path, header: dict, arrays: dict) -> None:
-    """Write atomically (per-process temporary name, then rename): a chunk is complete or absent."""
-    path = Path(path)
-    tmp = path.with_name(f"{path.stem}.{os.getpid()}.tmp.npz")
-    np.savez_compressed(tmp, header=np.array(json.dumps(header, sort_keys=True)), **arrays)
-    os.replace(tmp, path)
+    """Write atomically (per-process temporary, then rename: :func:`ems_core.fingerprint.write_atomic`):
+    a chunk is complete or absent, and the temporaries of dead workers are removed."""
+    fingerprint.write_atomic(path, lambda tmp: np.savez_compressed(
+        tmp, header=np.array(json.dumps(header, sort_keys=True)), **arrays))
 
 
 def read_chunk(spec: ChunkSpec) -> dict[str, np.ndarray]:
@@ -297,14 +302,15 @@ def read_chunk(spec: ChunkSpec) -> dict[str, np.ndarray]:
     do not match the checksum written with them.
     """
     try:
-        with np.load(spec.path, allow_pickle=False) as z:
-            arrays = {k: z[k] for k in z.files}
-    except (OSError, ValueError, EOFError, KeyError, zipfile.BadZipFile) as e:
-        raise ChunkError(spec.path, f"unreadable ({type(e).__name__}: {e})") from e
+        arrays = fingerprint.read_npz(spec.path)
+    except fingerprint.DamagedFile as e:
+        raise ChunkError(spec.path, e.reason) from e
     try:
         header = json.loads(str(arrays.pop("header")))
     except (KeyError, json.JSONDecodeError) as e:
         raise ChunkError(spec.path, "no readable header (written by an older version?)") from e
+    if not isinstance(header, dict):
+        raise ChunkError(spec.path, "no readable header (written by an older version?)")
     for k, v in spec.header().items():
         if header.get(k) != v:
             raise ChunkError(spec.path, f"its {k} is {header.get(k)!r}, expected {v!r}")

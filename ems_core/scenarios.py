@@ -34,15 +34,13 @@ from __future__ import annotations
 import hashlib
 import json
 import logging
-import os
-import zipfile
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Literal
 
 import numpy as np
 
-from ems_core import paths
+from ems_core import fingerprint, paths
 from ems_core.station import Station
 
 log = logging.getLogger(__name__)
@@ -222,16 +220,16 @@ class ScenarioSet:
     def save(self, path: str | Path) -> Path:
         """Write a compressed ``.npz`` (no pickle): the array and a JSON metadata string.
 
-        Written to a temporary file and renamed, so a crash never leaves a
-        half-written file under ``path``.
+        Written to a temporary file and renamed (:func:`ems_core.fingerprint.write_atomic`),
+        so a crash never leaves a half-written file under ``path``.
         """
-        path = Path(path)
-        path.parent.mkdir(parents=True, exist_ok=True)
-        tmp = path.with_name(path.name + f".tmp{os.getpid()}")
-        with tmp.open("wb") as f:
-            np.savez_compressed(f, braking_kwh=self.braking_kwh, meta=np.array(json.dumps(self.describe())))
-        os.replace(tmp, path)
-        return path
+        meta = np.array(json.dumps(self.describe()))
+
+        def write(tmp: Path) -> None:
+            with tmp.open("wb") as f:
+                np.savez_compressed(f, braking_kwh=self.braking_kwh, meta=meta)
+
+        return fingerprint.write_atomic(path, write)
 
     @classmethod
     def load(cls, path: str | Path, *, role: Role | None = None, key: str | None = None) -> "ScenarioSet":
@@ -245,15 +243,18 @@ class ScenarioSet:
         if not path.is_file():
             raise ScenarioFileError(f"scenario file not found: {path}")
         try:
-            with path.open("rb") as f, np.load(f, allow_pickle=False) as z:
-                if "braking_kwh" not in z.files or "meta" not in z.files:
-                    raise ScenarioFileError(f"{path}: not a scenario set (arrays {z.files})")
-                w = z["braking_kwh"]
-                meta = json.loads(str(z["meta"]))
-        except ScenarioFileError:
-            raise
-        except (OSError, EOFError, ValueError, zipfile.BadZipFile, KeyError) as e:
-            raise ScenarioFileError(f"{path}: truncated or corrupted scenario file ({type(e).__name__}: {e})") from e
+            arrays = fingerprint.read_npz(path)
+        except fingerprint.DamagedFile as e:
+            raise ScenarioFileError(f"{path}: truncated or corrupted scenario file ({e.reason})") from e
+        if "braking_kwh" not in arrays or "meta" not in arrays:
+            raise ScenarioFileError(f"{path}: not a scenario set (arrays {sorted(arrays)})")
+        w = arrays["braking_kwh"]
+        try:
+            meta = json.loads(str(arrays["meta"]))
+        except json.JSONDecodeError as e:
+            raise ScenarioFileError(f"{path}: truncated or corrupted scenario file (its record: {e})") from e
+        if not isinstance(meta, dict):
+            raise ScenarioFileError(f"{path}: not a scenario set (its record is not a JSON object)")
         if meta.get("format") != _FORMAT:
             raise ScenarioFileError(f"{path}: format {meta.get('format')!r}, expected {_FORMAT!r}")
         if w.ndim != 2 or w.shape != (meta.get("n"), meta.get("n_steps", -2) + 1):
@@ -265,6 +266,28 @@ class ScenarioSet:
         if key is not None and meta.get("key") != key:
             raise ScenarioFileError(f"{path}: made from other inputs (key {meta.get('key')!r}, expected {key!r})")
         return cls(w, meta["role"], meta["seed_entropy"], tuple(meta["spawn_key"]), meta["generator"], meta["station_name"], meta.get("key", ""))
+
+
+def check_one_split(optimization: ScenarioSet, assessment: ScenarioSet, where: str | Path) -> None:
+    """Raise :class:`ScenarioFileError` unless the two sets are the two sides of one split.
+
+    Both must record the same key, the id of the split that made them: for sets of
+    ``scenarios import``, the digest of the trace file, Δ, T, the split's seed and share
+    (:func:`ems_core.traces.import_traces`); for generated sets, of the generator's inputs
+    (:func:`sets_key`). Sets that list their days (imported ones) must share none. An
+    optimization set of one split beside the assessment set of another would assess strategies
+    on days their laws were fitted on.
+    """
+    if not optimization.key or optimization.key != assessment.key:
+        raise ScenarioFileError(
+            f"{where}: the optimization set (split {optimization.key or 'not recorded'}) and the assessment set "
+            f"(split {assessment.key or 'not recorded'}) are not the two sides of one split: write both with one "
+            "`python -m ems_core scenarios import`")
+    days = [set(map(str, s.generator.get("days", ()))) for s in (optimization, assessment)]
+    shared = sorted(days[0] & days[1])
+    if shared:
+        raise ScenarioFileError(f"{where}: {len(shared)} of the {assessment.n} assessment days are optimization days too "
+                                f"({', '.join(shared[:3])}{', ...' if len(shared) > 3 else ''}): the sets must share no day")
 
 
 def require_optimization(sset: ScenarioSet) -> ScenarioSet:
@@ -309,7 +332,7 @@ def load_or_make_sets(station: Station, profile) -> tuple[ScenarioSet, ScenarioS
 
     Files are named ``{role}_{key}.npz`` where ``key`` hashes the generating
     inputs (:func:`sets_key`); a file that fails to load (truncated,
-    corrupted, another key) is regenerated and overwritten.
+    corrupted, another key) is regenerated and overwritten, with a note naming it.
     """
     sizes = profile.scenarios
     if sizes.imported_dir:
@@ -317,12 +340,14 @@ def load_or_make_sets(station: Station, profile) -> tuple[ScenarioSet, ScenarioS
     key = sets_key(station, sizes)
     d = paths.cache_dir(profile.name, "scenarios")
     files = {role: d / f"{role}_{key}.npz" for role in ROLES}
+    from ems_core import progress
+
     try:
         return tuple(ScenarioSet.load(files[r], role=r, key=key) for r in ROLES)  # type: ignore[return-value]
     except ScenarioFileError as e:
         log.info("generating scenario sets (%s)", e)
-    from ems_core import progress
-
+        if any(f.is_file() for f in files.values()):  # not a first run: a damaged file, say which
+            progress.note(f"recomputing the scenario sets: {e}")
     progress.note(f"generating {sizes.n_optimization:,} optimization and {sizes.n_assessment:,} assessment scenarios")
     opt, ass = make_sets(station, sizes, key=key)
     opt.save(files["optimization"])

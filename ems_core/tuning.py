@@ -14,16 +14,20 @@ same tolerance as our reproduction of the paper's reference mean). The sweep
 optimization scenarios are used.
 
 The choice is cached as JSON, keyed on the station, the profile's scenario and
-grid settings, the rule's constants and the code it runs
-(:func:`ems_core.fingerprint.code_digest`); it is written atomically, and a
-file that cannot be read is recomputed, with a note naming it.
+grid settings, the rule's constants and the code it runs: this module's and the
+swept strategy's, its solver, laws, online policy and the runner
+(:func:`ems_core.assess.strategy_code`, as the assessment's chunks are keyed).
+It is written atomically, with the λ grid it was chosen on and a checksum of its
+content; on read, a file that cannot be read, whose checksum does not match
+(an edit), or whose λ is not a number of the grid it records, is recomputed, with
+a note naming it: a cached λ is one the rule chose, or none.
 """
 
 from __future__ import annotations
 
 import dataclasses
 import json
-import os
+import math
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -41,6 +45,10 @@ PM10_TOLERANCE_UGM3 = ACCEPTED_TOLERANCE.mean_pm10_ugm3
 LAMBDA_GRID = (0.0, 1e-5, 2e-5, 5e-5, 1e-4, 2e-4, 3e-4, 5e-4, 7e-4, 1e-3, 2e-3, 5e-3)
 #: optimization scenarios the sweep runs on, per profile
 N_TUNING = {"quick": 20, "paper": 300}
+#: the strategy whose sweep chooses λ
+STRATEGY = "sdpo"
+#: the layout of a cached choice (format, choice, lambda_grid, checksum)
+CHOICE_FORMAT = "ems-subway/lambda-choice/1"
 
 
 @dataclass(frozen=True)
@@ -70,7 +78,7 @@ def choose_pm10_price(
     profile: Profile,
     optimization_braking: np.ndarray,
     *,
-    strategy: str = "sdpo",
+    strategy: str = STRATEGY,
     executor: str = "process",
     n_workers: int | None = None,
     scheduler: str | None = None,
@@ -121,27 +129,62 @@ def choose_pm10_price(
     return LambdaChoice(chosen, ref, target, strategy, n, sweep)
 
 
-def choice_key(station: Station, profile: Profile) -> str:
-    """Everything the λ choice depends on: station, scenario and grid settings, the rule, the code."""
+def choice_key(station: Station, profile: Profile, strategy: str = STRATEGY) -> str:
+    """Everything the λ choice depends on: station, scenario and grid settings, the rule, the code.
+
+    The code is this module's closure and the swept strategy's (:func:`ems_core.assess.strategy_code`):
+    the runner imports a strategy's builder by name, so the first alone misses the solver, its
+    kernels, the laws and the online policy that the sweep runs.
+    """
     d = profile.describe()
     return fingerprint.digest(station.to_dict(), profile.name, d["scenarios"], d["sdp"], LAMBDA_GRID,
-                              PM10_TOLERANCE_UGM3, N_TUNING, fingerprint.code_digest("ems_core.tuning"))
+                              PM10_TOLERANCE_UGM3, N_TUNING, strategy, fingerprint.code_digest("ems_core.tuning"),
+                              assess.strategy_code(strategy))
+
+
+def _checksum(record: dict) -> str:
+    return fingerprint.digest({k: v for k, v in record.items() if k != "checksum"}, length=64)
+
+
+def _check_choice(record) -> tuple[LambdaChoice | None, str]:
+    """(the choice a cached record holds, "") or (None, what is wrong with it)."""
+    if not isinstance(record, dict) or record.get("format") != CHOICE_FORMAT:
+        return None, f"not a λ choice of format {CHOICE_FORMAT!r}"
+    if record.get("checksum") != _checksum(record):
+        return None, "its content does not match its checksum (edited?)"
+    grid = record.get("lambda_grid")
+    if grid != list(LAMBDA_GRID):
+        return None, f"chosen on the λ grid {grid}, not {list(LAMBDA_GRID)}"
+    try:
+        choice = LambdaChoice(**record["choice"])
+    except (KeyError, TypeError) as e:
+        return None, f"its choice is incomplete ({type(e).__name__}: {e})"
+    lam = choice.pm10_price
+    if isinstance(lam, bool) or not isinstance(lam, (int, float)) or not math.isfinite(lam) or lam not in grid:
+        return None, f"its λ {lam!r} is not a value of the grid it records"
+    return choice, ""
 
 
 def _read_choice(path: Path) -> LambdaChoice | None:
+    """The cached choice at ``path``, or None (absent; or damaged, edited or off the grid: said on stderr)."""
     if not path.is_file():
         return None
     try:
-        return LambdaChoice(**json.loads(path.read_text()))
-    except (json.JSONDecodeError, TypeError, UnicodeDecodeError) as e:
-        progress.note(f"the cached λ choice {path} is unreadable ({type(e).__name__}); recomputing it")
-        return None
+        record = json.loads(path.read_text())
+    except (ValueError, OSError) as e:  # not JSON, not UTF-8, unreadable
+        choice, why = None, f"unreadable ({type(e).__name__})"
+    else:
+        choice, why = _check_choice(record)
+    if choice is None:
+        progress.note(f"the cached λ choice {path} is {why}; recomputing it")
+    return choice
 
 
-def _write_atomic(path: Path, text: str) -> None:
-    tmp = path.with_name(f"{path.name}.{os.getpid()}.tmp")
-    tmp.write_text(text)
-    os.replace(tmp, path)
+def _write_choice(path: Path, choice: LambdaChoice) -> None:
+    record = {"format": CHOICE_FORMAT, "choice": dataclasses.asdict(choice), "lambda_grid": list(LAMBDA_GRID)}
+    record["checksum"] = _checksum(record)
+    text = json.dumps(record, indent=2)
+    fingerprint.write_atomic(path, lambda tmp: tmp.write_text(text))
 
 
 def tuned_station(profile: str | Profile, station: Station | None = None, *, executor: str = "process",
@@ -158,6 +201,6 @@ def tuned_station(profile: str | Profile, station: Station | None = None, *, exe
         opt, _ = load_or_make_sets(station, profile)
         choice = choose_pm10_price(station, profile, opt.braking_kwh, executor=executor, n_workers=n_workers,
                                    scheduler=scheduler)
-        _write_atomic(path, json.dumps(choice.__dict__, indent=2))
+        _write_choice(path, choice)
         progress.note(f"λ = {choice.pm10_price:g} €·m³/µg per step")
     return with_pm10_price(station, choice.pm10_price), choice

@@ -10,18 +10,20 @@ from __future__ import annotations
 
 import json
 import os
+import re
 import shutil
 import signal
 import subprocess
 import sys
 import textwrap
 import time
+import types
 from pathlib import Path
 
 import numpy as np
 import pytest
 
-from ems_core import assess, experiment, fingerprint, outputs, paths, report, tuning
+from ems_core import assess, experiment, fingerprint, outputs, paths, report, scenarios, tuning
 from ems_core.profiles import PAPER, QUICK, with_overrides
 from ems_core.station import default_station
 
@@ -186,6 +188,195 @@ def test_loading_refuses_a_chunk_that_changed_after_planning(station, braking, t
         assess.load_result("quick", ["greedy"], specs, braking)
 
 
+#: bit flips per cached file, at fixed-seed random positions (the probe flipped 200 bits of a chunk: 14 raised zlib.error)
+N_FLIPS = 200
+#: per-scenario figures that are timings: a recomputed chunk measures them again
+TIMINGS = ("decision_mean_s", "decision_max_s")
+
+
+def _flipped(intact: bytes, bit: int) -> bytes:
+    damaged = bytearray(intact)
+    damaged[bit // 8] ^= 1 << (bit % 8)
+    return bytes(damaged)
+
+
+def _bits(data: bytes, seed: int = 20240601, n: int = N_FLIPS) -> np.ndarray:
+    return np.random.default_rng(seed).choice(len(data) * 8, min(n, len(data) * 8), replace=False)
+
+
+def test_a_flipped_bit_anywhere_in_a_chunk_is_recomputed_or_read_as_written(station, braking, tmp_path, capfd):
+    """One bit flipped at each of N_FLIPS positions of a real chunk, then the assessment run again: it never
+    raises, and its numbers are the chunk's own, read as written (a bit of zip metadata nobody reads) or
+    recomputed (the chunk was refused, with a note)."""
+    w = braking[:1]
+    root = tmp_path / "flips"
+    good = _greedy(station, w, root, chunk_size=1)
+    (path,) = _chunk_files(root)
+    intact = path.read_bytes()
+    capfd.readouterr()
+    recomputed = 0
+    for bit in _bits(intact):
+        path.write_bytes(_flipped(intact, bit))
+        again = _greedy(station, w, root, chunk_size=1)
+        redone = f"recomputing {path.name}" in capfd.readouterr().err
+        for m in assess.METRICS:
+            if not (redone and m in TIMINGS):
+                np.testing.assert_array_equal(again.metrics["greedy"][m], good.metrics["greedy"][m], err_msg=f"bit {bit}: {m}")
+        for a, b in zip(again.controls["greedy"], good.controls["greedy"]):
+            np.testing.assert_array_equal(a, b, err_msg=f"bit {bit}")
+        recomputed += redone
+        path.write_bytes(intact)
+    assert recomputed > N_FLIPS // 2  # most bits are the arrays' compressed bytes: a flip there is always seen
+
+
+def test_a_flipped_bit_in_the_other_npz_caches_is_refused_or_harmless(station, tmp_path):
+    """The value cache (its .npz and its sidecar), the scenario sets and the study runner's job files read
+    their .npz through the same reader: a flipped bit is their own refusal (then recomputed), never a traceback."""
+    from ems_core.scenarios import ScenarioFileError, ScenarioSet
+    from ems_core.sdp import cache
+    from ems_core.studies import runner
+
+    values = np.random.default_rng(3).normal(size=(3, 1, 4, 5))
+    npz, side = tmp_path / "sdpo_tiny.npz", tmp_path / "sdpo_tiny.json"
+    cache.save(npz, side, key="k", values=values, timings={}, meta={})
+    intact, intact_side = npz.read_bytes(), side.read_bytes()
+    info = cache.read_sidecar(side)
+    for bit in _bits(intact):
+        npz.write_bytes(_flipped(intact, bit))
+        try:
+            np.testing.assert_array_equal(cache.load(npz, info)[0], values)
+        except cache.CacheCorruptedError:
+            pass
+    npz.write_bytes(intact)
+    for bit in _bits(intact_side):
+        side.write_bytes(_flipped(intact_side, bit))
+        got = cache.read_sidecar(side)  # None is a miss (recompute); a changed key or shape is a miss or refused
+        if got is not None and got.get("key") == "k":
+            try:
+                np.testing.assert_array_equal(cache.load(npz, got)[0], values)
+            except cache.CacheCorruptedError:
+                pass
+
+    sset = ScenarioSet.from_array(np.random.default_rng(4).gamma(2.0, 1.0, (3, station.n_steps + 1)))
+    f = sset.save(tmp_path / "optimization.npz")
+    intact = f.read_bytes()
+    for bit in _bits(intact):
+        f.write_bytes(_flipped(intact, bit))
+        try:
+            assert ScenarioSet.load(f).braking_kwh.tobytes() == sset.braking_kwh.tobytes()
+        except ScenarioFileError:
+            pass
+
+    job = tmp_path / "greedy_job.npz"
+    np.savez_compressed(job, header=np.array(json.dumps({"key": "k", "format": runner.JOB_FORMAT})), cost_eur=values.ravel())
+    intact = job.read_bytes()
+    for bit in _bits(intact):
+        job.write_bytes(_flipped(intact, bit))
+        got = runner._read(job, "k")  # None: recomputed
+        assert got is None or np.array_equal(got["cost_eur"], values.ravel())
+
+
+def test_a_damaged_scenario_set_or_value_sidecar_is_recomputed_with_a_note(station, tmp_path, monkeypatch, capfd):
+    """Both were recomputed, but silently (the sets: a log record at INFO; the sidecar: a miss): the note names the file."""
+    import dataclasses
+
+    from ems_core import laws
+    from ems_core.profiles import ScenarioSizes, SdpGrid
+    from ems_core.sdp import make_grids, solve_cached
+
+    monkeypatch.setattr(paths, "cache_dir", lambda profile, kind="": tmp_path / kind)
+    profile = dataclasses.replace(QUICK, scenarios=ScenarioSizes(n_optimization=12, n_assessment=3, n_atoms=2, seed=5))
+    opt, ass = scenarios.load_or_make_sets(station, profile)
+    (f,) = (tmp_path / "scenarios").glob("assessment_*.npz")
+    f.write_bytes(f.read_bytes()[:300])
+    capfd.readouterr()
+    again = scenarios.load_or_make_sets(station, profile)
+    assert again[1].braking_kwh.tobytes() == ass.braking_kwh.tobytes()
+    assert f"recomputing the scenario sets: {f}" in capfd.readouterr().err
+
+    grids = make_grids(station, SdpGrid(n_soc=4, n_pm10=4, n_w=2, n_ub=3, n_ub_online=5)).without_w()
+    law = laws.kmeans_law(opt, 2)
+    first = solve_cached(station, grids, law, "sdpo", cache_dir=tmp_path / "sdp")
+    (side,) = (tmp_path / "sdp").glob("*.json")
+    side.write_bytes(b"\xa2" + side.read_bytes()[1:])  # a flipped bit: not UTF-8
+    capfd.readouterr()
+    redone = solve_cached(station, grids, law, "sdpo", cache_dir=tmp_path / "sdp")
+    assert not redone.from_cache and np.array_equal(redone.values, first.values)
+    assert f"their sidecar {side} is unreadable" in capfd.readouterr().err
+    assert solve_cached(station, grids, law, "sdpo", cache_dir=tmp_path / "sdp").from_cache
+
+
+@pytest.fixture
+def pids():
+    """(the PID of a process that has exited, the PID of a live one): the writers of the temporaries below."""
+    dead = subprocess.Popen([sys.executable, "-c", "pass"])
+    dead.wait()
+    live = subprocess.Popen([sys.executable, "-c", "import time; time.sleep(120)"])
+    yield dead.pid, live.pid
+    live.kill()
+    live.wait()
+
+
+def _leave_temporaries(folder: Path, stem: str, pids) -> tuple[list[Path], list[Path]]:
+    """Temporaries as killed and running writers leave them: (those to remove, those to keep)."""
+    dead, live = pids
+    host = fingerprint.HOST
+    stale = [folder / f"{stem}.tmp-{host}-{dead}.npz", folder / f"{stem}.{dead}.tmp.npz",  # this version's, an earlier one's
+             folder / f"{stem}.npz.tmp{dead}", folder / f"{stem}.tmp-elsewhere-{live}.npz"]  # the last one: a day old
+    kept = [folder / f"{stem}.tmp-{host}-{live}.npz", folder / f"{stem}.{live}.tmp.json",  # a live writer's
+            fingerprint.temporary_path(folder / f"{stem}.npz"),  # this process's
+            folder / f"{stem}.tmp-elsewhere-{dead}.npz",  # another host's, young: its writer cannot be seen from here
+            folder / "notes.tmp.txt", folder / f"{stem}.npz.tmp"]  # not temporaries of ours
+    for f in stale + kept:
+        f.write_bytes(b"half a file")
+    day_old = time.time() - fingerprint.STALE_AFTER_S - 60
+    os.utime(stale[-1], (day_old, day_old))
+    return stale, kept
+
+
+def test_the_temporaries_of_dead_writers_go_when_the_chunk_folder_is_next_written(station, braking, tmp_path, pids):
+    """An interrupted write leaves NAME.tmp-HOST-PID.npz (earlier versions: NAME.PID.tmp.npz); the next chunk
+    written into the folder removes those of dead processes, and never one a live process may still be writing."""
+    _greedy(station, braking, tmp_path)
+    chunks = _chunk_files(tmp_path)
+    folder = chunks[0].parent
+    stale, kept = _leave_temporaries(folder, chunks[0].stem, pids)
+    _greedy(station, braking, tmp_path)  # nothing to write: nothing is cleaned
+    assert all(f.exists() for f in stale + kept)
+    chunks[-1].unlink()
+    _greedy(station, braking, tmp_path)  # one chunk to write again
+    assert [f.name for f in stale if f.exists()] == []
+    assert [f.name for f in kept if not f.exists()] == []
+    assert set(_chunk_files(tmp_path)) - set(kept) == set(chunks)  # and the chunk is back
+
+
+def test_every_cache_writer_removes_the_temporaries_of_dead_writers(station, tmp_path, pids):
+    from ems_core.scenarios import ScenarioSet
+    from ems_core.sdp import cache
+
+    writers = {
+        "values": lambda d: cache.save(d / "sdpo_x.npz", d / "sdpo_x.json", key="k", values=np.zeros(3), timings={}, meta={}),
+        "scenarios": lambda d: ScenarioSet.from_array(np.ones((2, station.n_steps + 1))).save(d / "optimization_k.npz"),
+        "lambda": lambda d: tuning._write_choice(d / "lambda_k.json", tuning.LambdaChoice(0.0, 108.0, 109.0, "sdpo", 3, [])),
+    }
+    for name, write in writers.items():
+        folder = tmp_path / name
+        folder.mkdir()
+        stale, kept = _leave_temporaries(folder, "any", pids)
+        write(folder)
+        assert [f.name for f in stale if f.exists()] == [], name
+        assert [f.name for f in kept if not f.exists()] == [], name
+    # a write that fails leaves no temporary of its own
+    with pytest.raises(OSError):
+        fingerprint.write_atomic(tmp_path / "values" / "y.npz", lambda tmp: (tmp.write_bytes(b"half"), _raise(OSError("disk full"))))
+    assert not fingerprint.temporary_path(tmp_path / "values" / "y.npz").exists()
+    assert not (tmp_path / "values" / "y.npz").exists()
+
+
+def _raise(e: BaseException):
+    raise e
+
+
 @pytest.mark.slow
 def test_chunks_do_not_depend_on_the_worker_count(station, braking, tmp_path):
     two = assess.assess(station, QUICK, braking, ["greedy"], executor="process", n_workers=2, chunk_size=4,
@@ -205,19 +396,87 @@ def test_a_corrupt_lambda_file_is_recomputed_naming_it(tmp_path, monkeypatch, ca
     assert tuning._read_choice(path) is None
     assert str(path) in capfd.readouterr().err
     ok = tuning.LambdaChoice(1e-3, 108.0, 109.0, "sdpo", 3, [])
-    tuning._write_atomic(path, json.dumps(ok.__dict__))
+    tuning._write_choice(path, ok)
     assert tuning._read_choice(path) == ok
     # a write that fails half-way leaves the old file whole
-    monkeypatch.setattr(tuning.os, "replace", lambda *a: (_ for _ in ()).throw(OSError("disk full")))
+    monkeypatch.setattr(os, "replace", lambda *a: (_ for _ in ()).throw(OSError("disk full")))
     with pytest.raises(OSError):
-        tuning._write_atomic(path, "garbage")
+        tuning._write_choice(path, tuning.LambdaChoice(2e-3, 108.0, 109.0, "sdpo", 3, []))
     assert tuning._read_choice(path) == ok
+
+
+@pytest.mark.parametrize("value", ["0.003", '"abc"', "NaN", "true", "null", "-0.002"])
+def test_an_edited_lambda_file_is_recomputed_not_used(station, tmp_path, monkeypatch, capfd, value):
+    """The probe edited the cached λ: 0.003 (valid JSON, off the grid) was used and reported; "abc" or NaN
+    ended in a ValueError or StationError traceback. Every edit is now recomputed, with a note naming the file."""
+    chosen = tuning.LambdaChoice(2e-3, 108.0, 109.0, "sdpo", 20, [{"pm10_price": 2e-3}])
+    sweeps = []
+
+    def sweep(*args, **kw):  # the λ rule, without its SDPO solves
+        sweeps.append(1)
+        return chosen
+
+    monkeypatch.setattr(tuning, "choose_pm10_price", sweep)
+    monkeypatch.setattr(scenarios, "load_or_make_sets", lambda st, p: (types.SimpleNamespace(braking_kwh=None), None))
+    monkeypatch.setattr(paths, "cache_dir", lambda profile, kind="": tmp_path)
+    assert tuning.tuned_station(QUICK, station)[1] == chosen
+    assert tuning.tuned_station(QUICK, station)[1] == chosen and len(sweeps) == 1  # read from the cache
+    (path,) = tmp_path.glob("lambda_*.json")
+    text = path.read_text()
+    edited = re.sub(r'"pm10_price": [^,\n]+', f'"pm10_price": {value}', text, count=1)  # the choice's, not a sweep row's
+    assert edited != text
+    path.write_text(edited)
+    capfd.readouterr()
+    tuned, choice = tuning.tuned_station(QUICK, station)
+    assert choice == chosen and tuned.objective.pm10_price_eur_m3_per_ug == 2e-3 and len(sweeps) == 2
+    assert f"the cached λ choice {path}" in capfd.readouterr().err
+    assert tuning._read_choice(path) == chosen  # and the file is whole again
+
+
+def test_a_lambda_file_is_used_only_with_its_checksum_and_a_value_of_its_grid(tmp_path):
+    path = tmp_path / "lambda.json"
+    tuning._write_choice(path, tuning.LambdaChoice(5e-4, 108.0, 109.0, "sdpo", 3, []))
+    record = json.loads(path.read_text())
+    assert record["lambda_grid"] == list(tuning.LAMBDA_GRID) and len(record["checksum"]) == 64
+    for edit in (lambda r: r["choice"].update(pm10_price=3e-3),  # checksum made to match: still off the grid
+                 lambda r: r.update(lambda_grid=[*r["lambda_grid"], 3e-3]) or r["choice"].update(pm10_price=3e-3)):
+        forged = json.loads(json.dumps(record))
+        edit(forged)
+        forged["checksum"] = tuning._checksum(forged)
+        path.write_text(json.dumps(forged))
+        assert tuning._read_choice(path) is None
 
 
 def test_the_lambda_key_holds_the_code(station, monkeypatch):
     before = tuning.choice_key(station, QUICK)
     monkeypatch.setattr(tuning.fingerprint, "code_digest", lambda *names: "another version")
     assert tuning.choice_key(station, QUICK) != before
+
+
+#: modules the λ sweep runs (the SDP solver, kernels, online policy and value cache, the laws, the
+#: model, the decision loop, the runner, the rule), and modules it cannot run (a figure, the command line)
+SWEPT = ("sdp/policy.py", "sdp/_kernels.py", "sdp/solve.py", "sdp/build.py", "sdp/cache.py", "laws/ar1.py",
+         "laws/offline.py", "dynamics.py", "policies.py", "assess.py", "calibration.py", "tuning.py")
+NOT_SWEPT = ("plots/sdp.py", "cli.py", "report.py")
+
+
+def test_the_lambda_key_holds_the_code_of_everything_the_sweep_runs(station, tmp_path, monkeypatch):
+    """The probe: SDPO's online policy edited to force one mode, and the λ cached by the code before
+    the edit came back. An edit of any module the sweep runs must change the key; one of a module it
+    cannot run leaves the cached λ valid."""
+    tree = tmp_path / "tree"
+    shutil.copytree(paths.PACKAGE_DIR, tree / "ems_core", ignore=shutil.ignore_patterns("__pycache__"))
+    monkeypatch.setattr(paths, "PROJECT_DIR", tree)  # the code the keys read
+    fingerprint.module_closure.cache_clear()
+    try:
+        for module in SWEPT + NOT_SWEPT:
+            before = tuning.choice_key(station, QUICK)
+            with (tree / "ems_core" / module).open("a") as f:
+                f.write("\nEDITED = True\n")
+            fingerprint.module_closure.cache_clear()
+            assert (tuning.choice_key(station, QUICK) != before) == (module in SWEPT), module
+    finally:
+        fingerprint.module_closure.cache_clear()
 
 
 # -- reports: one set, or none; partial runs elsewhere ------------------------------------------

@@ -16,9 +16,7 @@ from __future__ import annotations
 
 import hashlib
 import json
-import os
 import time
-import zipfile
 from pathlib import Path
 
 import numpy as np
@@ -60,12 +58,9 @@ def paths_for(cache_dir: Path, kind: str, grids: Grids) -> tuple[Path, Path]:
 
 def save(npz: Path, sidecar: Path, *, key: str, values: np.ndarray, timings: dict, meta: dict) -> None:
     """Write values then the sidecar (the sidecar last: a crash leaves no valid pair)."""
-    npz.parent.mkdir(parents=True, exist_ok=True)
-    # per-process temporary names, then atomic renames: several assessment
-    # workers may solve and write the same key at once
-    tmp = npz.with_name(f"{npz.stem}.{os.getpid()}.tmp.npz")
-    np.savez(tmp, values=values)
-    os.replace(tmp, npz)
+    # per-process temporaries, then atomic renames (fingerprint.write_atomic): several
+    # assessment workers may solve and write the same key at once
+    fingerprint.write_atomic(npz, lambda tmp: np.savez(tmp, values=values))
     info = {
         "key": key,
         "format": FORMAT_VERSION,
@@ -76,18 +71,18 @@ def save(npz: Path, sidecar: Path, *, key: str, values: np.ndarray, timings: dic
         "timings": timings,
         **meta,
     }
-    tmp_side = sidecar.with_name(f"{sidecar.stem}.{os.getpid()}.tmp.json")
-    tmp_side.write_text(json.dumps(info, indent=2, sort_keys=True, default=str))
-    os.replace(tmp_side, sidecar)
+    text = json.dumps(info, indent=2, sort_keys=True, default=str)
+    fingerprint.write_atomic(sidecar, lambda tmp: tmp.write_text(text))
 
 
 def read_sidecar(sidecar: Path) -> dict | None:
     if not sidecar.is_file():
         return None
     try:
-        return json.loads(sidecar.read_text())
-    except json.JSONDecodeError:
+        info = json.loads(sidecar.read_text())
+    except (ValueError, OSError):  # not JSON, not UTF-8 (a flipped bit), unreadable
         return None  # an unreadable sidecar is a miss: recompute
+    return info if isinstance(info, dict) else None
 
 
 def load(npz: Path, info: dict) -> tuple[np.ndarray, float]:
@@ -102,10 +97,9 @@ def load(npz: Path, info: dict) -> tuple[np.ndarray, float]:
             f"Delete it (and {npz.with_suffix('.json').name}) to recompute."
         )
     try:
-        with np.load(npz, allow_pickle=False) as z:
-            values = z["values"]  # zipfile checks the CRC-32 of the whole member on read
-    except (zipfile.BadZipFile, ValueError, OSError, EOFError, KeyError) as e:
-        raise CacheCorruptedError(f"{npz} is corrupted ({type(e).__name__}: {e}). Delete it to recompute.") from e
+        values = fingerprint.read_npz(npz)["values"]  # zipfile checks the CRC-32 of the whole member on read
+    except (fingerprint.DamagedFile, KeyError) as e:
+        raise CacheCorruptedError(f"{npz} is corrupted ({e}). Delete it to recompute.") from e
     if list(values.shape) != info.get("values_shape") or str(values.dtype) != info.get("values_dtype"):
         raise CacheCorruptedError(f"{npz}: array {values.shape} {values.dtype} does not match its sidecar")
     return values, time.perf_counter() - t0

@@ -29,7 +29,6 @@ import atexit
 import json
 import os
 import time
-import zipfile
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import dataclass
 from multiprocessing import get_context
@@ -170,13 +169,12 @@ def _read(path: Path, key: str) -> dict[str, np.ndarray] | None:
     if not path.is_file():
         return None
     try:
-        with np.load(path, allow_pickle=False) as z:
-            arrays = {k: z[k] for k in z.files}
+        arrays = fingerprint.read_npz(path)
         header = json.loads(str(arrays.pop("header")))
-    except (OSError, ValueError, KeyError, EOFError, zipfile.BadZipFile, json.JSONDecodeError) as e:
-        progress.note(f"recomputing {path.name}: unreadable ({type(e).__name__})")
+    except (fingerprint.DamagedFile, KeyError, json.JSONDecodeError) as e:
+        progress.note(f"recomputing {path.name}: unreadable ({type(e.__cause__ or e).__name__})")
         return None
-    if header.get("key") != key or header.get("format") != JOB_FORMAT:
+    if not isinstance(header, dict) or header.get("key") != key or header.get("format") != JOB_FORMAT:
         return None
     return arrays
 
@@ -186,11 +184,8 @@ def _work(strategy: str, station_dict: dict, profile: Profile, braking_kwh: np.n
     t0 = time.perf_counter()
     arrays = run_job_arrays(strategy, from_dict(station_dict), profile, braking_kwh)
     arrays["compute_time_s"] = np.float64(time.perf_counter() - t0)
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f"{path.stem}.{os.getpid()}.tmp.npz")
-    np.savez_compressed(tmp, header=np.array(json.dumps({"key": key, "format": JOB_FORMAT})), **arrays)
-    os.replace(tmp, path)
+    fingerprint.write_atomic(path, lambda tmp: np.savez_compressed(
+        tmp, header=np.array(json.dumps({"key": key, "format": JOB_FORMAT})), **arrays))
     return str(path)
 
 
