@@ -97,6 +97,38 @@ def reproduce(profile: str, only: list[str] | None = None, station: Path | None 
     return 0
 
 
+#: what a command says after a failed write: every user-facing file is written whole or not at all
+#: (:func:`ems_core.outputs.atomic_file`), so a file that was there is as it was
+KEPT = "any file that was there is unchanged"
+
+
+def write_failed(e: OSError, what_next: str = KEPT) -> int:
+    """One line for a write that failed (a full disk, a folder that became read-only): the file, why, what next."""
+    from ems_core.outputs import OutputError
+
+    if isinstance(e, OutputError):  # already says which folder
+        where = str(e)
+    elif e.filename and e.strerror:
+        where = f"cannot write {e.filename}: {e.strerror}"
+    else:
+        where = f"cannot write: {e}"
+    print(f"error: {where}; {what_next}", file=sys.stderr)
+    return 1
+
+
+def out_folder_problem(out: Path) -> str | None:
+    """Why ``--out`` cannot be written (no folder, or one that refuses writes), or None: checked before any work."""
+    from ems_core.outputs import OutputError, check_writable
+
+    if not out.parent.is_dir():
+        return f"no folder {out.parent} to write {out.name} into"
+    try:
+        check_writable(out.parent, hint="choose another --out")
+    except OutputError as e:
+        return str(e)
+    return None
+
+
 def calibrate_default(station: Path, out: Path, *, force: bool = False) -> int:
     """Calibrate the station file ``station`` on the paper's reference case; write the result to ``out``.
 
@@ -110,8 +142,8 @@ def calibrate_default(station: Path, out: Path, *, force: bool = False) -> int:
     if out.exists() and not force:
         print(f"error: {out} exists; pass --force to overwrite it", file=sys.stderr)
         return 1
-    if not out.parent.is_dir():
-        print(f"error: no folder {out.parent} to write {out.name} into", file=sys.stderr)
+    if (problem := out_folder_problem(out)) is not None:
+        print(f"error: {problem}", file=sys.stderr)
         return 1
     try:
         st = load_station(station)
@@ -123,7 +155,10 @@ def calibrate_default(station: Path, out: Path, *, force: bool = False) -> int:
     except RuntimeError as e:
         print(f"error: calibrating {station}: {e}", file=sys.stderr)
         return 1
-    result.station.to_toml(out)
+    try:
+        result.station.to_toml(out)
+    except OSError as e:
+        return write_failed(e)
     print(f"calibrated {station}, wrote {out}")
     for k, v in result.as_dict()["residuals"].items():
         print(f"  residual {k}: {v:+.3e}")
@@ -198,13 +233,19 @@ def calibrate_braking_command(args) -> int:
     if args.out.exists() and not args.force:
         print(f"error: {args.out} exists; pass --force to overwrite it", file=sys.stderr)
         return 1
+    if (problem := out_folder_problem(args.out)) is not None:  # before minutes of work, not after
+        print(f"error: {problem}", file=sys.stderr)
+        return 1
     try:
         st = load_station(args.station)
     except (StationError, FileNotFoundError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 1
     result = calibrate_braking(st, get_profile(args.profile), executor=args.executor)
-    result.station.to_toml(args.out)
+    try:
+        result.station.to_toml(args.out)
+    except OSError as e:
+        return write_failed(e)
     print(f"calibrated the braking generator of {args.station} in {result.seconds:.0f} s, wrote {args.out}")
     for k, v in result.parameters.items():
         print(f"  {k} = {v:g}")
@@ -227,6 +268,8 @@ def station_command(args) -> int:
         except (FileExistsError, FileNotFoundError) as e:
             print(f"error: {e}", file=sys.stderr)
             return 1
+        except OSError as e:
+            return write_failed(e)
         print(f"wrote {path}; edit it, then check it: python -m ems_core station check {path}")
         return 0
     result = station_file.check_file(args.file)
@@ -256,6 +299,8 @@ def scenarios_import_command(args) -> int:
     except (traces.TraceError, FileExistsError, ValueError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 1
+    except OSError as e:
+        return write_failed(e, "the sets that were there, if any, are unchanged")
     print(traces.report(result, files))
     return 0
 
@@ -263,9 +308,15 @@ def scenarios_import_command(args) -> int:
 def policy_export_command(args) -> int:
     """``policy export``: a profile's SDPO or SDPA as a policy file (ems_core.policy_file)."""
     from ems_core import policy_file
+    from ems_core.outputs import OutputError, check_writable
     from ems_core.scenarios import ScenarioFileError, ScenarioSet
     from ems_core.station import StationError, load_station
 
+    try:
+        check_writable(args.out.parent, hint="choose another --out")  # before the solve, not after it
+    except OutputError as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 1
     try:
         st = load_station(args.station)
         opt = None
@@ -278,6 +329,8 @@ def policy_export_command(args) -> int:
     except (StationError, FileNotFoundError, FileExistsError, ScenarioFileError, ValueError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 1
+    except OSError as e:
+        return write_failed(e, "any policy file that was there is unchanged; what was solved is cached: rerun to resume")
     print(f"wrote {path} ({args.strategy.upper()}, {args.profile} profile; docs/policy-format.md describes the file)")
     return 0
 

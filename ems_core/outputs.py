@@ -8,11 +8,15 @@ notebook's prose are read back from these files, never typed.
 from __future__ import annotations
 
 import csv
+import errno
+import io
 import json
 import os
 import platform
+import secrets
 import shutil
 import tempfile
+import contextlib
 from contextlib import contextmanager
 from datetime import datetime, timezone
 from pathlib import Path
@@ -57,13 +61,103 @@ def _plain(x: Any) -> Any:
     return x
 
 
+# -- writing one file whole, or not at all ---------------------------------------------------------
+
+
+class OutputError(OSError):
+    """A folder or a file the run must write cannot be written; the message says which, and what to do.
+
+    Raised as ``OutputError(errno, message)``; ``str()`` is the message alone (one line for the user).
+    """
+
+    def __str__(self) -> str:
+        return self.strerror or super().__str__()
+
+
+def _fsync_dir(folder: Path) -> None:
+    """Make a rename in ``folder`` durable (best effort: not every file system lets a folder be opened)."""
+    try:
+        fd = os.open(folder, os.O_RDONLY)
+    except OSError:
+        return
+    try:
+        os.fsync(fd)
+    except OSError:
+        pass
+    finally:
+        os.close(fd)
+
+
+@contextmanager
+def atomic_file(path: str | Path, mode: str = "w", *, encoding: str | None = "utf-8", newline: str | None = None):
+    """Write ``path`` whole or not at all: the one writer of every user-facing file.
+
+    Yields a file opened on a temporary name in ``path``'s own folder (so the final rename
+    stays on one file system). When the block ends normally the file is flushed, fsynced
+    and renamed onto ``path`` (``os.replace``: a reader sees the old file or the new one,
+    never a part); when the block or the write raises (a full disk), the temporary file is
+    removed and ``path``, if it existed, is left byte for byte as it was. A replaced file
+    keeps its permission bits. An ``OSError`` without a file name gets ``path`` as its name,
+    so that the message says which file could not be written.
+    """
+    if mode not in ("w", "wb"):
+        raise ValueError(f"atomic_file writes text ('w') or bytes ('wb'), got mode {mode!r}")
+    path = Path(path)
+    target = Path(os.path.realpath(path)) if path.is_symlink() else path  # replace what a link points to, not the link
+    tmp = target.with_name(f".{target.name}.{os.getpid()}-{secrets.token_hex(4)}.tmp")
+    binary = mode == "wb"
+    try:
+        with open(tmp, "xb" if binary else "x", **({} if binary else {"encoding": encoding, "newline": newline})) as f:
+            yield f
+            f.flush()
+            os.fsync(f.fileno())
+        if target.exists():
+            shutil.copymode(target, tmp)
+        os.replace(tmp, target)
+    except OSError as e:
+        if e.filename is None or Path(e.filename) == tmp:  # name the user's file, not the temporary one
+            raise OSError(e.errno, e.strerror or str(e), str(path)) from e
+        raise
+    finally:
+        tmp.unlink(missing_ok=True)
+    _fsync_dir(target.parent)
+
+
+def write_text(path: str | Path, text: str, *, encoding: str = "utf-8") -> Path:
+    """``Path.write_text`` through :func:`atomic_file`: the old file stays whole if the write fails."""
+    path = Path(path)
+    with atomic_file(path, "w", encoding=encoding) as f:
+        f.write(text)
+    return path
+
+
+def check_writable(*folders: str | Path, hint: str = "make it writable, or point EMS_SUBWAY_BUILD_DIR elsewhere") -> None:
+    """Refuse, before any work, a run whose output folders cannot be written.
+
+    Each folder is created if missing (with its parents), then must pass ``os.access``
+    (write and search) and take a probe file, created and removed at once (which also
+    catches a read-only mount, where ``os.access`` says yes to root). Raises
+    :class:`OutputError`: one line naming the folder, the reason and ``hint``.
+    """
+    for folder in folders:
+        folder = Path(folder)
+        try:
+            folder.mkdir(parents=True, exist_ok=True)
+            if not os.access(folder, os.W_OK | os.X_OK):
+                raise PermissionError(errno.EACCES, os.strerror(errno.EACCES), str(folder))
+            fd, probe = tempfile.mkstemp(prefix=".write-check-", dir=folder)
+            os.close(fd)
+            os.unlink(probe)
+        except OSError as e:
+            raise OutputError(e.errno, f"cannot write into {folder} ({e.strerror or e}): {hint}") from None
+
+
 def write_json(path: str | Path, data: Mapping[str, Any], *, profile: str, **meta: Any) -> Path:
     """Write ``data`` plus a ``"meta"`` block (profile, versions, ``meta``)."""
     path = Path(path)
     payload = dict(_plain(data))
     payload["meta"] = _plain(run_metadata(profile, **meta))
-    path.write_text(json.dumps(payload, indent=2, ensure_ascii=False) + "\n")
-    return path
+    return write_text(path, json.dumps(payload, indent=2, ensure_ascii=False) + "\n")
 
 
 def read_json(path: str | Path) -> dict[str, Any]:
@@ -108,11 +202,16 @@ def write_csv(path: str | Path, rows: Iterable[Mapping[str, Any] | Sequence[Any]
     import gzip
 
     path = Path(path)
-    opener = gzip.open if path.suffix == ".gz" else open
     if columns is None:
         rows = [dict(_plain(r)) for r in rows]
         columns = _columns(rows)
-    with opener(path, "wt", newline="") as f:
+    with contextlib.ExitStack() as stack:
+        if path.suffix == ".gz":  # the gzip header names the file, not its temporary name
+            raw = stack.enter_context(atomic_file(path, "wb"))
+            gz = stack.enter_context(gzip.GzipFile(filename=path.name, mode="wb", fileobj=raw))
+            f = stack.enter_context(io.TextIOWrapper(gz, encoding="utf-8", newline=""))
+        else:
+            f = stack.enter_context(atomic_file(path, "w", newline=""))
         w = csv.writer(f)
         w.writerow(columns)
         for r in rows:
@@ -134,7 +233,7 @@ def write_table(stem: str | Path, rows: Iterable[Mapping[str, Any]], *, columns:
     csv_path, md_path = stem.with_suffix(".csv"), stem.with_suffix(".md")
     write_csv(csv_path, rows, columns)
     body = markdown if markdown is not None else markdown_table(rows, columns, digits)
-    md_path.write_text((preamble + "\n\n" if preamble else "") + body)
+    write_text(md_path, (preamble + "\n\n" if preamble else "") + body)
     return csv_path, md_path
 
 
@@ -154,7 +253,7 @@ def write_sections(stem: str | Path, sections: Sequence[tuple[str, Sequence[Mapp
     for name, rows, cols in sections:
         parts += [f"## {name}", "", markdown_table([_plain(r) for r in rows], cols, digits)]
     parts += ["```json", json.dumps(_plain(meta), indent=1, default=str), "```", ""]
-    md_path.write_text("\n".join(parts))
+    write_text(md_path, "\n".join(parts))
     return csv_path, md_path
 
 
@@ -178,7 +277,7 @@ def update_readme(readme: str | Path, figures_dir: str | Path) -> list[str]:
     text = readme.read_text()
     names = re.findall(r"<!-- BEGIN (\S+) -->", text)
     found = {n: (figures_dir / f"{n}.md").read_text() for n in names if (figures_dir / f"{n}.md").is_file()}
-    readme.write_text(fill_marked_sections(text, found))
+    write_text(readme, fill_marked_sections(text, found))
     return sorted(found)
 
 
@@ -189,18 +288,21 @@ def staged(*targets: str | Path):
     Yields one staging folder per target (a hidden folder inside it, so the final
     renames stay on one file system). When the block ends normally every staged
     file is renamed into its target; when it raises, or a target cannot be written
-    (a read-only folder), nothing in the targets changes.
+    (a read-only folder: :class:`OutputError` naming it), nothing in the targets changes.
     """
     targets = [Path(t) for t in targets]
     stages: list[Path] = []
     try:
         for t in targets:
-            t.mkdir(parents=True, exist_ok=True)
-            stages.append(Path(tempfile.mkdtemp(prefix=".staging-", dir=t)))
+            try:
+                t.mkdir(parents=True, exist_ok=True)
+                stages.append(Path(tempfile.mkdtemp(prefix=".staging-", dir=t)))
+            except OSError as e:
+                raise OutputError(e.errno, f"cannot write into {t} ({e.strerror or e})") from None
         yield stages[0] if len(stages) == 1 else tuple(stages)
         for st, t in zip(stages, targets):  # check every target before renaming into any
             if not os.access(t, os.W_OK):
-                raise PermissionError(f"cannot write into {t}")
+                raise OutputError(errno.EACCES, f"cannot write into {t}")
         for st, t in zip(stages, targets):
             for f in sorted(p for p in st.rglob("*") if p.is_file()):
                 dest = t / f.relative_to(st)

@@ -24,7 +24,6 @@ from __future__ import annotations
 import hashlib
 import json
 import math
-import os
 import zipfile
 from dataclasses import asdict, dataclass
 from pathlib import Path
@@ -32,7 +31,7 @@ from typing import Any
 
 import numpy as np
 
-from ems_core import __version__, fingerprint
+from ems_core import __version__, fingerprint, outputs
 from ems_core.dynamics import SOC_ROUNDING_TOL_KWH
 from ems_core.laws import LogAR1
 from ems_core.sdp.grids import Grids, as_stage_data
@@ -145,13 +144,8 @@ def export_policy(policy: SdpoPolicy | SdpaPolicy, path: str | Path, *, station:
     }
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(path.name + f".tmp{os.getpid()}")
-    try:
-        with tmp.open("wb") as f:
-            np.savez(f, header=np.array(json.dumps(header, allow_nan=True)), **arrays)
-        os.replace(tmp, path)
-    finally:
-        tmp.unlink(missing_ok=True)
+    with outputs.atomic_file(path, "wb") as f:  # whole, or the old file kept
+        np.savez(f, header=np.array(json.dumps(header, allow_nan=True)), **arrays)
     return path
 
 

@@ -340,7 +340,7 @@ def write_all(station: Station, res: AssessmentResult, out_dir: Path, meta: dict
     wins = win_counts(res)
     share = foresight_share(res)
     outputs.write_table(out_dir / "results_table", rows)
-    (out_dir / "results.md").write_text(table_markdown(rows, meta))
+    outputs.write_text(out_dir / "results.md", table_markdown(rows, meta))
     outputs.write_table(out_dir / "assessment_times", assessment_times(res))
     bracket = foresight_bracket_rows(res)
     if bracket:
@@ -362,7 +362,8 @@ def write_all(station: Station, res: AssessmentResult, out_dir: Path, meta: dict
     for s in res.strategies:
         arrays[f"{s}__ub_kw"], arrays[f"{s}__mode"] = res.controls[s]
         arrays[f"{s}__cost_eur"] = res.metrics[s]["cost_eur"]
-    np.savez_compressed(export_dir / "controls.npz", **arrays)
+    with outputs.atomic_file(export_dir / "controls.npz", "wb") as f:
+        np.savez_compressed(f, **arrays)
     data = {
         "strategies": {r["strategy"]: r for r in rows},
         "win_counts": wins,

@@ -34,7 +34,6 @@ from __future__ import annotations
 import hashlib
 import json
 import logging
-import os
 import zipfile
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -42,7 +41,7 @@ from typing import Any, Literal
 
 import numpy as np
 
-from ems_core import paths
+from ems_core import outputs, paths
 from ems_core.station import Station
 
 log = logging.getLogger(__name__)
@@ -222,15 +221,13 @@ class ScenarioSet:
     def save(self, path: str | Path) -> Path:
         """Write a compressed ``.npz`` (no pickle): the array and a JSON metadata string.
 
-        Written to a temporary file and renamed, so a crash never leaves a
-        half-written file under ``path``.
+        Written through :func:`ems_core.outputs.atomic_file`, so a crash or a full disk
+        never leaves a half-written file under ``path``.
         """
         path = Path(path)
         path.parent.mkdir(parents=True, exist_ok=True)
-        tmp = path.with_name(path.name + f".tmp{os.getpid()}")
-        with tmp.open("wb") as f:
+        with outputs.atomic_file(path, "wb") as f:
             np.savez_compressed(f, braking_kwh=self.braking_kwh, meta=np.array(json.dumps(self.describe())))
-        os.replace(tmp, path)
         return path
 
     @classmethod

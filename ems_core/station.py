@@ -330,16 +330,17 @@ class Station:
         return out
 
     def to_toml(self, path: str | Path) -> Path:
-        """Write a complete station file (every value and its provenance)."""
+        """Write a complete station file (every value and its provenance), whole or not at all
+        (:func:`ems_core.outputs.write_text`: a failed write leaves the old file as it was)."""
         import tomli_w
 
-        path = Path(path)
-        path.write_text(
+        from ems_core import outputs
+
+        return outputs.write_text(
+            path,
             "# ems-subway station file: units are in the names; provenance per value below;\n"
             "# docs/station.md describes every value.\n" + tomli_w.dumps(self.to_dict()),
-            encoding="utf-8",
         )
-        return path
 
 
 _SECTIONS = ("time", "battery", "ventilation", "air", "timetable", "braking", "objective")

@@ -26,6 +26,7 @@ from typing import Any
 
 import tomli_w
 
+from ems_core import outputs
 from ems_core import station as station_mod
 from ems_core.station import Station, StationError, StationProblem, default_station, load_station, parameter_names
 
@@ -177,8 +178,7 @@ def write_template(path: str | Path, *, force: bool = False, complete: bool = Fa
         raise FileExistsError(f"{path} exists; pass --force to overwrite it")
     if not path.parent.is_dir():
         raise FileNotFoundError(f"no folder {path.parent} to write {path.name} into")
-    path.write_text(template_text(path.name, complete=complete), encoding="utf-8")
-    return path
+    return outputs.write_text(path, template_text(path.name, complete=complete))  # whole, or the old file kept
 
 
 @dataclass(frozen=True)

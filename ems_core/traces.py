@@ -50,7 +50,7 @@ from typing import Any, Literal
 
 import numpy as np
 
-from ems_core import fingerprint, paths
+from ems_core import fingerprint, outputs, paths
 from ems_core.scenarios import ROLES, ScenarioSet
 from ems_core.station import Station
 
@@ -391,17 +391,21 @@ def report(result: ImportedSets, files: dict[str, Path]) -> str:
 
 
 def save_imported(result: ImportedSets, out_dir: str | Path, *, force: bool = False) -> dict[str, Path]:
-    """Write ``optimization.npz``, ``assessment.npz`` (:meth:`ScenarioSet.save`) and ``import.json`` into ``out_dir``."""
+    """Write ``optimization.npz``, ``assessment.npz`` (:meth:`ScenarioSet.save`) and ``import.json`` into ``out_dir``.
+
+    The three files are one set (:func:`ems_core.outputs.staged`): a write that fails (a full
+    disk) leaves the sets already in ``out_dir``, if any, as they were.
+    """
     out_dir = Path(out_dir)
     files = {"optimization": out_dir / "optimization.npz", "assessment": out_dir / "assessment.npz",
              "summary": out_dir / "import.json"}
     existing = [str(p) for p in files.values() if p.exists()]
     if existing and not force:
         raise FileExistsError(f"{', '.join(existing)} exist(s); pass --force to overwrite")
-    out_dir.mkdir(parents=True, exist_ok=True)
-    result.optimization.save(files["optimization"])
-    result.assessment.save(files["assessment"])
-    files["summary"].write_text(json.dumps(result.summary(), indent=1, ensure_ascii=False) + "\n", encoding="utf-8")
+    with outputs.staged(out_dir) as stage:
+        result.optimization.save(stage / files["optimization"].name)
+        result.assessment.save(stage / files["assessment"].name)
+        outputs.write_text(stage / files["summary"].name, json.dumps(result.summary(), indent=1, ensure_ascii=False) + "\n")
     return files
 
 

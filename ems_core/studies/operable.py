@@ -301,7 +301,7 @@ def write(results: dict, out_dir: Path, profile: str) -> list[Path]:
         rows = [{k: r.get(k, "") for k in cols} for r in results[name]]
         files += list(outputs.write_table(out_dir / f"operable_{name}", rows, preamble=pre[name], digits=5))
     note = out_dir / "operable_note.md"
-    note.write_text(closing_note(results), encoding="utf-8")
+    outputs.write_text(note, closing_note(results))
     files.append(note)
     return files
 

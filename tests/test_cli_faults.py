@@ -1,0 +1,182 @@
+"""Fault injection on the command line: a failed write keeps the old file, a bad argument or an
+unwritable folder fails in one line before any work, nothing hangs, Ctrl-C ends in one line.
+
+Each test injects one fault found by probing the quick profile (a full disk, a read-only build
+folder, an extreme split share, a missing reference, an out-of-range setting, Ctrl-C during
+``reproduce``) and checks what the user sees: one line on stderr (``error: ...`` or
+``interrupted: ...``), a non-zero exit status, no traceback, and no file lost or left half-written.
+"""
+
+from __future__ import annotations
+
+import builtins
+import errno
+import io
+import os
+import signal
+import subprocess
+import sys
+import textwrap
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from ems_core import outputs, paths, station_file, traces
+from ems_core.cli import main
+from ems_core.profiles import ScenarioSizes
+from ems_core.scenarios import make_sets
+from ems_core.station import default_station
+
+#: room a full disk leaves a file: the size the probe's truncated station files had
+ROOM_BYTES = 4096
+
+
+# -- a full disk ------------------------------------------------------------------------------------
+
+
+class _FullDisk:
+    """A file on a full disk: its first ``room`` bytes (characters, in text mode) are written, then
+    every write raises ``OSError(ENOSPC)``, as ``write(2)`` does once the file system is full."""
+
+    def __init__(self, f, room: int):
+        self._f, self._room = f, room
+
+    def write(self, data):
+        if len(data) > self._room:
+            self._f.write(data[: self._room])
+            self._room = 0
+            self._f.flush()
+            raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
+        self._room -= len(data)
+        return self._f.write(data)
+
+    def __getattr__(self, name):
+        return getattr(self._f, name)
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self._f.close()
+
+
+@pytest.fixture
+def full_disk(monkeypatch):
+    """``full_disk(folder, only="")``: from now on, every file opened for writing under ``folder``
+    (whose name contains ``only``) is on a full disk. Patches ``open`` itself (``builtins.open``,
+    ``io.open``: what ``Path.write_text``, ``gzip`` and ``zipfile`` call), so that it holds for any
+    writer, old or new."""
+    real_open = builtins.open
+
+    def arm(folder: Path, only: str = "", room: int = ROOM_BYTES):
+        folder = Path(folder).resolve()
+
+        def fake_open(file, mode="r", *args, **kw):
+            f = real_open(file, mode, *args, **kw)
+            if (isinstance(file, (str, os.PathLike)) and set(mode) & set("wxa+") and only in Path(file).name
+                    and Path(file).resolve().is_relative_to(folder)):
+                return _FullDisk(f, room)
+            return f
+
+        monkeypatch.setattr(builtins, "open", fake_open)
+        monkeypatch.setattr(io, "open", fake_open)
+
+    return arm
+
+
+def _snapshot(folder: Path) -> dict[str, bytes]:
+    """Every file under ``folder`` (hidden and temporary ones too), by relative path."""
+    return {str(p.relative_to(folder)): p.read_bytes() for p in sorted(folder.rglob("*")) if p.is_file()}
+
+
+def _one_error_line(err: str) -> str:
+    lines = [line for line in err.splitlines() if line.strip()]
+    assert len(lines) == 1 and lines[0].startswith("error: "), err
+    assert "Traceback" not in err
+    return lines[0]
+
+
+def test_the_atomic_writer_keeps_the_old_file_on_a_full_disk(tmp_path, full_disk):
+    path = tmp_path / "table.md"
+    path.write_text("old\n" * 2000)
+    path.chmod(0o640)
+    before = _snapshot(tmp_path)
+    full_disk(tmp_path)
+    with pytest.raises(OSError) as e:
+        outputs.write_text(path, "new\n" * 3000)
+    assert e.value.errno == errno.ENOSPC and e.value.filename == str(path)  # names the user's file, not a temporary
+    assert _snapshot(tmp_path) == before  # byte for byte, and no temporary left
+
+
+def test_a_replaced_file_keeps_its_permissions_and_nothing_else_is_left(tmp_path):
+    path = tmp_path / "s.toml"
+    path.write_text("old")
+    path.chmod(0o640)
+    outputs.write_text(path, "new")
+    assert path.read_text() == "new" and path.stat().st_mode & 0o777 == 0o640
+    assert [p.name for p in tmp_path.iterdir()] == ["s.toml"]
+
+
+@pytest.mark.parametrize("complete", [False, True])
+def test_station_new_force_on_a_full_disk_keeps_the_old_file(tmp_path, full_disk, capsys, complete):
+    path = tmp_path / "mine.toml"
+    assert main(["station", "new", str(path)]) == 0
+    path.write_text(path.read_text() + "# my own notes, which a truncated copy would lose\n")
+    before = _snapshot(tmp_path)
+    capsys.readouterr()
+    full_disk(tmp_path)
+    assert main(["station", "new", "--force", *(["--complete"] if complete else []), str(path)]) == 1
+    line = _one_error_line(capsys.readouterr().err)
+    assert str(path) in line and "No space left on device" in line and "unchanged" in line
+    assert _snapshot(tmp_path) == before
+    assert main(["station", "check", str(path)]) == 0  # still the user's whole, valid file
+
+
+def test_calibrate_out_same_force_on_a_full_disk_keeps_the_old_file(tmp_path, full_disk, capsys):
+    path = tmp_path / "station.toml"
+    default_station().to_toml(path)
+    before = _snapshot(tmp_path)
+    full_disk(tmp_path)
+    assert main(["calibrate", "--station", str(path), "--out", str(path), "--force"]) == 1
+    line = _one_error_line(capsys.readouterr().err)
+    assert str(path) in line and "No space left" in line
+    assert _snapshot(tmp_path) == before
+
+
+def _trace_file(tmp_path: Path) -> Path:
+    opt, _ = make_sets(default_station(), ScenarioSizes(n_optimization=24, n_assessment=2, n_atoms=4, seed=3))
+    return traces.write_traces(opt, tmp_path / "trace.csv")
+
+
+@pytest.mark.parametrize("failing", ["optimization.npz", "assessment.npz", "import.json"])
+def test_scenarios_import_force_on_a_full_disk_keeps_the_old_sets(tmp_path, full_disk, capsys, failing):
+    csv, out = _trace_file(tmp_path), tmp_path / "sets"
+    assert main(["scenarios", "import", str(csv), "--out", str(out), "--profile", "quick", "--seed", "1"]) == 0
+    before = _snapshot(out)
+    capsys.readouterr()
+    full_disk(out, only=failing, room=256)  # the other files of the set are written: they must not replace theirs either
+    assert main(["scenarios", "import", str(csv), "--out", str(out), "--profile", "quick", "--seed", "2", "--force"]) == 1
+    line = _one_error_line(capsys.readouterr().err)
+    assert failing in line and "No space left" in line
+    assert _snapshot(out) == before  # the three files as they were, no staging folder, no temporary
+
+
+def test_policy_export_on_a_full_disk_keeps_the_old_file(tmp_path, full_disk):
+    from ems_core import laws, policy_file
+    from ems_core.profiles import SdpGrid
+    from ems_core.sdp import SdpoPolicy, make_grids, solve_cached
+
+    st = default_station()
+    opt, _ = make_sets(st, ScenarioSizes(n_optimization=40, n_assessment=2, n_atoms=3, seed=9))
+    grids = make_grids(st, SdpGrid(n_soc=4, n_pm10=4, n_w=3, n_ub=3, n_ub_online=5))
+    policy = SdpoPolicy(solve_cached(st, grids, laws.kmeans_law(opt, 3), "sdpo", cache_dir=None), st,
+                        laws.fit_for_optimizers(opt))
+    path = policy_file.export_policy(policy, tmp_path / "p.npz", station=st, built_from={"n": 1})
+    before = _snapshot(tmp_path)
+    full_disk(tmp_path)
+    with pytest.raises(OSError) as e:
+        policy_file.export_policy(policy, path, station=st, built_from={"n": 2})
+    assert e.value.errno == errno.ENOSPC and e.value.filename == str(path)
+    assert _snapshot(tmp_path) == before
