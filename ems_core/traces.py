@@ -287,12 +287,42 @@ def n_assessment_days(n_days: int, assessment_share: float) -> int:
     return int(math.floor(assessment_share * n_days + 0.5))
 
 
+#: the most days a split is worked out for: past 2**53 a float no longer counts days one by one
+MAX_DAYS = 2**53
+
+
 def minimum_days(n_atoms: int, assessment_share: float) -> int:
-    """The fewest days that leave ``n_atoms`` optimization days and one assessment day."""
-    n = 1
-    while n - n_assessment_days(n, assessment_share) < n_atoms or n_assessment_days(n, assessment_share) < 1:
-        n += 1
-    return n
+    """The fewest days that leave ``n_atoms`` optimization days and one assessment day.
+
+    For a share in (0, 1), one more day adds one day to exactly one of the two sets, so both
+    counts only grow with the number of days ``n``: each condition holds from a first ``n`` on,
+    found by bisection on the exact rule (:func:`n_assessment_days`), at most 54 steps whatever
+    the share (a day at a time, a share of 1e-12 took 5·10^11 steps). The answer is the larger
+    of the two; ``MAX_DAYS + 1`` when even ``MAX_DAYS`` days are too few (a share of 1e-300).
+    """
+    if not (0.0 < assessment_share < 1.0):
+        raise ValueError(f"assessment_share must lie in (0, 1), got {assessment_share}")
+
+    def first(ok) -> int:
+        if not ok(MAX_DAYS):
+            return MAX_DAYS + 1
+        lo, hi = 0, MAX_DAYS  # not ok(0): no day leaves no set its days
+        while hi - lo > 1:
+            mid = (lo + hi) // 2
+            lo, hi = (lo, mid) if ok(mid) else (mid, hi)
+        return hi
+
+    return max(first(lambda n: n - n_assessment_days(n, assessment_share) >= n_atoms),
+               first(lambda n: n_assessment_days(n, assessment_share) >= 1), 1)
+
+
+def _share_text(x: float, ok) -> str:
+    """``x`` in the fewest significant digits (3 or more) whose value still passes ``ok``."""
+    for digits in range(3, 18):
+        text = f"{x:.{digits}g}"
+        if ok(float(text)):
+            return text
+    return repr(x)
 
 
 def split_days(n_days: int, seed: int, assessment_share: float) -> tuple[np.ndarray, np.ndarray]:
@@ -348,11 +378,16 @@ def import_traces(path: str | Path, station: Station, *, n_atoms: int, seed: int
     need = minimum_days(n_atoms, assessment_share)
     if n < need:
         lead = f" (after {len(traces.lead_in_days)} lead-in day(s), which have no entry 0)" if traces.lead_in_days else ""
+        n_ass = n_assessment_days(n, assessment_share)
+        takes = f"takes at least {need:,} days" if need <= MAX_DAYS else f"takes more than {MAX_DAYS:,} days"
+        fits = lambda s: 1 <= n_assessment_days(n, s) <= n - n_atoms  # noqa: E731
+        works = (f" (with {n} days, a share from {_share_text(1 / n, fits)} to {_share_text((n - n_atoms) / n, fits)} works)"
+                 if n > n_atoms else "")
         raise TraceError(
             f"{traces.path}: {n} day(s){lead} are too few: the k-means law μ_of has K = {n_atoms} atoms per step, and each "
             f"atom is the mean of a non-empty cluster of a step's values, so the optimization set needs at least {n_atoms} "
-            f"days, and the assessment set at least 1; with an assessment share of {assessment_share} that takes at least "
-            f"{need} days"
+            f"days, and the assessment set at least 1; an assessment share of {assessment_share} splits them into {n_ass} "
+            f"assessment and {n - n_ass} optimization day(s), and {takes}{works}"
         )
     opt_rows, ass_rows = split_days(n, seed, assessment_share)
     key = fingerprint.digest(traces.sha256, traces.format, station.dt_h, station.n_steps, int(seed), float(assessment_share),

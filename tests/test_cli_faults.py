@@ -180,3 +180,55 @@ def test_policy_export_on_a_full_disk_keeps_the_old_file(tmp_path, full_disk):
         policy_file.export_policy(policy, path, station=st, built_from={"n": 2})
     assert e.value.errno == errno.ENOSPC and e.value.filename == str(path)
     assert _snapshot(tmp_path) == before
+
+
+# -- a split share close to 0 or 1 --------------------------------------------------------------------
+
+
+@pytest.fixture
+def counted_splits(monkeypatch):
+    """Stops any loop over day counts after 10,000 evaluations of the split rule (a day at a time, a
+    share of 1e-12 took 5·10^11): a regression fails here at once instead of hanging the run."""
+    real, calls = traces.n_assessment_days, [0]
+
+    def counted(n, share):
+        calls[0] += 1
+        if calls[0] > 10_000:
+            raise AssertionError(f"the split rule evaluated more than 10,000 times (n = {n}, share = {share})")
+        return real(n, share)
+
+    monkeypatch.setattr(traces, "n_assessment_days", counted)
+    return calls
+
+
+def _fits(n, k, share):
+    a = traces.n_assessment_days(n, share)
+    return a >= 1 and n - a >= k
+
+
+@pytest.mark.parametrize("k", [1, 4, 8, 20])
+@pytest.mark.parametrize("share", [1e-12, 1e-6, 0.01, 0.25, 0.5, 0.75, 0.99, 0.999999, 0.99999999])
+def test_minimum_days_is_the_fewest_days_that_fit_and_returns_at_once(k, share, counted_splits):
+    need = traces.minimum_days(k, share)
+    assert counted_splits[0] <= 2 * 56  # two bisections of at most 54 steps, and their end checks
+    assert _fits(need, k, share) and not _fits(need - 1, k, share)  # the definition: it fits, one day fewer does not
+    if need < 5_000:  # the old rule, one day at a time, where that is quick
+        assert need == next(n for n in range(1, 5_000) if _fits(n, k, share))
+
+
+@pytest.mark.parametrize("share", [5e-324, 1 - 2**-53])
+def test_a_share_no_file_can_meet_has_a_bounded_answer(share, counted_splits):
+    assert traces.minimum_days(8, share) == traces.MAX_DAYS + 1
+
+
+@pytest.mark.parametrize("share, split", [("1e-12", "0 assessment and 24 optimization"),
+                                          ("0.99999999", "24 assessment and 0 optimization"),
+                                          ("0.9", "22 assessment and 2 optimization")])
+def test_scenarios_import_refuses_a_share_that_empties_a_set_in_one_line(tmp_path, capsys, counted_splits, share, split):
+    csv, out = _trace_file(tmp_path), tmp_path / "sets"  # 24 days; the quick profile's K = 8
+    assert main(["scenarios", "import", str(csv), "--out", str(out), "--profile", "quick",
+                 "--assessment-share", share]) == 1
+    line = _one_error_line(capsys.readouterr().err)
+    assert f"an assessment share of {float(share)} splits them into {split} day(s)" in line
+    assert "K = 8" in line and "(with 24 days, a share from 0.0417 to 0.667 works)" in line
+    assert not out.exists()
