@@ -471,6 +471,23 @@ def validate_strategies(strategies: Iterable[str]) -> list[str]:
     return strategies
 
 
+#: the strategy every saving is measured against (the report's savings, win counts and claims)
+BASELINE = "reference"
+
+
+def with_reference(strategies: Iterable[str]) -> tuple[list[str], bool]:
+    """(``strategies`` with the reference first if it is missing, whether it was added).
+
+    Savings are against the reference case on the same scenarios, so a subset without it
+    (``assess --strategies greedy``) could only fail at the report, after every chunk.
+    The reference costs one simulation a scenario, and its chunks are cached like the others.
+    """
+    strategies = list(strategies)
+    if BASELINE in strategies:
+        return strategies, False
+    return [BASELINE, *strategies], True
+
+
 #: strategies written for the paper's stage cost only (the clairvoyant bracket, and the exact MILP check
 #: that starts from it): a station with a switching cost, a dwell or a wear cost runs without them
 PAPER_MODEL_ONLY = ("perfect_foresight", "foresight_milp")

@@ -216,7 +216,7 @@ def assess_command(args) -> int:
         return interrupted(str(e))
     except KeyboardInterrupt:
         return interrupted("interrupted; what finished is cached: rerun the same command to resume")
-    out, _ = experiment.output_dirs(profile, station, strategies)
+    out, _ = experiment.output_dirs(profile, station, assess_mod.with_reference(strategies)[0])  # what run() assessed
     print((out / "results.md").read_text())
     for w in data["fault_warnings"]:
         print(f"WARNING, solver faults: {w}", file=sys.stderr)
@@ -390,7 +390,8 @@ def main(argv: list[str] | None = None) -> int:
     a.add_argument("--workers", type=_workers, default=None, help="local workers, ≥ 1 (process pool or LocalCluster)")
     a.add_argument("--scheduler", default=None, help="dask scheduler address, e.g. tcp://10.0.0.5:8786 (implies --executor dask)")
     a.add_argument("--strategies", nargs="+", default=None, metavar="NAME",
-                   help="a subset of the strategies (its report goes to a folder of its own, never figures/)")
+                   help="a subset of the strategies; the reference is added if missing, since every saving is "
+                        "measured against it (the report says so); the report goes to a folder of its own, never figures/")
     a.add_argument("--station", type=Path, default=None,
                    help="a station file instead of the shipped one (report in build/<profile>/runs/<name>-<hash>/)")
     a.add_argument("--scenarios", type=Path, default=None, metavar="DIR",

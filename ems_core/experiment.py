@@ -75,11 +75,15 @@ def run(
 
     Every argument is checked before any computation starts (an unknown
     strategy, a worker count below one, a dask scheduler that does not answer).
+    The reference is added to ``strategies`` if it is not among them: every saving
+    is measured against it (the report says so).
     """
     from ems_core.scenarios import load_or_make_sets
 
     profile = get_profile(profile) if isinstance(profile, str) else profile
-    strategies = assess.validate_strategies(strategies)
+    strategies, reference_added = assess.with_reference(assess.validate_strategies(strategies))
+    if reference_added:
+        progress.note("adding the reference to the strategies: every saving is measured against it")
     if scheduler is not None:
         executor = "dask"
     assess.validate_executor(executor, n_workers)
@@ -113,6 +117,7 @@ def run(
         "caps": caps,
         "profile_settings": profile.describe(),
         "canonical": is_canonical(profile, user_station, strategies),
+        **({"reference_added": True} if reference_added else {}),
     }
     with outputs.staged(figures, exports) as (out, export_dir):
         outputs.write_table(out / "pm10_price_sweep", choice.sweep)

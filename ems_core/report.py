@@ -137,6 +137,9 @@ def table_markdown(rows: list[dict], meta: dict) -> str:
         "out without a plan, the decisions then taken by the safe rule (battery idle, high airflow), and "
         "planned battery powers clipped into the feasible range.\n"
     )
+    if meta.get("reference_added"):
+        note += ("\nThe reference was not among the strategies asked for; it was added, since every saving "
+                 "is measured against it.\n")
     charged = [r for r in rows if r["switch_cost_eur"] or r["wear_cost_eur"]]
     if charged:  # a station with operating costs: money is the bill, the charges are apart
         note += ("\nMoney is the electricity bill; the station also charges switches and battery wear, "

@@ -232,3 +232,44 @@ def test_scenarios_import_refuses_a_share_that_empties_a_set_in_one_line(tmp_pat
     assert f"an assessment share of {float(share)} splits them into {split} day(s)" in line
     assert "K = 8" in line and "(with 24 days, a share from 0.0417 to 0.667 works)" in line
     assert not out.exists()
+
+
+# -- a subset of strategies without the reference ------------------------------------------------------
+
+
+@pytest.fixture
+def tiny_assessment(monkeypatch):
+    """`assess` on 6 sealed scenarios with λ given: the λ sweep and the profile's sets are replaced
+    (they are not what these tests are about), everything after them runs as it does for a user."""
+    from ems_core import experiment, scenarios, tuning
+
+    st = default_station()
+    sets = make_sets(st, ScenarioSizes(n_optimization=10, n_assessment=6, n_atoms=2, seed=5))
+    choice = tuning.LambdaChoice(pm10_price=st.objective.pm10_price_eur_m3_per_ug, reference_mean_pm10_ugm3=0.0,
+                                 target_mean_pm10_ugm3=0.0, strategy="greedy", n_scenarios=10,
+                                 sweep=[{"pm10_price": st.objective.pm10_price_eur_m3_per_ug}])
+    monkeypatch.setattr(experiment, "tuned_station", lambda profile, station=None, **kw: (station or st, choice))
+    monkeypatch.setattr(scenarios, "load_or_make_sets", lambda station, profile: sets)
+    return sets
+
+
+def test_assess_a_subset_without_the_reference_adds_it_and_says_so(tiny_assessment, capfd):
+    import json
+
+    from ems_core import experiment
+    from ems_core.profiles import QUICK
+
+    assert main(["assess", "--strategies", "greedy", "--executor", "serial"]) == 0
+    out, err = capfd.readouterr()  # progress notes go to the terminal's descriptor 2 (ems_core.progress)
+    assert "adding the reference" in err and "Traceback" not in err
+    assert "| Reference |" in out and "| Greedy |" in out
+    folder, _ = experiment.output_dirs(QUICK, None, ["reference", "greedy"])
+    assert "it was added, since every saving is measured against it" in (folder / "results.md").read_text()
+    results = json.loads((folder / "results.json").read_text())
+    assert list(results["strategies"]) == ["Reference", "Greedy"] and results["meta"]["reference_added"] is True
+
+
+def test_the_help_says_the_reference_is_added(capsys):
+    with pytest.raises(SystemExit):
+        main(["assess", "--help"])
+    assert "the reference is added if missing" in " ".join(capsys.readouterr().out.split())
