@@ -192,13 +192,13 @@ def _workers(text: str) -> int:
 def assess_command(args) -> int:
     """``assess``: every argument checked first, then λ, the assessment and the report; Ctrl-C resumable."""
     from ems_core import assess as assess_mod, experiment
-    from ems_core.profiles import get_profile, with_imported_sets, with_overrides
+    from ems_core.profiles import get_profile, validate_profile, with_imported_sets, with_overrides
     from ems_core.station import StationError, load_station
 
     try:
         profile = with_overrides(get_profile(args.profile), args.overrides)
-        if args.scenarios is not None:
-            profile = with_imported_sets(profile, args.scenarios)
+        if args.scenarios is not None:  # the imported counts against the profile's K, before any work
+            profile = validate_profile(with_imported_sets(profile, args.scenarios))
         strategies = assess_mod.validate_strategies(args.strategies or list(assess_mod.STRATEGIES))
         station = load_station(args.station) if args.station is not None else None
     except (ValueError, StationError, OSError) as e:

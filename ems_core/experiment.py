@@ -19,7 +19,7 @@ from __future__ import annotations
 from pathlib import Path
 
 from ems_core import assess, fingerprint, outputs, paths, progress, report
-from ems_core.profiles import Profile, get_profile
+from ems_core.profiles import Profile, get_profile, validate_profile
 from ems_core.station import Station, default_station
 from ems_core.tuning import (  # noqa: F401  (re-exported: the λ rule's public names)
     LAMBDA_GRID,
@@ -80,7 +80,7 @@ def run(
     """
     from ems_core.scenarios import load_or_make_sets
 
-    profile = get_profile(profile) if isinstance(profile, str) else profile
+    profile = validate_profile(get_profile(profile) if isinstance(profile, str) else profile)
     strategies, reference_added = assess.with_reference(assess.validate_strategies(strategies))
     if reference_added:
         progress.note("adding the reference to the strategies: every saving is measured against it")

@@ -9,8 +9,13 @@ Every generated file records the profile that made it (``Profile.describe``).
 from __future__ import annotations
 
 import dataclasses
+import math
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
+
+#: the MPC's horizon solvers (``mpc.solver``), described in :class:`MpcSettings`; the controller
+#: (:data:`ems_core.mpc.controller.SOLVERS`) reads this tuple, so that ``--set`` checks the same list
+MPC_SOLVERS = ("enum-dp", "highs-enum", "highs", "pulp-highs", "cbc")
 
 
 @dataclass(frozen=True)
@@ -118,12 +123,69 @@ def with_imported_sets(profile: Profile, folder: str | Path) -> Profile:
     return dataclasses.replace(profile, scenarios=sizes)
 
 
+def _whole(low: int):
+    return lambda v: isinstance(v, int) and not isinstance(v, bool) and v >= low, f"a whole number ≥ {low}"
+
+
+#: what each setting may be: (test, what is allowed), the test on the value alone; the settings that
+#: bound one another (n_atoms ≤ n_optimization, replan_steps ≤ horizon_steps) are in :func:`profile_problems`
+RULES: dict[str, tuple] = {
+    "scenarios.n_optimization": _whole(1),
+    "scenarios.n_assessment": _whole(1),
+    "scenarios.n_atoms": _whole(1),
+    "scenarios.seed": _whole(0),  # numpy's SeedSequence takes non-negative integers
+    "sdp.n_soc": _whole(2),  # a grid of at least 2 points, its ends the SoC window's
+    "sdp.n_pm10": _whole(2),
+    "sdp.n_w": _whole(2),  # 0 and at least one quantile of the positive braking values
+    "sdp.n_ub": _whole(2),
+    "sdp.n_ub_online": _whole(2),
+    "mpc.horizon_steps": _whole(1),
+    "mpc.replan_steps": _whole(1),
+    "mpc.solver": (lambda v: v in MPC_SOLVERS, "one of " + ", ".join(MPC_SOLVERS)),
+    "mpc.time_limit_s": (lambda v: isinstance(v, (int, float)) and math.isfinite(v) and v > 0, "a finite number > 0 (seconds)"),
+    "mpc.mip_gap": (lambda v: isinstance(v, (int, float)) and 0 <= v < 1, "a number in [0, 1)"),
+    "mpc.ventilation_block_steps": _whole(1),
+    "assess.chunk_size": _whole(1),
+}
+#: settings that ``--set`` cannot change: with_imported_sets sets them, with the sets' checksums
+NOT_SET_HERE = {"scenarios.imported_dir": "--scenarios DIR", "scenarios.imported_sha256": "--scenarios DIR"}
+
+
+def profile_problems(profile: Profile) -> list[str]:
+    """Every setting of ``profile`` outside what it may be, one sentence each naming the setting,
+    its value and what is allowed (empty for a valid profile)."""
+    out = []
+    for name, (ok, allowed) in RULES.items():
+        section, fname = name.split(".")
+        value = getattr(getattr(profile, section), fname)
+        if not ok(value):
+            out.append(f"{name} must be {allowed}, got {value!r}")
+    sc, mpc = profile.scenarios, profile.mpc
+    if not out and sc.n_atoms > sc.n_optimization:
+        out.append(f"scenarios.n_atoms = {sc.n_atoms} must be ≤ scenarios.n_optimization = {sc.n_optimization} "
+                   "(each of the K atoms of a step is the mean of a non-empty cluster of its values)")
+    if not out and mpc.replan_steps > mpc.horizon_steps:
+        out.append(f"mpc.replan_steps = {mpc.replan_steps} must be ≤ mpc.horizon_steps = {mpc.horizon_steps} "
+                   "(a plan is followed for at most its horizon)")
+    return out
+
+
+def validate_profile(profile: Profile) -> Profile:
+    """``profile`` if every setting is allowed, else a one-line ``ValueError`` naming each that is not."""
+    problems = profile_problems(profile)
+    if problems:
+        raise ValueError(f"profile {profile.name!r}: " + "; ".join(problems))
+    return profile
+
+
 def with_overrides(profile: Profile, overrides: list[str] | tuple[str, ...] = ()) -> Profile:
     """``profile`` with settings changed by ``"section.field=value"`` strings (the CLI's ``--set``).
 
-    Values are converted to the field's type; an unknown section or field, or a
-    value of the wrong kind, is a ``ValueError`` that names it.
+    Values are converted to the field's type; an unknown section or field, a value of the
+    wrong kind, or a value outside what the setting allows (:data:`RULES`, checked on the
+    result, before any work) is a one-line ``ValueError`` that names it.
     """
+    given = {}
     for item in overrides:
         name, sep, text = item.partition("=")
         section, dot, fname = name.strip().partition(".")
@@ -134,10 +196,18 @@ def with_overrides(profile: Profile, overrides: list[str] | tuple[str, ...] = ()
         fields = {f.name: f for f in dataclasses.fields(current)}
         if fname not in fields:
             raise ValueError(f"{section} has no setting {fname!r}; it has {sorted(fields)}")
+        if f"{section}.{fname}" in NOT_SET_HERE:
+            raise ValueError(f"{section}.{fname} is set by {NOT_SET_HERE[f'{section}.{fname}']} "
+                             "(with the sets' checksums), not by --set")
         old = getattr(current, fname)
         try:
             value = type(old)(text.strip()) if old is not None else float(text)
         except ValueError:
             raise ValueError(f"{section}.{fname} expects a {type(old).__name__}, got {text.strip()!r}") from None
         profile = dataclasses.replace(profile, **{section: dataclasses.replace(current, **{fname: value})})
+        given[f"{section}.{fname}"] = text.strip()
+    problems = profile_problems(profile)
+    if problems:
+        named = ", ".join(f"{k}={v}" for k, v in given.items())
+        raise ValueError(f"--set {named}: " + "; ".join(problems))
     return profile

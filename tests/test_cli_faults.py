@@ -273,3 +273,81 @@ def test_the_help_says_the_reference_is_added(capsys):
     with pytest.raises(SystemExit):
         main(["assess", "--help"])
     assert "the reference is added if missing" in " ".join(capsys.readouterr().out.split())
+
+
+# -- a setting outside what it may be ----------------------------------------------------------------
+
+
+@pytest.fixture
+def nothing_runs(monkeypatch):
+    """The assessment's entry point, the λ sweep and the sets fail the test if reached."""
+    from ems_core import experiment, scenarios, tuning
+
+    def reached(*a, **k):
+        raise AssertionError("work started before the arguments were checked")
+
+    for mod, name in [(experiment, "run"), (experiment, "tuned_station"), (tuning, "tuned_station"),
+                      (scenarios, "load_or_make_sets")]:
+        monkeypatch.setattr(mod, name, reached)
+
+
+@pytest.mark.parametrize(
+    "setting, says",
+    [
+        # the six the probe found, each a ValueError traceback after 3-9 s of work
+        ("assess.chunk_size=0", "assess.chunk_size must be a whole number ≥ 1, got 0"),
+        ("scenarios.n_assessment=0", "scenarios.n_assessment must be a whole number ≥ 1, got 0"),
+        ("sdp.n_soc=1", "sdp.n_soc must be a whole number ≥ 2, got 1"),
+        ("mpc.solver=nonexistent", "mpc.solver must be one of enum-dp, highs-enum, highs, pulp-highs, cbc, got 'nonexistent'"),
+        ("mpc.horizon_steps=0", "mpc.horizon_steps must be a whole number ≥ 1, got 0"),
+        ("scenarios.seed=-1", "scenarios.seed must be a whole number ≥ 0, got -1"),
+        # and more of the same kinds
+        ("scenarios.n_optimization=0", "scenarios.n_optimization must be a whole number ≥ 1, got 0"),
+        ("scenarios.n_atoms=0", "scenarios.n_atoms must be a whole number ≥ 1, got 0"),
+        ("scenarios.n_atoms=501", "scenarios.n_atoms = 501 must be ≤ scenarios.n_optimization = 500"),
+        ("sdp.n_pm10=-3", "sdp.n_pm10 must be a whole number ≥ 2, got -3"),
+        ("sdp.n_w=1", "sdp.n_w must be a whole number ≥ 2, got 1"),
+        ("sdp.n_ub=0", "sdp.n_ub must be a whole number ≥ 2, got 0"),
+        ("sdp.n_ub_online=1", "sdp.n_ub_online must be a whole number ≥ 2, got 1"),
+        ("mpc.horizon_steps=3", "mpc.replan_steps = 5 must be ≤ mpc.horizon_steps = 3"),
+        ("mpc.replan_steps=0", "mpc.replan_steps must be a whole number ≥ 1, got 0"),
+        ("mpc.time_limit_s=0", "mpc.time_limit_s must be a finite number > 0 (seconds), got 0.0"),
+        ("mpc.time_limit_s=nan", "mpc.time_limit_s must be a finite number > 0 (seconds), got nan"),
+        ("mpc.time_limit_s=inf", "mpc.time_limit_s must be a finite number > 0 (seconds), got inf"),
+        ("mpc.mip_gap=-1e-3", "mpc.mip_gap must be a number in [0, 1), got -0.001"),
+        ("mpc.mip_gap=1", "mpc.mip_gap must be a number in [0, 1), got 1.0"),
+        ("mpc.ventilation_block_steps=0", "mpc.ventilation_block_steps must be a whole number ≥ 1, got 0"),
+        ("scenarios.imported_dir=/tmp", "scenarios.imported_dir is set by --scenarios DIR"),
+        ("assess.chunk_size=2.5", "assess.chunk_size expects a int, got '2.5'"),
+    ],
+)
+def test_a_setting_out_of_range_fails_in_one_line_before_any_work(setting, says, nothing_runs, capsys):
+    t0 = time.perf_counter()
+    assert main(["assess", "--set", setting]) == 2
+    line = _one_error_line(capsys.readouterr().err)
+    assert says in line
+    assert time.perf_counter() - t0 < 2.0  # nothing ran: the probe saw 3-9 s of work before the traceback
+
+
+def test_the_shipped_profiles_pass_their_own_rules():
+    from ems_core.profiles import PROFILES, profile_problems
+
+    assert {name: profile_problems(p) for name, p in PROFILES.items()} == {name: [] for name in PROFILES}
+
+
+def test_the_mpc_reads_the_solver_list_the_profile_checks():
+    from ems_core.mpc import controller
+    from ems_core.profiles import MPC_SOLVERS
+
+    assert controller.SOLVERS is MPC_SOLVERS
+    for name in MPC_SOLVERS:
+        controller.make_solver(name, time_limit_s=1.0, mip_gap=1e-3)
+
+
+def test_the_entry_point_reports_a_bad_setting_without_a_traceback(tmp_path):
+    env = {**os.environ, "EMS_SUBWAY_BUILD_DIR": str(tmp_path)}
+    out = subprocess.run([sys.executable, "-m", "ems_core", "assess", "--set", "sdp.n_soc=1"], capture_output=True,
+                         text=True, env=env, timeout=120)
+    assert out.returncode == 2
+    assert _one_error_line(out.stderr) == "error: --set sdp.n_soc=1: sdp.n_soc must be a whole number ≥ 2, got 1"
+    assert not [p for p in tmp_path.rglob("*") if p.is_file()]

@@ -56,6 +56,7 @@ from ems_core.mpc import milp
 from ems_core.mpc.enumdp import ENUM_DP_MAX_BLOCKS, EnumDpSolver
 from ems_core.mpc.highs import HighsSolver
 from ems_core.policies import Policy, locked_mode
+from ems_core.profiles import MPC_SOLVERS
 from ems_core.station import Station
 
 #: A clip of the planned battery power smaller than this (kW) is rounding, not a correction:
@@ -66,7 +67,7 @@ CLIP_TOL_KW = 1e-6
 #: larger problems to the MILP, which ``benchmarks/bench_mpc.py`` finds faster on them.
 ENUM_MAX_BLOCKS = 4
 
-SOLVERS = ("enum-dp", "highs-enum", "highs", "pulp-highs", "cbc")
+SOLVERS = MPC_SOLVERS  # one list, in ems_core.profiles: `--set mpc.solver=...` is checked against it before any work
 
 
 def make_solver(name: str, *, time_limit_s: float | None, mip_gap: float | None, warm_start: bool = False,
