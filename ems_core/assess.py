@@ -43,7 +43,7 @@ from typing import Callable, Iterable
 
 import numpy as np
 
-from ems_core import dynamics, fingerprint, paths
+from ems_core import dynamics, fingerprint, outputs, paths
 from ems_core import progress as progress_mod
 from ems_core.policies import Policy, run_day
 from ems_core.profiles import Profile
@@ -209,6 +209,11 @@ class ChunkError(RuntimeError):
         self.path, self.reason = Path(path), reason
 
 
+class ChunkWriteError(OSError):
+    """A chunk the worker could not write (a full disk): ``ChunkWriteError(errno, strerror, path)``,
+    plain enough to cross a process pool; the runner turns it into one line with the counts."""
+
+
 @dataclass(frozen=True)
 class ChunkSpec:
     """What one chunk file must hold: its key, strategy, scenario range and their digest."""
@@ -277,7 +282,10 @@ def run_chunk(task: ChunkTask) -> str:
               "ub_kw": ub, "mode": mode, "offline_time_s": np.float64(offline_s),
               "compute_time_s": np.float64(time.perf_counter() - t_start), **extras}
     header = {**spec.header(), "checksum": _arrays_checksum(arrays)}
-    write_chunk(spec.path, header, arrays)
+    try:
+        write_chunk(spec.path, header, arrays)
+    except OSError as e:
+        raise ChunkWriteError(e.errno, e.strerror or str(e), str(spec.path)) from None
     return str(spec.path)
 
 
@@ -617,6 +625,13 @@ def assess(
                 runner.close()  # the pool's cleanup runs now, under the one-interrupt guard
                 done = sum(sp.path.is_file() for v in specs.values() for sp in v)
                 raise AssessmentInterrupted(done, n_total, next(iter(specs.values()))[0].path.parent) from None
+            except ChunkWriteError as e:  # the pool is stopped (its generator's cleanup ran); the chunks written stay
+                runner.close()
+                done = sum(sp.path.is_file() for v in specs.values() for sp in v)
+                raise outputs.OutputError(
+                    e.errno, f"cannot write {e.filename} ({e.strerror}); the {done} of {n_total} chunks already "
+                             f"written are kept in {Path(e.filename).parent}: free space (or make the folder "
+                             "writable) and rerun the same command to resume from them") from None
             finally:
                 bar.close()
     wall = time.perf_counter() - t0

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import errno
 import os
 import sys
 import time
@@ -102,6 +103,11 @@ def reproduce(profile: str, only: list[str] | None = None, station: Path | None 
 KEPT = "any file that was there is unchanged"
 
 
+#: the errors of a write that the user can fix (space, quota, permissions, a read-only or failing disk):
+#: one line, not a traceback
+STORAGE_ERRNOS = frozenset({errno.ENOSPC, errno.EDQUOT, errno.EROFS, errno.EACCES, errno.EPERM, errno.EFBIG, errno.EIO})
+
+
 def write_failed(e: OSError, what_next: str = KEPT) -> int:
     """One line for a write that failed (a full disk, a folder that became read-only): the file, why, what next."""
     from ems_core.outputs import OutputError
@@ -192,6 +198,7 @@ def _workers(text: str) -> int:
 def assess_command(args) -> int:
     """``assess``: every argument checked first, then λ, the assessment and the report; Ctrl-C resumable."""
     from ems_core import assess as assess_mod, experiment
+    from ems_core.outputs import OutputError
     from ems_core.profiles import get_profile, validate_profile, with_imported_sets, with_overrides
     from ems_core.station import StationError, load_station
 
@@ -216,6 +223,14 @@ def assess_command(args) -> int:
         return interrupted(str(e))
     except KeyboardInterrupt:
         return interrupted("interrupted; what finished is cached: rerun the same command to resume")
+    except OutputError as e:  # a folder checked before the work, or a chunk that could not be written (says what is kept)
+        print(f"error: {e}", file=sys.stderr)
+        return 1
+    except OSError as e:
+        if e.errno not in STORAGE_ERRNOS:
+            raise
+        return write_failed(e, "what finished is cached: free space (or make the folder writable) and rerun the "
+                               "same command to resume")
     out, _ = experiment.output_dirs(profile, station, assess_mod.with_reference(strategies)[0])  # what run() assessed
     print((out / "results.md").read_text())
     for w in data["fault_warnings"]:

@@ -62,6 +62,34 @@ def output_dirs(profile: Profile, station: Station | None, strategies) -> tuple[
     return base / "figures", base / "exports"
 
 
+#: the cache folders an assessment writes (under ``paths.cache_dir(profile)``): the sealed sets, the
+#: λ sweep's chunks and choice, the value functions, the assessment's chunks
+CACHE_KINDS = ("scenarios", "tuning", "sdp", "assess")
+
+
+def check_output_folders(profile: Profile, station: Station | None, strategies) -> tuple[Path, Path]:
+    """Every folder the run writes, checked writable before any work; returns (figures, exports).
+
+    The cache folders of :data:`CACHE_KINDS` and the run folders already in them (a rerun writes
+    into its own), then the report's two folders. An :class:`ems_core.outputs.OutputError` names
+    the first that cannot be written (a read-only build folder used to do all the cached work and
+    fail at the report).
+    """
+    cache = paths.BUILD_DIR / "cache" / profile.name
+    kinds = [cache / k for k in CACHE_KINDS]
+    outputs.check_writable(*kinds)
+    outputs.check_writable(*(d for k in kinds for d in sorted(k.iterdir()) if d.is_dir()))
+    try:
+        figures, exports = output_dirs(profile, station, strategies)
+    except OSError as e:  # output_dirs creates the profile's figures folder
+        raise outputs.OutputError(e.errno, f"cannot write into {e.filename} ({e.strerror})") from None
+    if figures.is_relative_to(paths.BUILD_DIR):
+        outputs.check_writable(figures, exports)
+    else:  # figures/ of the paper profile: EMS_SUBWAY_BUILD_DIR does not move it
+        outputs.check_writable(figures, exports, hint="make it writable")
+    return figures, exports
+
+
 def run(
     profile: str | Profile,
     *,
@@ -74,7 +102,8 @@ def run(
     """Tune λ, run every strategy on the sealed assessment set, write the report.
 
     Every argument is checked before any computation starts (an unknown
-    strategy, a worker count below one, a dask scheduler that does not answer).
+    strategy, a worker count below one, a dask scheduler that does not answer,
+    a setting out of range, a folder to write that cannot be written).
     The reference is added to ``strategies`` if it is not among them: every saving
     is measured against it (the report says so).
     """
@@ -95,7 +124,7 @@ def run(
         progress.note(f"assessing {why}")
     if not strategies:
         raise ValueError(f"no strategy left to assess on this station ({why})")
-    figures, exports = output_dirs(profile, station, strategies)
+    figures, exports = check_output_folders(profile, station, strategies)
     user_station = station
     station, choice = tuned_station(profile, station, executor=executor, n_workers=n_workers, scheduler=scheduler)
     opt, sealed = load_or_make_sets(station, profile)

@@ -144,7 +144,8 @@ def check_writable(*folders: str | Path, hint: str = "make it writable, or point
         try:
             folder.mkdir(parents=True, exist_ok=True)
             if not os.access(folder, os.W_OK | os.X_OK):
-                raise PermissionError(errno.EACCES, os.strerror(errno.EACCES), str(folder))
+                code = errno.EROFS if os.statvfs(folder).f_flag & os.ST_RDONLY else errno.EACCES
+                raise OSError(code, os.strerror(code), str(folder))
             fd, probe = tempfile.mkstemp(prefix=".write-check-", dir=folder)
             os.close(fd)
             os.unlink(probe)
@@ -289,6 +290,7 @@ def staged(*targets: str | Path):
     renames stay on one file system). When the block ends normally every staged
     file is renamed into its target; when it raises, or a target cannot be written
     (a read-only folder: :class:`OutputError` naming it), nothing in the targets changes.
+    An ``OSError`` that names a staged file (a full disk) names the target's file instead.
     """
     targets = [Path(t) for t in targets]
     stages: list[Path] = []
@@ -299,7 +301,14 @@ def staged(*targets: str | Path):
                 stages.append(Path(tempfile.mkdtemp(prefix=".staging-", dir=t)))
             except OSError as e:
                 raise OutputError(e.errno, f"cannot write into {t} ({e.strerror or e})") from None
-        yield stages[0] if len(stages) == 1 else tuple(stages)
+        try:
+            yield stages[0] if len(stages) == 1 else tuple(stages)
+        except OSError as e:
+            staged_file = Path(e.filename) if isinstance(e.filename, str) and not isinstance(e, OutputError) else None
+            for st, t in zip(stages, targets):
+                if staged_file is not None and staged_file.is_relative_to(st):
+                    raise OSError(e.errno, e.strerror, str(t / staged_file.relative_to(st))) from e
+            raise
         for st, t in zip(stages, targets):  # check every target before renaming into any
             if not os.access(t, os.W_OK):
                 raise OutputError(errno.EACCES, f"cannot write into {t}")

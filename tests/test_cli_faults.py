@@ -238,9 +238,20 @@ def test_scenarios_import_refuses_a_share_that_empties_a_set_in_one_line(tmp_pat
 
 
 @pytest.fixture
-def tiny_assessment(monkeypatch):
-    """`assess` on 6 sealed scenarios with λ given: the λ sweep and the profile's sets are replaced
-    (they are not what these tests are about), everything after them runs as it does for a user."""
+def own_build_dir(tmp_path, monkeypatch):
+    """A build folder of the test's own: no cached chunk or report of another test is in it."""
+    build = tmp_path / "build"
+    build.mkdir()
+    monkeypatch.setattr(paths, "BUILD_DIR", build)
+    monkeypatch.setenv("EMS_SUBWAY_BUILD_DIR", str(build))
+    return build
+
+
+@pytest.fixture
+def tiny_assessment(monkeypatch, own_build_dir):
+    """`assess` on 6 sealed scenarios with λ given, in a build folder of its own: the λ sweep and the
+    profile's sets are replaced (they are not what these tests are about), what follows them runs as it
+    does for a user."""
     from ems_core import experiment, scenarios, tuning
 
     st = default_station()
@@ -351,3 +362,100 @@ def test_the_entry_point_reports_a_bad_setting_without_a_traceback(tmp_path):
     assert out.returncode == 2
     assert _one_error_line(out.stderr) == "error: --set sdp.n_soc=1: sdp.n_soc must be a whole number ≥ 2, got 1"
     assert not [p for p in tmp_path.rglob("*") if p.is_file()]
+
+
+# -- a folder that cannot be written, a disk that fills up mid-run ---------------------------------------
+
+
+@pytest.fixture
+def read_only(monkeypatch):
+    """``read_only(folder)``: ``folder`` refuses writes. chmod where that binds; as root (where it does not,
+    and the tests may run as root in a container), ``os.access`` says no for it and what is under it, which
+    is what ``outputs.check_writable`` asks first."""
+    made = []
+    real_access = os.access
+
+    def arm(folder: Path):
+        folder.mkdir(parents=True, exist_ok=True)
+        folder.chmod(0o500)
+        made.append(folder)
+        if os.geteuid() == 0:
+            monkeypatch.setattr(os, "access", lambda p, mode, **kw: False if Path(p).resolve().is_relative_to(
+                folder.resolve()) and mode & os.W_OK else real_access(p, mode, **kw))
+
+    yield arm
+    for folder in made:
+        folder.chmod(0o700)
+
+
+@pytest.fixture
+def no_work(monkeypatch):
+    """The work of `assess` after its checks (the λ sweep, the sets) fails the test if reached."""
+    from ems_core import experiment, scenarios
+
+    def reached(*a, **k):
+        raise AssertionError("work started before the output folders were checked")
+
+    monkeypatch.setattr(experiment, "tuned_station", reached)
+    monkeypatch.setattr(scenarios, "load_or_make_sets", reached)
+
+
+@pytest.mark.parametrize("which", ["build", "cache", "chunks", "report"])
+def test_an_unwritable_output_folder_fails_in_one_line_before_any_work(which, own_build_dir, read_only, no_work, capsys):
+    from ems_core import experiment
+    from ems_core.profiles import QUICK
+
+    report = experiment.output_dirs(QUICK, None, ["reference", "greedy"])[0]
+    folder = {"build": own_build_dir, "cache": own_build_dir / "cache" / "quick" / "sdp",
+              "chunks": own_build_dir / "cache" / "quick" / "assess" / "0123abcd", "report": report}[which]
+    read_only(folder)
+    assert main(["assess", "--strategies", "greedy", "--executor", "serial"]) == 1
+    line = _one_error_line(capsys.readouterr().err)
+    named = own_build_dir / "cache" / "quick" / "scenarios" if which == "build" else folder  # the first one checked
+    assert line.startswith(f"error: cannot write into {named} ("), line
+    assert "EMS_SUBWAY_BUILD_DIR" in line
+
+
+def test_a_full_disk_mid_run_names_the_chunk_keeps_those_written_and_resumes(tiny_assessment, monkeypatch, capsys):
+    from ems_core import assess
+
+    real, written = assess.write_chunk, []
+
+    def full_after_one(path, header, arrays):
+        if written:
+            raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
+        real(path, header, arrays)
+        written.append(Path(path))
+
+    monkeypatch.setattr(assess, "write_chunk", full_after_one)
+    assert main(["assess", "--strategies", "greedy", "--executor", "serial"]) == 1
+    line = _one_error_line(capsys.readouterr().err)
+    assert "(No space left on device); the 1 of 2 chunks already written are kept in" in line
+    assert "rerun the same command to resume" in line and line.startswith(f"error: cannot write {written[0].parent}/greedy_")
+    assert written[0].is_file()
+
+    again = []
+    monkeypatch.setattr(assess, "write_chunk", lambda path, header, arrays: (again.append(path), real(path, header, arrays)))
+    assert main(["assess", "--strategies", "greedy", "--executor", "serial"]) == 0
+    assert len(again) == 1 and Path(again[0]).name.startswith("greedy_")  # resumed: the reference's chunk was kept
+
+
+def test_a_chunk_write_error_crosses_a_process_pool_whole():
+    import pickle
+
+    from ems_core import assess
+
+    e = pickle.loads(pickle.dumps(assess.ChunkWriteError(errno.ENOSPC, "No space left on device", "/b/c.npz")))
+    assert type(e) is assess.ChunkWriteError and (e.errno, e.strerror, e.filename) == (28, "No space left on device", "/b/c.npz")
+
+
+def test_a_full_disk_while_the_report_is_written_names_the_report_file(tiny_assessment, full_disk, capsys):
+    from ems_core import experiment
+    from ems_core.profiles import QUICK
+
+    figures, exports = experiment.output_dirs(QUICK, None, ["reference", "greedy"])
+    full_disk(exports, only="controls.npz", room=1024)
+    assert main(["assess", "--strategies", "greedy", "--executor", "serial"]) == 1
+    line = _one_error_line(capsys.readouterr().err)
+    assert line.startswith(f"error: cannot write {exports / 'controls.npz'}: No space left on device; what finished is cached")
+    assert not (figures / "results.md").exists() and not [p for p in exports.rglob("*") if p.is_file()]  # none of the set
