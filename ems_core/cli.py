@@ -5,7 +5,9 @@ from __future__ import annotations
 import argparse
 import errno
 import os
+import signal
 import sys
+import threading
 import time
 from pathlib import Path
 
@@ -19,6 +21,100 @@ def notebooks_in_order() -> list[Path]:
     return nbs
 
 
+#: how long a kernel has to stop after Ctrl-C interrupted it, before `reproduce` stops without it (s)
+KERNEL_STOP_GRACE_S = 10.0
+
+
+class NotebookInterrupt:
+    """Ctrl-C during ``reproduce``, handled as Jupyter's interrupt button is.
+
+    The first press interrupts the running kernel (SIGINT to its process group): its cell raises
+    ``KeyboardInterrupt``, papermill ends the notebook and shuts the idle kernel down cleanly.
+    Any further press is ignored. When no kernel is running yet, or the kernel has not stopped
+    ``grace_s`` seconds after the interrupt (default :data:`KERNEL_STOP_GRACE_S`; compiled loops do
+    not see signals), the run stops here
+    instead (``KeyboardInterrupt`` in this process, after which papermill kills the kernel). The
+    terminal's own Ctrl-C never reaches the kernel: jupyter_client starts it in a session of its own.
+    """
+
+    def __init__(self, grace_s: float | None = None):
+        self.grace_s = KERNEL_STOP_GRACE_S if grace_s is None else grace_s
+        self.kernels: list = []  # the kernel managers started so far (manager_class records them)
+        self.interrupted = False
+        self._stop_here = False
+        self._timer: threading.Timer | None = None
+        self._previous = None
+
+    def manager_class(self):
+        """A papermill ``kernel_manager_class``: jupyter_client's own, which tells this object its kernels."""
+        from jupyter_client import AsyncKernelManager
+
+        kernels = self.kernels
+
+        class TrackedKernelManager(AsyncKernelManager):
+            def __init__(self, *args, **kwargs):
+                super().__init__(*args, **kwargs)
+                kernels.append(self)
+
+        return TrackedKernelManager
+
+    def __enter__(self):
+        try:
+            if signal.getsignal(signal.SIGINT) is signal.default_int_handler:  # not where SIGINT is ignored
+                self._previous = signal.signal(signal.SIGINT, self._on_sigint)
+        except ValueError:  # not the main thread
+            pass
+        return self
+
+    def __exit__(self, *exc):
+        if self._timer is not None:
+            self._timer.cancel()
+        if self._previous is not None:  # once interrupted, the process is ending: further presses are ignored
+            signal.signal(signal.SIGINT, signal.SIG_IGN if self.interrupted else self._previous)
+        return False
+
+    def _on_sigint(self, signum, frame):
+        if self.interrupted and not self._stop_here:
+            return  # the kernel is stopping: a second press must not break its cleanup
+        first = not self.interrupted
+        self.interrupted = True
+        if first and self._interrupt_kernel():
+            self._timer = threading.Timer(self.grace_s, self._give_up)
+            self._timer.daemon = True
+            self._timer.start()
+            return
+        signal.signal(signal.SIGINT, signal.SIG_IGN)
+        raise KeyboardInterrupt
+
+    def _interrupt_kernel(self) -> bool:
+        for km in reversed(self.kernels):
+            prov = getattr(km, "provisioner", None)
+            pgid, pid = getattr(prov, "pgid", None), getattr(prov, "pid", None)
+            if not (km.has_kernel and (pgid or pid)):
+                continue
+            try:
+                os.killpg(pgid, signal.SIGINT) if pgid else os.kill(pid, signal.SIGINT)
+                return True
+            except OSError:
+                continue
+        return False
+
+    def _give_up(self):
+        self._stop_here = True
+        os.kill(os.getpid(), signal.SIGINT)
+
+
+def _publish(partial: Path, final: Path) -> None:
+    """Rename an executed copy onto its name, recording that name as papermill's output path."""
+    import nbformat
+
+    nb = nbformat.read(partial, as_version=4)
+    if "papermill" in nb.metadata:
+        nb.metadata.papermill["output_path"] = str(final)
+        nbformat.write(nb, partial)
+    os.replace(partial, final)
+
+
 def reproduce(profile: str, only: list[str] | None = None, station: Path | None = None) -> int:
     """Execute every notebook in order with papermill; stop at the first failure.
 
@@ -27,6 +123,8 @@ def reproduce(profile: str, only: list[str] | None = None, station: Path | None 
     """
     import papermill as pm
     from traitlets.config import Config
+
+    from ems_core.outputs import OutputError, check_writable
 
     os.environ.setdefault("MPLBACKEND", "Agg")
     run_tag = None
@@ -49,40 +147,78 @@ def reproduce(profile: str, only: list[str] | None = None, station: Path | None 
             print(f"error: no notebook starts with {', '.join(unknown)}; the notebooks are {names}", file=sys.stderr)
             return 2
         nbs = [p for p in nbs if any(p.name.startswith(o) for o in only)]
-    out_dir = paths.executed_notebooks_dir(profile, run_tag)
-    figures = paths.figures_dir(profile, run_tag)
+    try:  # every folder the notebooks write, before the first kernel starts
+        out_dir = paths.executed_notebooks_dir(profile, run_tag)
+        figures = paths.figures_dir(profile, run_tag)
+        check_writable(out_dir, paths.BUILD_DIR / "cache" / profile)
+        check_writable(figures, **({} if figures.is_relative_to(paths.BUILD_DIR) else {"hint": "make it writable"}))
+    except OutputError as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 1
+    except OSError as e:  # a folder that could not be created
+        print(f"error: cannot write into {e.filename} ({e.strerror}): make it writable, or point EMS_SUBWAY_BUILD_DIR "
+              "elsewhere", file=sys.stderr)
+        return 1
     parameters = {"profile": profile} | ({"station": str(station)} if station is not None else {})
     if run_tag is not None:
         print(f"station {station} ({run_tag}): outputs in {figures.parent}", flush=True)
     t_all = time.perf_counter()
     times: list[dict] = []
-    for i, nb in enumerate(nbs, 1):
-        print(f"[{i}/{len(nbs)}] {nb.name} (profile {profile})", flush=True)
-        t0 = time.perf_counter()
-        try:
-            pm.execute_notebook(
-                str(nb),
-                str(out_dir / nb.name),
-                parameters=parameters,
-                kernel_name="python3",
-                cwd=str(paths.NOTEBOOKS_DIR),
-                progress_bar=sys.stderr.isatty(),
-                # IPC sockets instead of TCP ports: the kernel's channels never leave this
-                # machine, and ipykernel no longer warns "running over TCP without encryption".
-                config=Config({"KernelManager": {"transport": "ipc"}}),
-                # figures inline in the executed copies (the documentation site shows them),
-                # while the Agg default above keeps every other process headless
-                extra_arguments=["--matplotlib=inline"],
-            )
-        except pm.PapermillExecutionError as e:
-            print(
-                f"\nFAILED: {nb.name}, cell {e.exec_count} (index {e.cell_index}): {e.ename}: {e.evalue}\n"
-                f"executed copy with the traceback: {out_dir / nb.name}",
-                file=sys.stderr,
-            )
-            return 1
-        times.append({"notebook": nb.name, "seconds": time.perf_counter() - t0})
-        print(f"      done in {times[-1]['seconds']:.1f} s", flush=True)
+    stopped = None
+    with NotebookInterrupt() as ctrl_c:  # the first Ctrl-C interrupts the kernel; a second one is ignored
+        for i, nb in enumerate(nbs, 1):
+            if ctrl_c.interrupted:  # between two notebooks
+                stopped = nb.name
+                break
+            print(f"[{i}/{len(nbs)}] {nb.name} (profile {profile})", flush=True)
+            t0 = time.perf_counter()
+            final = out_dir / nb.name
+            # papermill writes the executed copy as it goes: under a hidden name, published when it ends
+            partial = out_dir / f".partial-{os.getpid()}-{nb.name}"
+            try:
+                pm.execute_notebook(
+                    str(nb),
+                    str(partial),
+                    parameters=parameters,
+                    kernel_name="python3",
+                    cwd=str(paths.NOTEBOOKS_DIR),
+                    progress_bar=sys.stderr.isatty(),
+                    # IPC sockets instead of TCP ports: the kernel's channels never leave this
+                    # machine, and ipykernel no longer warns "running over TCP without encryption".
+                    config=Config({"KernelManager": {"transport": "ipc"}}),
+                    # figures inline in the executed copies (the documentation site shows them),
+                    # while the Agg default above keeps every other process headless
+                    extra_arguments=["--matplotlib=inline"],
+                    kernel_manager_class=ctrl_c.manager_class(),
+                )
+                _publish(partial, final)
+            except pm.PapermillExecutionError as e:
+                if ctrl_c.interrupted or e.ename == "KeyboardInterrupt":  # the cell ended on the interrupt
+                    stopped = nb.name
+                    break
+                _publish(partial, final)  # the copy with the traceback, as the message says
+                print(
+                    f"\nFAILED: {nb.name}, cell {e.exec_count} (index {e.cell_index}): {e.ename}: {e.evalue}\n"
+                    f"executed copy with the traceback: {final}",
+                    file=sys.stderr,
+                )
+                return 1
+            except KeyboardInterrupt:  # stopped here; papermill has shut the kernel down
+                stopped = nb.name
+                break
+            except Exception:
+                if not ctrl_c.interrupted:
+                    raise
+                stopped = nb.name  # the kernel died of the interrupt (while it started, say)
+                break
+            finally:  # an interrupted (or otherwise broken) run's copy is never published
+                partial.unlink(missing_ok=True)
+            times.append({"notebook": nb.name, "seconds": time.perf_counter() - t0})
+            print(f"      done in {times[-1]['seconds']:.1f} s", flush=True)
+    if stopped is not None:
+        done = f"the {i - 1} notebook(s) before it ran, and " if i > 1 else ""
+        return interrupted(f"interrupted: {stopped} did not finish (its executed copy is left as it was); {done}the "
+                           "caches filled so far are kept: rerun the same command to resume")
     print(f"all {len(nbs)} notebooks ran in {time.perf_counter() - t_all:.1f} s; "
           f"figures in {figures}", flush=True)
     if not only:  # what the reproduce benchmark reads: the time of each notebook of a whole run
@@ -175,8 +311,6 @@ def interrupted(message: str) -> int:
     """What a command does on Ctrl-C: ignore any further press (the process is ending: a second
     press must not turn a clean stop into a traceback), say what is cached and how to resume,
     and return the exit status 130 (128 + SIGINT, the shell's convention)."""
-    import signal
-
     try:
         signal.signal(signal.SIGINT, signal.SIG_IGN)
     except ValueError:  # not the main thread

@@ -459,3 +459,112 @@ def test_a_full_disk_while_the_report_is_written_names_the_report_file(tiny_asse
     line = _one_error_line(capsys.readouterr().err)
     assert line.startswith(f"error: cannot write {exports / 'controls.npz'}: No space left on device; what finished is cached")
     assert not (figures / "results.md").exists() and not [p for p in exports.rglob("*") if p.is_file()]  # none of the set
+
+
+# -- Ctrl-C during reproduce ----------------------------------------------------------------------------
+
+#: `python -m ems_core reproduce --profile quick` on the notebooks of a folder of the test's own
+_REPRODUCE = textwrap.dedent(
+    """
+    import signal
+    import sys
+    # as in a terminal: a job started in the background of a non-interactive shell (CI)
+    # inherits SIGINT ignored, and Python then keeps it ignored
+    signal.signal(signal.SIGINT, signal.default_int_handler)
+    from pathlib import Path
+    from ems_core import cli, paths
+    paths.NOTEBOOKS_DIR = Path(sys.argv[1])
+    cli.KERNEL_STOP_GRACE_S = float(sys.argv[2])
+    sys.exit(cli.main(["reproduce", "--profile", "quick"]))
+    """
+)
+#: how long a test waits for a kernel to start and reach its cell, on a loaded machine
+START_WITHIN_S = 120.0
+
+
+def _notebook(path: Path, *sources: str) -> Path:
+    import nbformat
+
+    nb = nbformat.v4.new_notebook()
+    nb.cells = [nbformat.v4.new_code_cell("profile = 'quick'", metadata={"tags": ["parameters"]}),
+                *(nbformat.v4.new_code_cell(s) for s in sources)]
+    nb.metadata["kernelspec"] = {"name": "python3", "display_name": "Python 3", "language": "python"}
+    nbformat.write(nb, path)
+    return path
+
+
+@pytest.mark.parametrize("presses, deaf", [(1, False), (2, False), (1, True)],
+                         ids=["one press", "two presses", "a cell deaf to SIGINT"])
+def test_ctrl_c_during_reproduce_ends_in_one_line_with_130_and_publishes_no_partial_copy(tmp_path, presses, deaf):
+    import psutil
+
+    nbs, build, started = tmp_path / "notebooks", tmp_path / "build", tmp_path / "started"
+    nbs.mkdir()
+    _notebook(nbs / "01_done.ipynb", "x = 1")
+    _notebook(nbs / "02_long.ipynb", "import pathlib, signal, time\n"
+              + ("signal.signal(signal.SIGINT, signal.SIG_IGN)  # as a compiled loop would\n" if deaf else "")
+              + f"pathlib.Path({str(started)!r}).write_text('started')\ntime.sleep(300)")
+    executed = build / "quick" / "notebooks"
+    executed.mkdir(parents=True)
+    (executed / "02_long.ipynb").write_text("{} a complete copy of an earlier run\n")
+    before = (executed / "02_long.ipynb").read_bytes()
+
+    proc = subprocess.Popen([sys.executable, "-c", _REPRODUCE, str(nbs), "1.0"], stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True, start_new_session=True,
+                            env={**os.environ, "EMS_SUBWAY_BUILD_DIR": str(build)})
+    deadline = time.monotonic() + START_WITHIN_S
+    while not started.exists():
+        if proc.poll() is not None or time.monotonic() > deadline:
+            proc.kill()
+            pytest.fail(f"the notebook did not start: {proc.communicate()[1][-2000:]}")
+        time.sleep(0.1)
+    children = psutil.Process(proc.pid).children(recursive=True)  # the kernel
+    assert children
+    for _ in range(presses):
+        os.killpg(proc.pid, signal.SIGINT)  # the terminal sends it to the whole group
+        time.sleep(0.3)
+    try:
+        _, err = proc.communicate(timeout=60)
+    except subprocess.TimeoutExpired:
+        os.killpg(proc.pid, signal.SIGKILL)
+        pytest.fail(f"reproduce hung after {presses} Ctrl-C")
+    assert proc.returncode == 130, err[-3000:]
+    assert "Traceback" not in err
+    lines = [line for line in err.splitlines() if line.strip()]
+    assert len(lines) == 1, err
+    assert lines[0].startswith("interrupted: 02_long.ipynb did not finish (its executed copy is left as it was); "
+                               "the 1 notebook(s) before it ran")
+    assert lines[0].endswith("rerun the same command to resume")
+    assert sorted(p.name for p in executed.iterdir()) == ["01_done.ipynb", "02_long.ipynb"]  # no partial copy
+    assert (executed / "02_long.ipynb").read_bytes() == before
+    gone, alive = psutil.wait_procs(children, timeout=10)
+    assert not alive, "the kernel outlived the run"
+
+
+def test_reproduce_publishes_finished_and_failed_notebooks_under_their_names(tmp_path, monkeypatch, capsys):
+    import nbformat
+
+    nbs, build = tmp_path / "notebooks", tmp_path / "build"
+    nbs.mkdir()
+    _notebook(nbs / "01_done.ipynb", "x = 1")
+    _notebook(nbs / "02_fails.ipynb", "raise ValueError('on purpose')")
+    monkeypatch.setattr(paths, "NOTEBOOKS_DIR", nbs)
+    monkeypatch.setattr(paths, "BUILD_DIR", build)
+    assert main(["reproduce", "--profile", "quick"]) == 1
+    executed = build / "quick" / "notebooks"
+    assert sorted(p.name for p in executed.iterdir()) == ["01_done.ipynb", "02_fails.ipynb"]
+    done = nbformat.read(executed / "01_done.ipynb", as_version=4)
+    assert done.metadata.papermill["output_path"] == str(executed / "01_done.ipynb")  # not the partial name
+    assert "ValueError" in (executed / "02_fails.ipynb").read_text()
+    assert f"executed copy with the traceback: {executed / '02_fails.ipynb'}" in capsys.readouterr().err
+
+
+def test_reproduce_into_an_unwritable_build_folder_fails_in_one_line_before_any_kernel(own_build_dir, read_only,
+                                                                                       monkeypatch, capsys):
+    import papermill
+
+    monkeypatch.setattr(papermill, "execute_notebook", lambda *a, **k: pytest.fail("a notebook ran"))
+    read_only(own_build_dir)
+    assert main(["reproduce", "--profile", "quick", "--only", "01"]) == 1
+    line = _one_error_line(capsys.readouterr().err)
+    assert line.startswith(f"error: cannot write into {own_build_dir}/quick")  # as root: .../quick/notebooks
