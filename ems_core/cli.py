@@ -31,10 +31,10 @@ class NotebookInterrupt:
     The first press interrupts the running kernel (SIGINT to its process group): its cell raises
     ``KeyboardInterrupt``, papermill ends the notebook and shuts the idle kernel down cleanly.
     Any further press is ignored. When no kernel is running yet, or the kernel has not stopped
-    ``grace_s`` seconds after the interrupt (default :data:`KERNEL_STOP_GRACE_S`; compiled loops do
-    not see signals), the run stops here
-    instead (``KeyboardInterrupt`` in this process, after which papermill kills the kernel). The
-    terminal's own Ctrl-C never reaches the kernel: jupyter_client starts it in a session of its own.
+    ``grace_s`` seconds after the interrupt (default :data:`KERNEL_STOP_GRACE_S`; compiled loops
+    do not see signals), the run stops here instead (``KeyboardInterrupt`` in this process, after
+    which papermill kills the kernel). The terminal's own Ctrl-C never reaches the kernel:
+    jupyter_client starts it in a session of its own.
     """
 
     def __init__(self, grace_s: float | None = None):
