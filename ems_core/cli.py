@@ -56,6 +56,14 @@ class NotebookInterrupt:
                 super().__init__(*args, **kwargs)
                 kernels.append(self)
 
+            async def _async_interrupt_kernel(self):
+                # jupyter_client interrupts a kernel before it shuts it down; papermill shuts it down when the
+                # notebook has ended, idle, and an interrupt then can land just after the last reply (the kernel
+                # logs "KeyboardInterrupt caught in kernel"). A kernel still busy is shut down all the same:
+                # a shutdown request, then a kill after shutdown_wait_time.
+                if not self.shutting_down:
+                    await super()._async_interrupt_kernel()
+
         return TrackedKernelManager
 
     def __enter__(self):
