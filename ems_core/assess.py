@@ -42,7 +42,7 @@ from typing import Callable, Iterable
 
 import numpy as np
 
-from ems_core import dynamics, fingerprint, paths
+from ems_core import dynamics, fingerprint, outputs, paths
 from ems_core import progress as progress_mod
 from ems_core.policies import Policy, run_day
 from ems_core.profiles import Profile
@@ -215,6 +215,11 @@ class ChunkError(RuntimeError):
         self.path, self.reason = Path(path), reason
 
 
+class ChunkWriteError(OSError):
+    """A chunk the worker could not write (a full disk): ``ChunkWriteError(errno, strerror, path)``,
+    plain enough to cross a process pool; the runner turns it into one line with the counts."""
+
+
 @dataclass(frozen=True)
 class ChunkSpec:
     """What one chunk file must hold: its key, strategy, scenario range and their digest."""
@@ -283,15 +288,18 @@ def run_chunk(task: ChunkTask) -> str:
               "ub_kw": ub, "mode": mode, "offline_time_s": np.float64(offline_s),
               "compute_time_s": np.float64(time.perf_counter() - t_start), **extras}
     header = {**spec.header(), "checksum": _arrays_checksum(arrays)}
-    write_chunk(spec.path, header, arrays)
+    try:
+        write_chunk(spec.path, header, arrays)
+    except OSError as e:
+        raise ChunkWriteError(e.errno, e.strerror or str(e), str(spec.path)) from None
     return str(spec.path)
 
 
 def write_chunk(path: Path, header: dict, arrays: dict) -> None:
-    """Write atomically (per-process temporary, then rename: :func:`ems_core.fingerprint.write_atomic`):
+    """Write atomically (per-process temporary, then rename: :func:`ems_core.outputs.atomic_file`):
     a chunk is complete or absent, and the temporaries of dead workers are removed."""
-    fingerprint.write_atomic(path, lambda tmp: np.savez_compressed(
-        tmp, header=np.array(json.dumps(header, sort_keys=True)), **arrays))
+    with outputs.atomic_file(path, "wb") as f:
+        np.savez_compressed(f, header=np.array(json.dumps(header, sort_keys=True)), **arrays)
 
 
 def read_chunk(spec: ChunkSpec) -> dict[str, np.ndarray]:
@@ -477,6 +485,23 @@ def validate_strategies(strategies: Iterable[str]) -> list[str]:
     return strategies
 
 
+#: the strategy every saving is measured against (the report's savings, win counts and claims)
+BASELINE = "reference"
+
+
+def with_reference(strategies: Iterable[str]) -> tuple[list[str], bool]:
+    """(``strategies`` with the reference first if it is missing, whether it was added).
+
+    Savings are against the reference case on the same scenarios, so a subset without it
+    (``assess --strategies greedy``) could only fail at the report, after every chunk.
+    The reference costs one simulation a scenario, and its chunks are cached like the others.
+    """
+    strategies = list(strategies)
+    if BASELINE in strategies:
+        return strategies, False
+    return [BASELINE, *strategies], True
+
+
 #: strategies written for the paper's stage cost only (the clairvoyant bracket, and the exact MILP check
 #: that starts from it): a station with a switching cost, a dwell or a wear cost runs without them
 PAPER_MODEL_ONLY = ("perfect_foresight", "foresight_milp")
@@ -606,6 +631,13 @@ def assess(
                 runner.close()  # the pool's cleanup runs now, under the one-interrupt guard
                 done = sum(sp.path.is_file() for v in specs.values() for sp in v)
                 raise AssessmentInterrupted(done, n_total, next(iter(specs.values()))[0].path.parent) from None
+            except ChunkWriteError as e:  # the pool is stopped (its generator's cleanup ran); the chunks written stay
+                runner.close()
+                done = sum(sp.path.is_file() for v in specs.values() for sp in v)
+                raise outputs.OutputError(
+                    e.errno, f"cannot write {e.filename} ({e.strerror}); the {done} of {n_total} chunks already "
+                             f"written are kept in {Path(e.filename).parent}: free space (or make the folder "
+                             "writable) and rerun the same command to resume from them") from None
             finally:
                 bar.close()
     wall = time.perf_counter() - t0

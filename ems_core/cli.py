@@ -3,8 +3,12 @@
 from __future__ import annotations
 
 import argparse
+import contextlib
+import errno
 import os
+import signal
 import sys
+import threading
 import time
 from pathlib import Path
 
@@ -18,6 +22,154 @@ def notebooks_in_order() -> list[Path]:
     return nbs
 
 
+#: how long a kernel has to stop after Ctrl-C interrupted it, before `reproduce` stops without it (s)
+KERNEL_STOP_GRACE_S = 10.0
+
+
+class NotebookInterrupt:
+    """Ctrl-C during ``reproduce``, handled as Jupyter's interrupt button is.
+
+    The first press interrupts the running kernel (SIGINT to its process group): its cell raises
+    ``KeyboardInterrupt``, papermill ends the notebook and shuts the idle kernel down cleanly.
+    Any further press is ignored. When no kernel is running yet, or the kernel has not stopped
+    ``grace_s`` seconds after the interrupt (default :data:`KERNEL_STOP_GRACE_S`; compiled loops
+    do not see signals), the run stops here instead (``KeyboardInterrupt`` in this process, after
+    which papermill kills the kernel). The terminal's own Ctrl-C never reaches the kernel:
+    jupyter_client starts it in a session of its own.
+    """
+
+    def __init__(self, grace_s: float | None = None):
+        self.grace_s = KERNEL_STOP_GRACE_S if grace_s is None else grace_s
+        self.kernels: list = []  # the kernel managers started so far (manager_class records them)
+        self.interrupted = False
+        self._stop_here = False
+        self._timer: threading.Timer | None = None
+        self._previous = None
+        self.kernel_pids: list[int] = []  # the kernels interrupted (their processes, to wait for)
+
+    def manager_class(self, kernel_log=None):
+        """A papermill ``kernel_manager_class``: jupyter_client's own, which tells this object its kernels.
+
+        ``kernel_log``: an open file that receives the kernels' own stderr (their log lines, and
+        the traceback ipykernel logs when Ctrl-C lands while it dispatches a message), so that
+        the terminal shows only this command's lines; a cell's output goes to the notebook.
+        """
+        from jupyter_client import AsyncKernelManager
+
+        kernels = self.kernels
+
+        class TrackedKernelManager(AsyncKernelManager):
+            def __init__(self, *args, **kwargs):
+                super().__init__(*args, **kwargs)
+                kernels.append(self)
+
+            async def _async_launch_kernel(self, kernel_cmd, **kw):
+                if kernel_log is not None:
+                    kw.setdefault("stderr", kernel_log)
+                return await super()._async_launch_kernel(kernel_cmd, **kw)
+
+            async def _async_interrupt_kernel(self):
+                # jupyter_client interrupts a kernel before it shuts it down; papermill shuts it down when the
+                # notebook has ended, idle, and an interrupt then can land just after the last reply (the kernel
+                # logs "KeyboardInterrupt caught in kernel"). A kernel still busy is shut down all the same:
+                # a shutdown request, then a kill after shutdown_wait_time.
+                if not self.shutting_down:
+                    await super()._async_interrupt_kernel()
+
+        return TrackedKernelManager
+
+    def __enter__(self):
+        try:
+            if signal.getsignal(signal.SIGINT) is signal.default_int_handler:  # not where SIGINT is ignored
+                self._previous = signal.signal(signal.SIGINT, self._on_sigint)
+        except ValueError:  # not the main thread
+            pass
+        return self
+
+    def __exit__(self, *exc):
+        if self._timer is not None:
+            self._timer.cancel()
+        if self._previous is not None:  # once interrupted, the process is ending: further presses are ignored
+            signal.signal(signal.SIGINT, signal.SIG_IGN if self.interrupted else self._previous)
+        return False
+
+    def _on_sigint(self, signum, frame):
+        if self.interrupted and not self._stop_here:
+            return  # the kernel is stopping: a second press must not break its cleanup
+        first = not self.interrupted
+        self.interrupted = True
+        if first and self._interrupt_kernel():
+            self._timer = threading.Timer(self.grace_s, self._give_up)
+            self._timer.daemon = True
+            self._timer.start()
+            return
+        signal.signal(signal.SIGINT, signal.SIG_IGN)
+        raise KeyboardInterrupt
+
+    def _interrupt_kernel(self) -> bool:
+        for km in reversed(self.kernels):
+            prov = getattr(km, "provisioner", None)
+            pgid, pid = getattr(prov, "pgid", None), getattr(prov, "pid", None)
+            if not (km.has_kernel and (pgid or pid)):
+                continue
+            try:
+                os.killpg(pgid, signal.SIGINT) if pgid else os.kill(pid, signal.SIGINT)
+            except OSError:
+                continue
+            if pid:
+                self.kernel_pids.append(pid)
+            return True
+        return False
+
+    def wait_for_kernels(self, timeout_s: float | None = None) -> None:
+        """After an interrupt, wait until the kernels interrupted have exited (killing them after ``timeout_s``).
+
+        Papermill asks an interrupted kernel to shut down; this process must not end first, or the
+        kernel outlives it and prints "Parent appears to have exited" under the one-line message.
+        """
+        deadline = time.monotonic() + (self.grace_s if timeout_s is None else timeout_s)
+        alive = list(self.kernel_pids)
+        while alive:
+            alive = [pid for pid in alive if not _exited(pid)]
+            if alive and time.monotonic() > deadline:
+                for pid in alive:
+                    with contextlib.suppress(OSError):
+                        os.kill(pid, signal.SIGKILL)
+                deadline = float("inf")  # killed: wait for them to be gone
+            if alive:
+                time.sleep(0.05)
+
+
+def _exited(pid: int) -> bool:
+    """True once process ``pid`` is gone (a child of ours is reaped here)."""
+    try:
+        done, _ = os.waitpid(pid, os.WNOHANG)
+        return done == pid
+    except ChildProcessError:  # not our child, or reaped already: is it still there?
+        try:
+            os.kill(pid, 0)
+        except ProcessLookupError:
+            return True
+        except OSError:
+            return False
+        return False
+
+    def _give_up(self):
+        self._stop_here = True
+        os.kill(os.getpid(), signal.SIGINT)
+
+
+def _publish(partial: Path, final: Path) -> None:
+    """Rename an executed copy onto its name, recording that name as papermill's output path."""
+    import nbformat
+
+    nb = nbformat.read(partial, as_version=4)
+    if "papermill" in nb.metadata:
+        nb.metadata.papermill["output_path"] = str(final)
+        nbformat.write(nb, partial)
+    os.replace(partial, final)
+
+
 def reproduce(profile: str, only: list[str] | None = None, station: Path | None = None) -> int:
     """Execute every notebook in order with papermill; stop at the first failure.
 
@@ -26,6 +178,8 @@ def reproduce(profile: str, only: list[str] | None = None, station: Path | None 
     """
     import papermill as pm
     from traitlets.config import Config
+
+    from ems_core.outputs import OutputError, check_writable
 
     os.environ.setdefault("MPLBACKEND", "Agg")
     run_tag = None
@@ -48,40 +202,81 @@ def reproduce(profile: str, only: list[str] | None = None, station: Path | None 
             print(f"error: no notebook starts with {', '.join(unknown)}; the notebooks are {names}", file=sys.stderr)
             return 2
         nbs = [p for p in nbs if any(p.name.startswith(o) for o in only)]
-    out_dir = paths.executed_notebooks_dir(profile, run_tag)
-    figures = paths.figures_dir(profile, run_tag)
+    try:  # every folder the notebooks write, before the first kernel starts
+        out_dir = paths.executed_notebooks_dir(profile, run_tag)
+        figures = paths.figures_dir(profile, run_tag)
+        check_writable(out_dir, paths.BUILD_DIR / "cache" / profile)
+        check_writable(figures, **({} if figures.is_relative_to(paths.BUILD_DIR) else {"hint": "make it writable"}))
+    except OutputError as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 1
+    except OSError as e:  # a folder that could not be created
+        print(f"error: cannot write into {e.filename} ({e.strerror}): make it writable, or point EMS_SUBWAY_BUILD_DIR "
+              "elsewhere", file=sys.stderr)
+        return 1
     parameters = {"profile": profile} | ({"station": str(station)} if station is not None else {})
     if run_tag is not None:
         print(f"station {station} ({run_tag}): outputs in {figures.parent}", flush=True)
     t_all = time.perf_counter()
     times: list[dict] = []
-    for i, nb in enumerate(nbs, 1):
-        print(f"[{i}/{len(nbs)}] {nb.name} (profile {profile})", flush=True)
-        t0 = time.perf_counter()
-        try:
-            pm.execute_notebook(
-                str(nb),
-                str(out_dir / nb.name),
-                parameters=parameters,
-                kernel_name="python3",
-                cwd=str(paths.NOTEBOOKS_DIR),
-                progress_bar=sys.stderr.isatty(),
-                # IPC sockets instead of TCP ports: the kernel's channels never leave this
-                # machine, and ipykernel no longer warns "running over TCP without encryption".
-                config=Config({"KernelManager": {"transport": "ipc"}}),
-                # figures inline in the executed copies (the documentation site shows them),
-                # while the Agg default above keeps every other process headless
-                extra_arguments=["--matplotlib=inline"],
-            )
-        except pm.PapermillExecutionError as e:
-            print(
-                f"\nFAILED: {nb.name}, cell {e.exec_count} (index {e.cell_index}): {e.ename}: {e.evalue}\n"
-                f"executed copy with the traceback: {out_dir / nb.name}",
-                file=sys.stderr,
-            )
-            return 1
-        times.append({"notebook": nb.name, "seconds": time.perf_counter() - t0})
-        print(f"      done in {times[-1]['seconds']:.1f} s", flush=True)
+    stopped = None
+    # the kernels' own log lines (not their cells' output) go to a file, not over this command's lines
+    kernel_log_path = out_dir.parent / "kernels.log"
+    with NotebookInterrupt() as ctrl_c, open(kernel_log_path, "a") as kernel_log:
+        for i, nb in enumerate(nbs, 1):
+            if ctrl_c.interrupted:  # between two notebooks
+                stopped = nb.name
+                break
+            print(f"[{i}/{len(nbs)}] {nb.name} (profile {profile})", flush=True)
+            t0 = time.perf_counter()
+            final = out_dir / nb.name
+            # papermill writes the executed copy as it goes: under a hidden name, published when it ends
+            partial = out_dir / f".partial-{os.getpid()}-{nb.name}"
+            try:
+                pm.execute_notebook(
+                    str(nb),
+                    str(partial),
+                    parameters=parameters,
+                    kernel_name="python3",
+                    cwd=str(paths.NOTEBOOKS_DIR),
+                    progress_bar=sys.stderr.isatty(),
+                    # IPC sockets instead of TCP ports: the kernel's channels never leave this
+                    # machine, and ipykernel no longer warns "running over TCP without encryption".
+                    config=Config({"KernelManager": {"transport": "ipc"}}),
+                    # figures inline in the executed copies (the documentation site shows them),
+                    # while the Agg default above keeps every other process headless
+                    extra_arguments=["--matplotlib=inline"],
+                    kernel_manager_class=ctrl_c.manager_class(kernel_log),
+                )
+                _publish(partial, final)
+            except pm.PapermillExecutionError as e:
+                if ctrl_c.interrupted or e.ename == "KeyboardInterrupt":  # the cell ended on the interrupt
+                    stopped = nb.name
+                    break
+                _publish(partial, final)  # the copy with the traceback, as the message says
+                print(
+                    f"\nFAILED: {nb.name}, cell {e.exec_count} (index {e.cell_index}): {e.ename}: {e.evalue}\n"
+                    f"executed copy with the traceback: {final}",
+                    file=sys.stderr,
+                )
+                return 1
+            except KeyboardInterrupt:  # stopped here; papermill has shut the kernel down
+                stopped = nb.name
+                break
+            except Exception:
+                if not ctrl_c.interrupted:
+                    raise
+                stopped = nb.name  # the kernel died of the interrupt (while it started, say)
+                break
+            finally:  # an interrupted (or otherwise broken) run's copy is never published
+                partial.unlink(missing_ok=True)
+            times.append({"notebook": nb.name, "seconds": time.perf_counter() - t0})
+            print(f"      done in {times[-1]['seconds']:.1f} s", flush=True)
+    if stopped is not None:
+        ctrl_c.wait_for_kernels()
+        done = f"the {i - 1} notebook(s) before it ran, and " if i > 1 else ""
+        return interrupted(f"interrupted: {stopped} did not finish (its executed copy is left as it was); {done}the "
+                           "caches filled so far are kept: rerun the same command to resume")
     print(f"all {len(nbs)} notebooks ran in {time.perf_counter() - t_all:.1f} s; "
           f"figures in {figures}", flush=True)
     if not only:  # what the reproduce benchmark reads: the time of each notebook of a whole run
@@ -97,6 +292,43 @@ def reproduce(profile: str, only: list[str] | None = None, station: Path | None 
     return 0
 
 
+#: what a command says after a failed write: every user-facing file is written whole or not at all
+#: (:func:`ems_core.outputs.atomic_file`), so a file that was there is as it was
+KEPT = "any file that was there is unchanged"
+
+
+#: the errors of a write that the user can fix (space, quota, permissions, a read-only or failing disk):
+#: one line, not a traceback
+STORAGE_ERRNOS = frozenset({errno.ENOSPC, errno.EDQUOT, errno.EROFS, errno.EACCES, errno.EPERM, errno.EFBIG, errno.EIO})
+
+
+def write_failed(e: OSError, what_next: str = KEPT) -> int:
+    """One line for a write that failed (a full disk, a folder that became read-only): the file, why, what next."""
+    from ems_core.outputs import OutputError
+
+    if isinstance(e, OutputError):  # already says which folder
+        where = str(e)
+    elif e.filename and e.strerror:
+        where = f"cannot write {e.filename}: {e.strerror}"
+    else:
+        where = f"cannot write: {e}"
+    print(f"error: {where}; {what_next}", file=sys.stderr)
+    return 1
+
+
+def out_folder_problem(out: Path) -> str | None:
+    """Why ``--out`` cannot be written (no folder, or one that refuses writes), or None: checked before any work."""
+    from ems_core.outputs import OutputError, check_writable
+
+    if not out.parent.is_dir():
+        return f"no folder {out.parent} to write {out.name} into"
+    try:
+        check_writable(out.parent, hint="choose another --out")
+    except OutputError as e:
+        return str(e)
+    return None
+
+
 def calibrate_default(station: Path, out: Path, *, force: bool = False) -> int:
     """Calibrate the station file ``station`` on the paper's reference case; write the result to ``out``.
 
@@ -110,8 +342,8 @@ def calibrate_default(station: Path, out: Path, *, force: bool = False) -> int:
     if out.exists() and not force:
         print(f"error: {out} exists; pass --force to overwrite it", file=sys.stderr)
         return 1
-    if not out.parent.is_dir():
-        print(f"error: no folder {out.parent} to write {out.name} into", file=sys.stderr)
+    if (problem := out_folder_problem(out)) is not None:
+        print(f"error: {problem}", file=sys.stderr)
         return 1
     try:
         st = load_station(station)
@@ -123,7 +355,10 @@ def calibrate_default(station: Path, out: Path, *, force: bool = False) -> int:
     except RuntimeError as e:
         print(f"error: calibrating {station}: {e}", file=sys.stderr)
         return 1
-    result.station.to_toml(out)
+    try:
+        result.station.to_toml(out)
+    except OSError as e:
+        return write_failed(e)
     print(f"calibrated {station}, wrote {out}")
     for k, v in result.as_dict()["residuals"].items():
         print(f"  residual {k}: {v:+.3e}")
@@ -134,8 +369,6 @@ def interrupted(message: str) -> int:
     """What a command does on Ctrl-C: ignore any further press (the process is ending: a second
     press must not turn a clean stop into a traceback), say what is cached and how to resume,
     and return the exit status 130 (128 + SIGINT, the shell's convention)."""
-    import signal
-
     try:
         signal.signal(signal.SIGINT, signal.SIG_IGN)
     except ValueError:  # not the main thread
@@ -157,13 +390,14 @@ def _workers(text: str) -> int:
 def assess_command(args) -> int:
     """``assess``: every argument checked first, then λ, the assessment and the report; Ctrl-C resumable."""
     from ems_core import assess as assess_mod, experiment
-    from ems_core.profiles import get_profile, with_imported_sets, with_overrides
+    from ems_core.outputs import OutputError
+    from ems_core.profiles import get_profile, validate_profile, with_imported_sets, with_overrides
     from ems_core.station import StationError, load_station
 
     try:
         profile = with_overrides(get_profile(args.profile), args.overrides)
-        if args.scenarios is not None:
-            profile = with_imported_sets(profile, args.scenarios)
+        if args.scenarios is not None:  # the imported counts against the profile's K, before any work
+            profile = validate_profile(with_imported_sets(profile, args.scenarios))
         strategies = assess_mod.validate_strategies(args.strategies or list(assess_mod.STRATEGIES))
         station = load_station(args.station) if args.station is not None else None
     except (ValueError, StationError, OSError) as e:
@@ -181,7 +415,15 @@ def assess_command(args) -> int:
         return interrupted(str(e))
     except KeyboardInterrupt:
         return interrupted("interrupted; what finished is cached: rerun the same command to resume")
-    out, _ = experiment.output_dirs(profile, station, strategies)
+    except OutputError as e:  # a folder checked before the work, or a chunk that could not be written (says what is kept)
+        print(f"error: {e}", file=sys.stderr)
+        return 1
+    except OSError as e:
+        if e.errno not in STORAGE_ERRNOS:
+            raise
+        return write_failed(e, "what finished is cached: free space (or make the folder writable) and rerun the "
+                               "same command to resume")
+    out, _ = experiment.output_dirs(profile, station, assess_mod.with_reference(strategies)[0])  # what run() assessed
     print((out / "results.md").read_text())
     for w in data["fault_warnings"]:
         print(f"WARNING, solver faults: {w}", file=sys.stderr)
@@ -198,13 +440,19 @@ def calibrate_braking_command(args) -> int:
     if args.out.exists() and not args.force:
         print(f"error: {args.out} exists; pass --force to overwrite it", file=sys.stderr)
         return 1
+    if (problem := out_folder_problem(args.out)) is not None:  # before minutes of work, not after
+        print(f"error: {problem}", file=sys.stderr)
+        return 1
     try:
         st = load_station(args.station)
     except (StationError, FileNotFoundError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 1
     result = calibrate_braking(st, get_profile(args.profile), executor=args.executor)
-    result.station.to_toml(args.out)
+    try:
+        result.station.to_toml(args.out)
+    except OSError as e:
+        return write_failed(e)
     print(f"calibrated the braking generator of {args.station} in {result.seconds:.0f} s, wrote {args.out}")
     for k, v in result.parameters.items():
         print(f"  {k} = {v:g}")
@@ -227,6 +475,8 @@ def station_command(args) -> int:
         except (FileExistsError, FileNotFoundError) as e:
             print(f"error: {e}", file=sys.stderr)
             return 1
+        except OSError as e:
+            return write_failed(e)
         print(f"wrote {path}; edit it, then check it: python -m ems_core station check {path}")
         return 0
     result = station_file.check_file(args.file)
@@ -256,6 +506,8 @@ def scenarios_import_command(args) -> int:
     except (traces.TraceError, FileExistsError, ValueError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 1
+    except OSError as e:
+        return write_failed(e, "the sets that were there, if any, are unchanged")
     print(traces.report(result, files))
     return 0
 
@@ -263,9 +515,15 @@ def scenarios_import_command(args) -> int:
 def policy_export_command(args) -> int:
     """``policy export``: a profile's SDPO or SDPA as a policy file (ems_core.policy_file)."""
     from ems_core import policy_file
+    from ems_core.outputs import OutputError, check_writable
     from ems_core.scenarios import ScenarioFileError, ScenarioSet
     from ems_core.station import StationError, load_station
 
+    try:
+        check_writable(args.out.parent, hint="choose another --out")  # before the solve, not after it
+    except OutputError as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 1
     try:
         st = load_station(args.station)
         opt = None
@@ -278,6 +536,8 @@ def policy_export_command(args) -> int:
     except (StationError, FileNotFoundError, FileExistsError, ScenarioFileError, ValueError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 1
+    except OSError as e:
+        return write_failed(e, "any policy file that was there is unchanged; what was solved is cached: rerun to resume")
     print(f"wrote {path} ({args.strategy.upper()}, {args.profile} profile; docs/policy-format.md describes the file)")
     return 0
 
@@ -337,7 +597,8 @@ def main(argv: list[str] | None = None) -> int:
     a.add_argument("--workers", type=_workers, default=None, help="local workers, ≥ 1 (process pool or LocalCluster)")
     a.add_argument("--scheduler", default=None, help="dask scheduler address, e.g. tcp://10.0.0.5:8786 (implies --executor dask)")
     a.add_argument("--strategies", nargs="+", default=None, metavar="NAME",
-                   help="a subset of the strategies (its report goes to a folder of its own, never figures/)")
+                   help="a subset of the strategies; the reference is added if missing, since every saving is "
+                        "measured against it (the report says so); the report goes to a folder of its own, never figures/")
     a.add_argument("--station", type=Path, default=None,
                    help="a station file instead of the shipped one (report in build/<profile>/runs/<name>-<hash>/)")
     a.add_argument("--scenarios", type=Path, default=None, metavar="DIR",

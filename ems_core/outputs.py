@@ -8,11 +8,17 @@ notebook's prose are read back from these files, never typed.
 from __future__ import annotations
 
 import csv
+import errno
+import io
 import json
 import os
 import platform
+import re
+import socket
+import time
 import shutil
 import tempfile
+import contextlib
 from contextlib import contextmanager
 from datetime import datetime, timezone
 from pathlib import Path
@@ -57,13 +63,180 @@ def _plain(x: Any) -> Any:
     return x
 
 
+# -- writing one file whole, or not at all ---------------------------------------------------------
+
+
+class OutputError(OSError):
+    """A folder or a file the run must write cannot be written; the message says which, and what to do.
+
+    Raised as ``OutputError(errno, message)``; ``str()`` is the message alone (one line for the user).
+    """
+
+    def __str__(self) -> str:
+        return self.strerror or super().__str__()
+
+
+def _fsync_dir(folder: Path) -> None:
+    """Make a rename in ``folder`` durable (best effort: not every file system lets a folder be opened)."""
+    try:
+        fd = os.open(folder, os.O_RDONLY)
+    except OSError:
+        return
+    try:
+        os.fsync(fd)
+    except OSError:
+        pass
+    finally:
+        os.close(fd)
+
+
+#: a temporary not modified for this long is stale whoever wrote it (a write takes seconds to
+#: minutes; a day-old temporary was left by a process that died, or whose PID was reused since)
+STALE_AFTER_S = 24 * 3600.0
+#: this host, as temporaries name it (letters, digits and dashes only)
+HOST = re.sub(r"[^A-Za-z0-9-]", "-", socket.gethostname()) or "host"
+_TEMPORARY = re.compile(r"\.tmp-(?P<host>[A-Za-z0-9-]+)-(?P<pid>\d+)(\.[A-Za-z0-9]+)?$")
+#: the temporaries of earlier versions, which named the process only (always this host's)
+_OLD_TEMPORARIES = (re.compile(r"\.(?P<pid>\d+)\.tmp\.(npz|json)$"), re.compile(r"\.npz\.tmp(?P<pid>\d+)$"),
+                    re.compile(r"\.json\.(?P<pid>\d+)\.tmp$"))
+
+
+def temporary_path(path: str | Path) -> Path:
+    """``NAME.tmp-HOST-PID.SUFFIX`` beside ``path``: this process's temporary for it (same suffix)."""
+    path = Path(path)
+    return path.with_name(f"{path.stem}.tmp-{HOST}-{os.getpid()}{path.suffix}")
+
+
+def _alive(pid: int) -> bool:
+    if os.name != "posix":  # os.kill(pid, 0) would end the process on Windows: trust the age alone
+        return True
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except (PermissionError, OverflowError, ValueError):
+        return pid > 0  # another user's live process, or not a PID at all
+    return True
+
+
+def _writer_of(name: str) -> tuple[str, int] | None:
+    m = _TEMPORARY.search(name)
+    if m:
+        return m["host"], int(m["pid"])
+    for old in _OLD_TEMPORARIES:
+        m = old.search(name)
+        if m:
+            return HOST, int(m["pid"])
+    return None
+
+
+def clean_stale_temporaries(folder: str | Path, *, max_age_s: float = STALE_AFTER_S) -> list[Path]:
+    """Remove the temporaries of dead processes from ``folder``; the files removed.
+
+    A temporary (named by :func:`temporary_path`, or by an earlier version) is stale when it
+    was written on this host by a process that is no longer alive, or when nothing has
+    written it for ``max_age_s`` seconds. A temporary of a live process (this one included),
+    or of another host's process (whose life cannot be seen from here) younger than that, is
+    never touched.
+    """
+    folder = Path(folder)
+    removed: list[Path] = []
+    try:
+        entries = list(folder.iterdir())
+    except OSError:
+        return removed
+    now = time.time()
+    for p in entries:
+        writer = _writer_of(p.name)
+        if writer is None:
+            continue
+        host, pid = writer
+        try:
+            old = now - p.stat().st_mtime > max_age_s
+            if old or (host == HOST and pid != os.getpid() and not _alive(pid)):
+                p.unlink()
+                removed.append(p)
+        except (FileNotFoundError, IsADirectoryError, PermissionError):
+            continue  # renamed or removed by its writer meanwhile, or not ours to remove
+    return removed
+
+
+@contextmanager
+def atomic_file(path: str | Path, mode: str = "w", *, encoding: str | None = "utf-8", newline: str | None = None):
+    """Write ``path`` whole or not at all: the one writer of every file, caches and user-facing files alike.
+
+    Yields a file opened on this process's temporary for ``path`` (:func:`temporary_path`, in
+    ``path``'s own folder, so the final rename stays on one file system), after removing the
+    folder's temporaries that dead processes left (:func:`clean_stale_temporaries`). When the
+    block ends normally the file is flushed, fsynced and renamed onto ``path``
+    (``os.replace``: a reader sees the old file or the new one, never a part; several
+    processes may write the same file at once, the last rename wins); when the block or the
+    write raises (a full disk), the temporary is removed and ``path``, if it existed, is left
+    byte for byte as it was. A replaced file keeps its permission bits. An ``OSError``
+    without a file name gets ``path`` as its name, so that the message says which file could
+    not be written.
+    """
+    if mode not in ("w", "wb"):
+        raise ValueError(f"atomic_file writes text ('w') or bytes ('wb'), got mode {mode!r}")
+    path = Path(path)
+    target = Path(os.path.realpath(path)) if path.is_symlink() else path  # replace what a link points to, not the link
+    tmp = temporary_path(target)
+    binary = mode == "wb"
+    try:
+        target.parent.mkdir(parents=True, exist_ok=True)
+        clean_stale_temporaries(target.parent)
+        with open(tmp, "wb" if binary else "w", **({} if binary else {"encoding": encoding, "newline": newline})) as f:
+            yield f
+            f.flush()
+            os.fsync(f.fileno())
+        if target.exists():
+            shutil.copymode(target, tmp)
+        os.replace(tmp, target)
+    except OSError as e:
+        if e.filename is None or Path(e.filename) == tmp:  # name the user's file, not the temporary one
+            raise OSError(e.errno, e.strerror or str(e), str(path)) from e
+        raise
+    finally:
+        tmp.unlink(missing_ok=True)
+    _fsync_dir(target.parent)
+
+
+def write_text(path: str | Path, text: str, *, encoding: str = "utf-8") -> Path:
+    """``Path.write_text`` through :func:`atomic_file`: the old file stays whole if the write fails."""
+    path = Path(path)
+    with atomic_file(path, "w", encoding=encoding) as f:
+        f.write(text)
+    return path
+
+
+def check_writable(*folders: str | Path, hint: str = "make it writable, or point EMS_SUBWAY_BUILD_DIR elsewhere") -> None:
+    """Refuse, before any work, a run whose output folders cannot be written.
+
+    Each folder is created if missing (with its parents), then must pass ``os.access``
+    (write and search) and take a probe file, created and removed at once (which also
+    catches a read-only mount, where ``os.access`` says yes to root). Raises
+    :class:`OutputError`: one line naming the folder, the reason and ``hint``.
+    """
+    for folder in folders:
+        folder = Path(folder)
+        try:
+            folder.mkdir(parents=True, exist_ok=True)
+            if not os.access(folder, os.W_OK | os.X_OK):
+                code = errno.EROFS if os.statvfs(folder).f_flag & os.ST_RDONLY else errno.EACCES
+                raise OSError(code, os.strerror(code), str(folder))
+            fd, probe = tempfile.mkstemp(prefix=".write-check-", dir=folder)
+            os.close(fd)
+            os.unlink(probe)
+        except OSError as e:
+            raise OutputError(e.errno, f"cannot write into {folder} ({e.strerror or e}): {hint}") from None
+
+
 def write_json(path: str | Path, data: Mapping[str, Any], *, profile: str, **meta: Any) -> Path:
     """Write ``data`` plus a ``"meta"`` block (profile, versions, ``meta``)."""
     path = Path(path)
     payload = dict(_plain(data))
     payload["meta"] = _plain(run_metadata(profile, **meta))
-    path.write_text(json.dumps(payload, indent=2, ensure_ascii=False) + "\n")
-    return path
+    return write_text(path, json.dumps(payload, indent=2, ensure_ascii=False) + "\n")
 
 
 def read_json(path: str | Path) -> dict[str, Any]:
@@ -108,11 +281,16 @@ def write_csv(path: str | Path, rows: Iterable[Mapping[str, Any] | Sequence[Any]
     import gzip
 
     path = Path(path)
-    opener = gzip.open if path.suffix == ".gz" else open
     if columns is None:
         rows = [dict(_plain(r)) for r in rows]
         columns = _columns(rows)
-    with opener(path, "wt", newline="") as f:
+    with contextlib.ExitStack() as stack:
+        if path.suffix == ".gz":  # the gzip header names the file, not its temporary name
+            raw = stack.enter_context(atomic_file(path, "wb"))
+            gz = stack.enter_context(gzip.GzipFile(filename=path.name, mode="wb", fileobj=raw))
+            f = stack.enter_context(io.TextIOWrapper(gz, encoding="utf-8", newline=""))
+        else:
+            f = stack.enter_context(atomic_file(path, "w", newline=""))
         w = csv.writer(f)
         w.writerow(columns)
         for r in rows:
@@ -134,7 +312,7 @@ def write_table(stem: str | Path, rows: Iterable[Mapping[str, Any]], *, columns:
     csv_path, md_path = stem.with_suffix(".csv"), stem.with_suffix(".md")
     write_csv(csv_path, rows, columns)
     body = markdown if markdown is not None else markdown_table(rows, columns, digits)
-    md_path.write_text((preamble + "\n\n" if preamble else "") + body)
+    write_text(md_path, (preamble + "\n\n" if preamble else "") + body)
     return csv_path, md_path
 
 
@@ -154,7 +332,7 @@ def write_sections(stem: str | Path, sections: Sequence[tuple[str, Sequence[Mapp
     for name, rows, cols in sections:
         parts += [f"## {name}", "", markdown_table([_plain(r) for r in rows], cols, digits)]
     parts += ["```json", json.dumps(_plain(meta), indent=1, default=str), "```", ""]
-    md_path.write_text("\n".join(parts))
+    write_text(md_path, "\n".join(parts))
     return csv_path, md_path
 
 
@@ -178,7 +356,7 @@ def update_readme(readme: str | Path, figures_dir: str | Path) -> list[str]:
     text = readme.read_text()
     names = re.findall(r"<!-- BEGIN (\S+) -->", text)
     found = {n: (figures_dir / f"{n}.md").read_text() for n in names if (figures_dir / f"{n}.md").is_file()}
-    readme.write_text(fill_marked_sections(text, found))
+    write_text(readme, fill_marked_sections(text, found))
     return sorted(found)
 
 
@@ -189,18 +367,29 @@ def staged(*targets: str | Path):
     Yields one staging folder per target (a hidden folder inside it, so the final
     renames stay on one file system). When the block ends normally every staged
     file is renamed into its target; when it raises, or a target cannot be written
-    (a read-only folder), nothing in the targets changes.
+    (a read-only folder: :class:`OutputError` naming it), nothing in the targets changes.
+    An ``OSError`` that names a staged file (a full disk) names the target's file instead.
     """
     targets = [Path(t) for t in targets]
     stages: list[Path] = []
     try:
         for t in targets:
-            t.mkdir(parents=True, exist_ok=True)
-            stages.append(Path(tempfile.mkdtemp(prefix=".staging-", dir=t)))
-        yield stages[0] if len(stages) == 1 else tuple(stages)
+            try:
+                t.mkdir(parents=True, exist_ok=True)
+                stages.append(Path(tempfile.mkdtemp(prefix=".staging-", dir=t)))
+            except OSError as e:
+                raise OutputError(e.errno, f"cannot write into {t} ({e.strerror or e})") from None
+        try:
+            yield stages[0] if len(stages) == 1 else tuple(stages)
+        except OSError as e:
+            staged_file = Path(e.filename) if isinstance(e.filename, str) and not isinstance(e, OutputError) else None
+            for st, t in zip(stages, targets):
+                if staged_file is not None and staged_file.is_relative_to(st):
+                    raise OSError(e.errno, e.strerror, str(t / staged_file.relative_to(st))) from e
+            raise
         for st, t in zip(stages, targets):  # check every target before renaming into any
             if not os.access(t, os.W_OK):
-                raise PermissionError(f"cannot write into {t}")
+                raise OutputError(errno.EACCES, f"cannot write into {t}")
         for st, t in zip(stages, targets):
             for f in sorted(p for p in st.rglob("*") if p.is_file()):
                 dest = t / f.relative_to(st)

@@ -25,14 +25,13 @@ from __future__ import annotations
 import hashlib
 import json
 import math
-import os
 from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from ems_core import __version__, fingerprint
+from ems_core import __version__, fingerprint, outputs
 from ems_core.dynamics import SOC_ROUNDING_TOL_KWH
 from ems_core.laws import LogAR1
 from ems_core.sdp.grids import Grids, as_stage_data
@@ -154,13 +153,8 @@ def export_policy(policy: SdpoPolicy | SdpaPolicy, path: str | Path, *, station:
     header["header_sha256"] = header_checksum(header)
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(path.name + f".tmp{os.getpid()}")
-    try:
-        with tmp.open("wb") as f:
-            np.savez(f, header=np.array(json.dumps(header, allow_nan=True)), **arrays)
-        os.replace(tmp, path)
-    finally:
-        tmp.unlink(missing_ok=True)
+    with outputs.atomic_file(path, "wb") as f:  # whole, or the old file kept
+        np.savez(f, header=np.array(json.dumps(header, allow_nan=True)), **arrays)
     return path
 
 

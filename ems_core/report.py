@@ -137,6 +137,9 @@ def table_markdown(rows: list[dict], meta: dict) -> str:
         "out without a plan, the decisions then taken by the safe rule (battery idle, high airflow), and "
         "planned battery powers clipped into the feasible range.\n"
     )
+    if meta.get("reference_added"):
+        note += ("\nThe reference was not among the strategies asked for; it was added, since every saving "
+                 "is measured against it.\n")
     charged = [r for r in rows if r["switch_cost_eur"] or r["wear_cost_eur"]]
     if charged:  # a station with operating costs: money is the bill, the charges are apart
         note += ("\nMoney is the electricity bill; the station also charges switches and battery wear, "
@@ -340,7 +343,7 @@ def write_all(station: Station, res: AssessmentResult, out_dir: Path, meta: dict
     wins = win_counts(res)
     share = foresight_share(res)
     outputs.write_table(out_dir / "results_table", rows)
-    (out_dir / "results.md").write_text(table_markdown(rows, meta))
+    outputs.write_text(out_dir / "results.md", table_markdown(rows, meta))
     outputs.write_table(out_dir / "assessment_times", assessment_times(res))
     bracket = foresight_bracket_rows(res)
     if bracket:
@@ -362,7 +365,8 @@ def write_all(station: Station, res: AssessmentResult, out_dir: Path, meta: dict
     for s in res.strategies:
         arrays[f"{s}__ub_kw"], arrays[f"{s}__mode"] = res.controls[s]
         arrays[f"{s}__cost_eur"] = res.metrics[s]["cost_eur"]
-    np.savez_compressed(export_dir / "controls.npz", **arrays)
+    with outputs.atomic_file(export_dir / "controls.npz", "wb") as f:
+        np.savez_compressed(f, **arrays)
     data = {
         "strategies": {r["strategy"]: r for r in rows},
         "win_counts": wins,

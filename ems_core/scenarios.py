@@ -40,7 +40,7 @@ from typing import Any, Literal
 
 import numpy as np
 
-from ems_core import fingerprint, paths
+from ems_core import fingerprint, outputs, paths
 from ems_core.station import Station
 
 log = logging.getLogger(__name__)
@@ -220,16 +220,14 @@ class ScenarioSet:
     def save(self, path: str | Path) -> Path:
         """Write a compressed ``.npz`` (no pickle): the array and a JSON metadata string.
 
-        Written to a temporary file and renamed (:func:`ems_core.fingerprint.write_atomic`),
-        so a crash never leaves a half-written file under ``path``.
+        Written through :func:`ems_core.outputs.atomic_file`, so a crash or a full disk
+        never leaves a half-written file under ``path``.
         """
-        meta = np.array(json.dumps(self.describe()))
-
-        def write(tmp: Path) -> None:
-            with tmp.open("wb") as f:
-                np.savez_compressed(f, braking_kwh=self.braking_kwh, meta=meta)
-
-        return fingerprint.write_atomic(path, write)
+        path = Path(path)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        with outputs.atomic_file(path, "wb") as f:
+            np.savez_compressed(f, braking_kwh=self.braking_kwh, meta=np.array(json.dumps(self.describe())))
+        return path
 
     @classmethod
     def load(cls, path: str | Path, *, role: Role | None = None, key: str | None = None) -> "ScenarioSet":

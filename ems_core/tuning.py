@@ -33,7 +33,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ems_core import assess, dynamics, fingerprint, paths, progress
+from ems_core import assess, dynamics, fingerprint, outputs, paths, progress
 from ems_core.calibration import ACCEPTED_TOLERANCE
 from ems_core.profiles import Profile, get_profile
 from ems_core.station import Provenance, Station, default_station
@@ -184,7 +184,7 @@ def _write_choice(path: Path, choice: LambdaChoice) -> None:
     record = {"format": CHOICE_FORMAT, "choice": dataclasses.asdict(choice), "lambda_grid": list(LAMBDA_GRID)}
     record["checksum"] = _checksum(record)
     text = json.dumps(record, indent=2)
-    fingerprint.write_atomic(path, lambda tmp: tmp.write_text(text))
+    outputs.write_text(path, text)
 
 
 def tuned_station(profile: str | Profile, station: Station | None = None, *, executor: str = "process",

@@ -320,16 +320,16 @@ def pids():
 def _leave_temporaries(folder: Path, stem: str, pids) -> tuple[list[Path], list[Path]]:
     """Temporaries as killed and running writers leave them: (those to remove, those to keep)."""
     dead, live = pids
-    host = fingerprint.HOST
+    host = outputs.HOST
     stale = [folder / f"{stem}.tmp-{host}-{dead}.npz", folder / f"{stem}.{dead}.tmp.npz",  # this version's, an earlier one's
              folder / f"{stem}.npz.tmp{dead}", folder / f"{stem}.tmp-elsewhere-{live}.npz"]  # the last one: a day old
     kept = [folder / f"{stem}.tmp-{host}-{live}.npz", folder / f"{stem}.{live}.tmp.json",  # a live writer's
-            fingerprint.temporary_path(folder / f"{stem}.npz"),  # this process's
+            outputs.temporary_path(folder / f"{stem}.npz"),  # this process's
             folder / f"{stem}.tmp-elsewhere-{dead}.npz",  # another host's, young: its writer cannot be seen from here
             folder / "notes.tmp.txt", folder / f"{stem}.npz.tmp"]  # not temporaries of ours
     for f in stale + kept:
         f.write_bytes(b"half a file")
-    day_old = time.time() - fingerprint.STALE_AFTER_S - 60
+    day_old = time.time() - outputs.STALE_AFTER_S - 60
     os.utime(stale[-1], (day_old, day_old))
     return stale, kept
 
@@ -368,8 +368,10 @@ def test_every_cache_writer_removes_the_temporaries_of_dead_writers(station, tmp
         assert [f.name for f in kept if not f.exists()] == [], name
     # a write that fails leaves no temporary of its own
     with pytest.raises(OSError):
-        fingerprint.write_atomic(tmp_path / "values" / "y.npz", lambda tmp: (tmp.write_bytes(b"half"), _raise(OSError("disk full"))))
-    assert not fingerprint.temporary_path(tmp_path / "values" / "y.npz").exists()
+        with outputs.atomic_file(tmp_path / "values" / "y.npz", "wb") as f:
+            f.write(b"half")
+            _raise(OSError("disk full"))
+    assert not outputs.temporary_path(tmp_path / "values" / "y.npz").exists()
     assert not (tmp_path / "values" / "y.npz").exists()
 
 

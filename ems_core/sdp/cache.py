@@ -21,7 +21,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ems_core import fingerprint
+from ems_core import fingerprint, outputs
 from ems_core.sdp.grids import Grids
 
 FORMAT_VERSION = 1
@@ -58,9 +58,10 @@ def paths_for(cache_dir: Path, kind: str, grids: Grids) -> tuple[Path, Path]:
 
 def save(npz: Path, sidecar: Path, *, key: str, values: np.ndarray, timings: dict, meta: dict) -> None:
     """Write values then the sidecar (the sidecar last: a crash leaves no valid pair)."""
-    # per-process temporaries, then atomic renames (fingerprint.write_atomic): several
+    # per-process temporaries, then atomic renames (outputs.atomic_file): several
     # assessment workers may solve and write the same key at once
-    fingerprint.write_atomic(npz, lambda tmp: np.savez(tmp, values=values))
+    with outputs.atomic_file(npz, "wb") as f:
+        np.savez(f, values=values)
     info = {
         "key": key,
         "format": FORMAT_VERSION,
@@ -72,7 +73,7 @@ def save(npz: Path, sidecar: Path, *, key: str, values: np.ndarray, timings: dic
         **meta,
     }
     text = json.dumps(info, indent=2, sort_keys=True, default=str)
-    fingerprint.write_atomic(sidecar, lambda tmp: tmp.write_text(text))
+    outputs.write_text(sidecar, text)
 
 
 def read_sidecar(sidecar: Path) -> dict | None:

@@ -37,7 +37,7 @@ from typing import Sequence
 
 import numpy as np
 
-from ems_core import assess, dynamics, fingerprint, paths, progress
+from ems_core import assess, dynamics, fingerprint, outputs, paths, progress
 from ems_core.profiles import Profile, get_profile
 from ems_core.station import Station, from_dict
 
@@ -184,8 +184,8 @@ def _work(strategy: str, station_dict: dict, profile: Profile, braking_kwh: np.n
     t0 = time.perf_counter()
     arrays = run_job_arrays(strategy, from_dict(station_dict), profile, braking_kwh)
     arrays["compute_time_s"] = np.float64(time.perf_counter() - t0)
-    fingerprint.write_atomic(path, lambda tmp: np.savez_compressed(
-        tmp, header=np.array(json.dumps({"key": key, "format": JOB_FORMAT})), **arrays))
+    with outputs.atomic_file(path, "wb") as f:
+        np.savez_compressed(f, header=np.array(json.dumps({"key": key, "format": JOB_FORMAT})), **arrays)
     return str(path)
 
 
