@@ -29,6 +29,10 @@ def _build_site_module():
     return module
 
 
+#: a notebook's Markdown table output (``IPython.display.Markdown`` of a generated .md)
+MARKDOWN_TABLE_OUTPUT = "| strategy | money (€) |\n|---|---|\n| SDPO | -73.1 ± 4.54 |\n"
+
+
 def _stand_in_executed(executed_dir, *, profile="quick", exception=False):
     """The notebooks as a finished papermill run leaves them (its metadata, every code cell executed), without outputs."""
     executed_dir.mkdir(parents=True, exist_ok=True)
@@ -40,6 +44,8 @@ def _stand_in_executed(executed_dir, *, profile="quick", exception=False):
         for i, cell in enumerate(code, 1):
             cell["execution_count"] = i
             cell["metadata"]["papermill"] = {"status": "completed", "exception": False}
+        code[-1]["outputs"] = [{"output_type": "display_data", "metadata": {},  # a table as the notebooks show theirs
+                                "data": {"text/markdown": MARKDOWN_TABLE_OUTPUT}}]
         (executed_dir / source.name).write_text(json.dumps(nb), encoding="utf-8")
 
 
@@ -136,5 +142,17 @@ def test_site_builds_with_warnings_as_errors(tmp_path):
         assert "<h1>" in page
     for doc in sorted((paths.PROJECT_DIR / "docs").glob("*.md")):
         assert (site / "docs" / doc.with_suffix(".html").name).is_file()
+        assert "<td><p>-73.1 ± 4.54</p></td>" in page  # the Markdown output is a table, not text
+    assert _build_site_module().raw_pipe_tables(site) == []
     # autodoc documented a function from its docstring (an anchor per documented object)
     assert 'id="ems_core.policies.run_day"' in (site / "api" / "ems_core.policies.html").read_text()
+
+
+def test_a_table_left_as_raw_text_is_found(tmp_path):
+    site = tmp_path / "site"
+    (site / "notebooks").mkdir(parents=True)
+    (site / "notebooks" / "05.html").write_text("<p>| a | b |\n|---|---|\n| 1 | 2 |</p>")
+    (site / "notebooks" / "06.html").write_text("<table><tr><td>1</td></tr></table><pre>|---|---|</pre>")
+    (site / "notebooks" / "07.html").write_text("<p>| a | b |\n|\u2014|\u2014|\n| 1 | 2 |</p>")  # the typographer's dashes
+    (site / "index.html").write_text("<p>a | b, and a rule ---</p>")
+    assert _build_site_module().raw_pipe_tables(site) == ["notebooks/05.html", "notebooks/07.html"]

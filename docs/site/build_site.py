@@ -6,7 +6,8 @@ executed notebooks (``build/quick/notebooks/``, written by ``make test`` or
 staged under ``build/docs-src/`` (so that Sphinx's generated API stubs never land in
 the repository), then Sphinx builds them with warnings as errors.
 
-Exit status: 0 when the site is built, 1 when Sphinx warned or failed, 2 when the
+Exit status: 0 when the site is built, 1 when Sphinx warned or failed or a page shows a
+Markdown table as raw text (:func:`raw_pipe_tables`), 2 when the
 executed notebooks are missing, failed, unfinished (an interrupted run leaves a copy
 with no end time and cells never executed) or older than their source.
 """
@@ -16,6 +17,7 @@ from __future__ import annotations
 import argparse
 import json
 import pkgutil
+import re
 import shutil
 import sys
 from pathlib import Path
@@ -120,6 +122,17 @@ def stage(src: Path, executed_dir: Path) -> None:
     )
 
 
+#: a Markdown table's separator row (``|---|:--:|``, its dashes perhaps turned into em or en dashes by
+#: the typographer) left as text in a paragraph: a table that did not render
+_RAW_PIPE_TABLE = re.compile(r"<p>(?:(?!</p>).)*?\|\s*:?(?:-{3,}|[\u2014\u2013]+):?\s*\|", re.S)
+
+
+def raw_pipe_tables(site: Path) -> list[str]:
+    """The built pages (relative paths) that show a Markdown table as raw text instead of a table."""
+    return sorted(str(page.relative_to(site)) for page in site.rglob("*.html")
+                  if _RAW_PIPE_TABLE.search(page.read_text(encoding="utf-8")))
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--out", type=Path, default=None, help="HTML output folder (default: build/docs)")
@@ -142,9 +155,14 @@ def main(argv: list[str] | None = None) -> int:
 
     status = build_main(["-W", "--keep-going", "-E", "-q", "-b", "html", "-c", str(SITE_DIR),
                          "-d", str(src / ".doctrees"), str(src), str(out)])
-    if status == 0:
-        print(f"documentation site: {out / 'index.html'}")
-    return 1 if status else 0
+    if status:
+        return 1
+    raw = raw_pipe_tables(out)
+    if raw:
+        print("make docs: these pages show a Markdown table as raw `| a | b |` text: " + ", ".join(raw), file=sys.stderr)
+        return 1
+    print(f"documentation site: {out / 'index.html'}")
+    return 0
 
 
 if __name__ == "__main__":

@@ -30,6 +30,9 @@ exclude_patterns = ["_build", "**.ipynb_checkpoints"]
 # -- notebooks: render the executed copies as they are ---------------------------------
 nb_execution_mode = "off"
 nb_merge_streams = True  # one block per cell for stdout/stderr progress lines
+# text/markdown outputs (Table I, the claims, the studies' tables) through the MyST parser, which
+# knows pipe tables: myst-nb's default, CommonMark, does not, and showed them as raw `| a | b |` text
+nb_render_markdown_format = "myst"
 myst_enable_extensions = ["dollarmath", "amsmath", "colon_fence", "deflist"]
 myst_heading_anchors = 3
 
