@@ -127,7 +127,7 @@ class Policy(ABC):
         """Called before step 0. Only clairvoyant policies may read ``braking_kwh``."""
 
     def day_summary(self) -> dict[str, float]:
-        """Per-day figures of the policy's own, after a day (e.g. a bound); recorded by the assessment."""
+        """Per-day figures of the policy's own, after a day (a bound, say); recorded by the assessment."""
         return {}
 
     @abstractmethod

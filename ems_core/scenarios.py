@@ -193,7 +193,7 @@ class ScenarioSet:
         return cls(np.asarray(braking_kwh), role, None, (), {"rule": description}, "")
 
     def subset(self, rows) -> "ScenarioSet":
-        """The scenarios ``rows`` of this set, same role and provenance (e.g. a hold-out split)."""
+        """The scenarios ``rows`` of this set, same role and provenance (for a hold-out split, say)."""
         idx = np.arange(self.n)[rows]
         gen = dict(self.generator, subset_of_n=self.n, subset_rows=f"{idx[:1].tolist()}..{idx[-1:].tolist()} ({idx.size})")
         return ScenarioSet(self.braking_kwh[idx], self.role, self.seed_entropy, self.spawn_key, gen, self.station_name, "")

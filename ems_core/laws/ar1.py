@@ -1,4 +1,4 @@
-"""The log-AR(1) fit (paper eq. (log_AR1)): ``log W_{t+1} = a log W_t + Z_{t+1}``, with a zero rule.
+"""The log-AR(1) fit (the paper's equation log_AR1): ``log W_{t+1} = a log W_t + Z_{t+1}``, with a zero rule.
 
 :func:`estimate_log_ar1` fits it on the optimization set and returns an
 :class:`Ar1Estimate`: the coefficient ``a``, the on/off probabilities and the
@@ -115,7 +115,7 @@ def _csr(values_by_row: np.ndarray, mask: np.ndarray) -> tuple[np.ndarray, np.nd
 
 def estimate_log_ar1(opt_set: ScenarioSet, centred: bool = False, *, prior_count: float = PRIOR_COUNT,
                      min_pairs: int = MIN_PAIRS) -> Ar1Estimate:
-    """Fit eq. (log_AR1) with the zero rule of the module docstring, on the optimization set.
+    """Fit equation log_AR1 with the zero rule of the module docstring, on the optimization set.
 
     ``centred=False``: least squares through the origin on pairs of
     consecutive positive values, as the paper writes the equation.

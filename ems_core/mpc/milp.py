@@ -1,4 +1,4 @@
-"""The deterministic problem (paper eq. detproblem) over a horizon, as a MILP.
+"""The deterministic problem (the paper's equation detproblem) over a horizon, as a MILP.
 
 From step ``t0``, with the state ``(s, c)`` known and a braking forecast
 ``b̃_{t0+1..t0+h}`` (kWh per step), over ``j = 0..h-1`` (absolute step

@@ -39,7 +39,7 @@ def plot_pm10_price_sweep(choice: dict, ax=None):
 
 
 def plot_gap_histogram(res: AssessmentResult, a: str = "sdpa", b: str = "mpc", ax=None):
-    """The paper's Fig. 5, relative savings gap (S_a − S_b) / |S_b|: its distribution and a KDE."""
+    """The paper's Figure 5, relative savings gap (S_a − S_b) / |S_b|: its distribution and a KDE."""
     gap = savings_gap_pct(res, a, b)
     if ax is None:
         _, ax = plt.subplots(figsize=(7, 3.6))
@@ -53,7 +53,7 @@ def plot_gap_histogram(res: AssessmentResult, a: str = "sdpa", b: str = "mpc", a
 
 
 def plot_soc_fan(station: Station, res: AssessmentResult, strategies=("sdpa", "mpc")):
-    """The paper's Fig. 6: quantile bands of the state of charge over the day, one panel a strategy. Returns the Figure."""
+    """The paper's Figure 6: quantile bands of the state of charge over the day, one panel a strategy. Returns the Figure."""
     strategies = [s for s in strategies if s in res.strategies]
     fig, axes = plt.subplots(1, len(strategies), figsize=(5.5 * len(strategies), 3.6), sharey=True, squeeze=False)
     h = hours_grid(station.n_steps + 1, station.dt_h)

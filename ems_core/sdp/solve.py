@@ -1,4 +1,4 @@
-"""SDPO and SDPA offline: backward induction of eq. (Bellman), paper §IV-B.
+"""SDPO and SDPA offline: backward induction of the Bellman equation, paper §IV-B.
 
 SDPO, state x = (s, c), offline law μ_of (per-step discrete atoms)::
 

@@ -19,7 +19,7 @@ QUANTILES = (0.0, 0.1, 0.25, 0.5, 0.75, 0.9, 1.0)
 
 
 def savings_gap_pct(res: AssessmentResult, a: str, b: str) -> np.ndarray:
-    """Per scenario, (S_a − S_b) / |S_b| in %, S a strategy's cost minus the reference's (the paper's Fig. 5).
+    """Per scenario, (S_a − S_b) / |S_b| in %, S a strategy's cost minus the reference's (the paper's Figure 5).
 
     Negative: ``a`` saves more than ``b``. Paired on the scenarios both ran.
     """
