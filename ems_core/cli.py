@@ -216,7 +216,7 @@ def reproduce(profile: str, only: list[str] | None = None, station: Path | None 
         return 1
     parameters = {"profile": profile} | ({"station": str(station)} if station is not None else {})
     if run_tag is not None:
-        print(f"station {station} ({run_tag}): outputs in {figures.parent}", flush=True)
+        print(f"station {station} ({run_tag}): outputs in {paths.relative_to_project(figures.parent)}", flush=True)
     t_all = time.perf_counter()
     times: list[dict] = []
     stopped = None

@@ -153,7 +153,7 @@ def run(
         outputs.write_json(out / "pm10_price_choice.json", choice.__dict__, profile=profile.name)
         data = report.write_all(station, res, out, meta, export_dir=export_dir,
                                 controls_label=paths.relative_to_project(exports / "controls.npz"))
-    progress.note(f"report written to {figures}")
+    progress.note(f"report written to {paths.relative_to_project(figures)}")
     for w in data["fault_warnings"]:
         progress.note(f"WARNING, solver faults: {w}")
     return station, res, data

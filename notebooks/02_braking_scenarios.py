@@ -182,7 +182,7 @@ pd.DataFrame(braking.forecast_rows(fc)).set_index("statistic")
 # the forecast statistic used, the scenario statistics, the timings, the counts and seeds.
 
 # %%
-print(f"wrote {braking.write_record(S, FIG)}")
+print(f"wrote {paths.relative_to_project(braking.write_record(S, FIG))}")
 
 # %%
 r = outputs.read_json(FIG / "braking_laws.json")

@@ -52,7 +52,7 @@ P = get_profile(profile)
 ST = station_from(station)
 FIG = paths.figures_dir(profile, ST.run_tag)
 tuned, choice = tuned_station(P, ST)  # the λ of notebook 05 (cached)
-print(f"station: {ST.name}; λ = {choice.pm10_price:g} €·m³/µg per step; outputs in {FIG}")
+print(f"station: {ST.name}; λ = {choice.pm10_price:g} €·m³/µg per step; outputs in {paths.relative_to_project(FIG)}")
 
 # %% [markdown]
 # ## 1. Battery sizing and payback

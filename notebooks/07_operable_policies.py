@@ -53,7 +53,7 @@ FIG = paths.figures_dir(profile, ST.run_tag)
 tuned, choice = tuned_station(profile, ST)  # the λ of notebook 05 (cached)
 cfg = operable.settings_for(profile)
 print(f"station: {ST.name}; λ = {choice.pm10_price:g} €·m³/µg per step; {cfg.n_scenarios} assessment scenarios; "
-      f"outputs in {FIG}")
+      f"outputs in {paths.relative_to_project(FIG)}")
 
 # %%
 operable.run(tuned, profile, FIG)
