@@ -102,7 +102,7 @@ def code_digest(*names: str) -> str:
     return h.hexdigest()
 
 
-# -- cache files: read whole or reported damaged, written whole or not at all ----------------
+# -- cache files: read whole, or reported damaged -------------------------------------------
 
 
 class DamagedFile(ValueError):

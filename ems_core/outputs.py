@@ -7,6 +7,7 @@ notebook's prose are read back from these files, never typed.
 
 from __future__ import annotations
 
+import contextlib
 import csv
 import errno
 import io
@@ -14,11 +15,10 @@ import json
 import os
 import platform
 import re
-import socket
-import time
 import shutil
+import socket
 import tempfile
-import contextlib
+import time
 from contextlib import contextmanager
 from datetime import datetime, timezone
 from pathlib import Path

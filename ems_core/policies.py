@@ -68,7 +68,8 @@ class DecisionStats:
 
 #: Ties between controls. A search over a finite set of controls (the SDP policies' online
 #: search, enum-dp's ventilation schedules, the clairvoyant bracket's forward pass) decides for
-#: the first control, in its own search order, whose value is within this relative tolerance of the minimum. Two controls whose
+#: the first control, in its own search order, whose value is within this relative tolerance
+#: of the minimum (:func:`first_within_tolerance`). Two controls whose
 #: values differ only by rounding then give the same decision on every machine, whatever
 #: SIMD path NumPy, OpenBLAS or Numba take there (``benchmarks/cross_cpu.py`` measures how
 #: far apart two builds' numbers are). 1e-9 is far above rounding (a day's criterion sums

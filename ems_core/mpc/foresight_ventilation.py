@@ -44,7 +44,7 @@ import numpy as np
 from ems_core import dynamics
 from ems_core._jit import jit
 from ems_core.mpc import milp
-from ems_core.policies import DECISION_TIE_RTOL
+from ems_core.policies import DECISION_TIE_RTOL, first_within_tolerance
 from ems_core.station import Station
 
 #: Relative widening of each step's PM10 envelope: c' = A c + B from a grid point is
@@ -110,9 +110,8 @@ def _ventilation_dp(A, B, lam, cost_low, cost_high, lo, hi, W, modes, c0, tie_rt
             q = min(int(pos), n - 2)
             phi = pos - q
             k = cost_high[t] if m == 1 else cost_low[t]
-            vm[m] = lam * c1 + k + W[t + 1, q] + phi * (W[t + 1, q + 1] - W[t + 1, q])
-        vmin = min(vm[0], vm[1])
-        bm = 1 if vm[1] <= vmin + tie_rtol * abs(vmin) else 0  # high first: it wins ties (DECISION_TIE_RTOL)
+            vm[1 - m] = lam * c1 + k + W[t + 1, q] + phi * (W[t + 1, q + 1] - W[t + 1, q])
+        bm = 0 if first_within_tolerance(vm, tie_rtol) == 1 else 1  # high first (vm[0]): it wins ties (DECISION_TIE_RTOL)
         modes[t] = bm
         c = A[t, bm] * c + B[t, bm]
     return bound
