@@ -44,104 +44,13 @@ from dataclasses import dataclass, replace
 import numpy as np
 
 from ems_core import dynamics
+from ems_core.dynamics import StageData, as_stage_data, stage_data  # noqa: F401  (re-exported: the one station record)
 from ems_core.profiles import SdpGrid
 from ems_core.station import Station
 
 #: Two SoC shifts closer than this (in grid steps) to an integer count as on-grid:
 #: a float64 ratio of kWh values carries ~1e-15 relative rounding.
 SHIFT_SNAP = 1e-9
-
-
-@dataclass(frozen=True)
-class StageData:
-    """Everything the recursion needs from the station, as arrays over t = 0..T-1."""
-
-    pm10_a: np.ndarray  # (T, 2) A[t, m]: c_{t+1} = A c_t + B
-    pm10_b: np.ndarray  # (T, 2) B[t, m] (µg/m³)
-    price_eur_per_kwh: np.ndarray  # (T,) p_{t+1}, price of the energy bought on [t, t+1)
-    load_kwh: np.ndarray  # (T, 2) Δ (d_{t+1} + u^v_m): grid energy at u^b = 0 before braking
-    dt_h: float  # Δ (h)
-    charge_efficiency: float  # ρ_c
-    discharge_efficiency: float  # ρ_d
-    soc_min_kwh: float
-    soc_max_kwh: float
-    power_min_kw: float  # u^b lower bound (≤ 0)
-    power_max_kw: float  # u^b upper bound (≥ 0)
-    pm10_price: float  # λ (€ m³/µg per step)
-    soc0_kwh: float  # s_0
-    pm10_0_ugm3: float  # c_0
-    switch_cost_eur: float = 0.0  # K_sw, charged for each change of ventilation mode
-    min_dwell_steps: int = 1  # d: a mode set at step t is kept on t .. t+d−1
-    wear_cost_eur_per_kwh: float = 0.0  # κ, per kWh of battery throughput |u^b| Δ
-
-    @property
-    def n_steps(self) -> int:
-        return self.pm10_a.shape[0]
-
-    @property
-    def mode_in_state(self) -> bool:
-        """True when switching is charged or constrained: the state then holds the last mode (:attr:`n_mode_states`)."""
-        return self.switch_cost_eur > 0.0 or self.min_dwell_steps > 1
-
-    @property
-    def n_mode_states(self) -> int:
-        """2 d mode states k = m·d + r (last mode m, r steps of it still imposed), or 0 without them."""
-        return 2 * self.min_dwell_steps if self.mode_in_state else 0
-
-    def soc_increment_kwh(self, ub_kw) -> np.ndarray:
-        """s' − s = Δ (ρ_c (u^b)^+ + (u^b)^- / ρ_d) (:func:`ems_core.dynamics.soc_change_kwh`)."""
-        u = np.asarray(ub_kw, dtype=float)
-        return dynamics.soc_change_kwh(float(u) if u.ndim == 0 else u, self.dt_h, self.charge_efficiency,
-                                       self.discharge_efficiency)
-
-    def power_range_kw(self, soc_kwh: float) -> tuple[float, float]:
-        """The feasible battery powers from SoC ``soc_kwh`` (:func:`ems_core.dynamics.power_range_kw`)."""
-        return dynamics.power_range_kw(float(soc_kwh), self.dt_h, self.charge_efficiency, self.discharge_efficiency,
-                                       self.soc_min_kwh, self.soc_max_kwh, self.power_min_kw, self.power_max_kw)
-
-    def fingerprint(self) -> str:
-        h = hashlib.sha256()
-        for name in ("pm10_a", "pm10_b", "price_eur_per_kwh", "load_kwh"):
-            h.update(np.ascontiguousarray(getattr(self, name), dtype=float).tobytes())
-        h.update(np.array([self.dt_h, self.charge_efficiency, self.discharge_efficiency, self.soc_min_kwh,
-                           self.soc_max_kwh, self.power_min_kw, self.power_max_kw, self.pm10_price,
-                           self.soc0_kwh, self.pm10_0_ugm3]).tobytes())
-        costs = (self.switch_cost_eur, float(self.min_dwell_steps), self.wear_cost_eur_per_kwh)
-        if costs != (0.0, 1.0, 0.0):  # the paper's model keeps the fingerprint it had before these existed
-            h.update(np.array(costs).tobytes())
-        return h.hexdigest()
-
-
-def stage_data(station: Station) -> StageData:
-    """The arrays of f_t and L_t (paper §III) for the recursion."""
-    A, B = dynamics.pm10_coefficients(station)
-    if np.any(A <= 0):
-        raise ValueError("PM10 map c -> A c + B must be increasing (A > 0); reduce the time step")
-    inp, b = station.inputs, station.battery
-    uv = np.asarray(station.ventilation.powers_kw)
-    return StageData(
-        pm10_a=A,
-        pm10_b=B,
-        price_eur_per_kwh=np.array(inp.price_eur_per_kwh[1:], dtype=float),
-        load_kwh=station.dt_h * (inp.demand_kw[1:, None] + uv[None, :]),
-        dt_h=station.dt_h,
-        charge_efficiency=b.charge_efficiency,
-        discharge_efficiency=b.discharge_efficiency,
-        soc_min_kwh=b.soc_min_kwh,
-        soc_max_kwh=b.soc_max_kwh,
-        power_min_kw=b.power_min_kw,
-        power_max_kw=b.power_max_kw,
-        pm10_price=station.objective.pm10_price_eur_m3_per_ug,
-        soc0_kwh=b.initial_soc_kwh,
-        pm10_0_ugm3=station.air.initial_pm10_ugm3,
-        switch_cost_eur=station.ventilation.switch_cost_eur,
-        min_dwell_steps=station.ventilation.min_dwell_steps,
-        wear_cost_eur_per_kwh=b.wear_cost_eur_per_kwh,
-    )
-
-
-def as_stage_data(problem: Station | StageData) -> StageData:
-    return problem if isinstance(problem, StageData) else stage_data(problem)
 
 
 @dataclass(frozen=True)
