@@ -27,9 +27,10 @@ station = None  # papermill: a station TOML file; None: the shipped station
 # (seen in a public source, proposed, calibrated, or a modelling choice).
 
 # %%
+import numpy as np
 import pandas as pd
 
-from ems_core import paths
+from ems_core import dynamics, paper, paths
 from ems_core.plots import station as plots
 from ems_core.station import station_from
 from ems_core.studies import station_reference
@@ -52,6 +53,27 @@ pd.DataFrame(
 plots.save_network_schematic(FIG);
 
 # %% [markdown]
+# ### The balance on one step
+#
+# One step at the morning peak, three ways: the reference case (high airflow, battery idle, no
+# braking recovered); low airflow with braking a quarter above what the station then draws, so
+# that the surplus is wasted ($u^r < 0$); and the same with the battery charging the surplus.
+# The grid power $u^r$ is the balance solved by hand; `dynamics.grid_energy_kwh` is the
+# simulator's $E^r_{t+1} = \Delta(d_{t+1} + u^v_t + u^b_t) - b_{t+1}$, the same balance in kWh.
+
+# %% tags=["nbval-check-output"]
+t = int(round(8.0 / st.dt_h))  # the step [8:00, 8:00 + Δ)
+d = st.inputs.demand_kw[t + 1]
+uv = np.asarray(st.ventilation.powers_kw)[[1, 0, 0]]  # ventilation power of each case (kW)
+b = np.array([0.0, 1.25, 1.25]) * (d + uv[1])  # braking power recovered (kW)
+ub = np.array([0.0, 0.0, min(b[2] - d - uv[2], st.battery.power_max_kw)])  # battery power (kW, > 0 charges)
+ur = d + uv + ub - b  # (Balance) solved for the grid: u^r = d + u^v + u^b − b
+er = dynamics.grid_energy_kwh(st, t, ub, np.array([1, 0, 0]), b * st.dt_h)  # the simulator's E^r (kWh)
+pd.DataFrame({"d (kW)": d, "u^v (kW)": uv, "u^b (kW)": ub, "b (kW)": b, "u^r (kW)": ur,
+              "E^r / Δ (kW)": er / st.dt_h, "bought (€)": st.inputs.price_eur_per_kwh[t + 1] * np.maximum(er, 0.0)},
+             index=["reference", "braking, low airflow", "braking, battery charging"]).round(3)
+
+# %% [markdown]
 # ## Daily inputs
 #
 # Trains, demand, price and outdoor PM10 are deterministic, as in the paper (§V-A).
@@ -71,8 +93,7 @@ plots.save_daily_inputs(st, FIG);
 
 # %% tags=["nbval-check-output"]
 plots.save_reference_day(st, FIG)
-reference = station_reference.write_reference_case(st, FIG, profile)
-pd.read_csv(FIG / "reference_case.csv")
+pd.DataFrame(station_reference.reference_case_rows(st))
 
 # %% [markdown]
 # ## Forward Euler against an adaptive solver (§II-D)
@@ -83,11 +104,10 @@ pd.read_csv(FIG / "reference_case.csv")
 # piecewise-constant inputs, restarted at each step.
 
 # %% tags=["nbval-check-output"]
-e = reference["euler_vs_adaptive"]
-print(
-    f"mean relative error of Euler: {e['mean_relative_error_pct']:.2f} ± {e['std_relative_error_pct']:.2f} % "
-    f"(max {e['max_relative_error_pct']:.1f} %); paper: {e['paper_mean_pct']} ± {e['paper_std_pct']} %"
-)
+err = dynamics.euler_error(st)  # the reference day's PM10, Euler against DOP853, relative error over t = 1..T
+paper_mean, paper_std = paper.EULER_ERROR_PCT
+print(f"mean relative error of Euler: {err.mean_relative_error_pct:.2f} ± {err.std_relative_error_pct:.2f} % "
+      f"(max {err.max_relative_error_pct:.1f} %); paper: {paper_mean} ± {paper_std} %")
 
 # %% [markdown]
 # Where does the error sit? Euler contracts a transient by $1-k\Delta$ per step where the
@@ -97,7 +117,22 @@ print(
 # $\Delta$ halves it (first order).
 
 # %% tags=["nbval-check-output"]
-loc = station_reference.euler_error_location(st)
-print(f"kΔ ranges over [{loc['k_dt_min']:.2f}, {loc['k_dt_max']:.2f}]; the largest relative error is at "
-      f"{loc['worst_hour']:.2f} h, where trains per hour go {loc['trains_per_h_before']:.0f} → "
-      f"{loc['trains_per_h_after']:.0f}")
+A, _ = dynamics.pm10_coefficients(st)
+k_dt = 1.0 - A[:, 1]  # kΔ of each step at the high airflow: c_{t+1} = (1 − kΔ) c_t + B_t
+exact = dynamics.pm10_exact(st, 1)  # the closed form, c → c_∞ + (c − c_∞) e^{−kΔ} on each step
+euler = dynamics.reference_case(st).pm10_ugm3
+worst = int(np.argmax(np.abs(euler - exact) / exact))
+n = st.inputs.trains_per_h
+print(f"kΔ ranges over [{k_dt.min():.2f}, {k_dt.max():.2f}]; the largest relative error is at "
+      f"{worst * st.dt_h:.2f} h, where trains per hour go {n[worst - 1]:.0f} → {n[worst]:.0f}")
+
+# %% [markdown]
+# ## What this notebook records
+#
+# `reference_case.json` and `reference_case.{csv,md}` in the station's figures folder for the
+# profile: the reference day's figures beside the paper's, Euler's error beside the paper's, and
+# the station's calibration record.
+
+# %%
+reference = station_reference.write_reference_case(st, FIG, profile, err)
+print(f"wrote {paths.relative_to_project(FIG / 'reference_case.json')}")
