@@ -34,6 +34,9 @@ station = None  # papermill: a station TOML file; None: the shipped station
 # an assessment set (`SealedSetError`), by code, not by convention.
 
 # %%
+import time
+
+import numpy as np
 import pandas as pd
 
 from ems_core import laws, outputs, paths
@@ -43,7 +46,7 @@ from ems_core.studies import braking
 
 st = station_from(station)
 FIG = paths.figures_dir(profile, st.run_tag)
-S = braking.prepare(st, profile)  # both sealed sets, checked against the cached ones; both fits
+S = braking.prepare(st, profile)  # both sealed sets, checked against the cached ones the optimizers read
 opt, ass = S.opt, S.ass
 print(f"{opt.n:,} optimization + {ass.n:,} assessment scenarios of {opt.n_steps + 1} steps "
       f"generated in {S.generation_s:.2f} s (seed {S.profile.scenarios.seed})")
@@ -98,8 +101,11 @@ pd.DataFrame(braking.set_statistics(S)).T[["n", "daily_kwh_mean", "daily_kwh_std
 # as trains run, and night steps stay at zero whatever $w$ is.
 
 # %% tags=["nbval-check-output"]
-plots.save_zero_rule(S.law, st.dt_h, FIG)
-pd.DataFrame(braking.fit_rows(S)).set_index("form")
+uncentred = laws.fit_log_ar1(opt)  # eq. (log_AR1) as the paper writes it: through the origin
+centred = laws.fit_log_ar1(opt, centred=True)  # log W about each step's mean
+law = centred if laws.OPTIMIZER_CENTRED else uncentred  # what laws.fit_for_optimizers returns
+plots.save_zero_rule(law, st.dt_h, FIG)
+pd.DataFrame([uncentred.describe(), centred.describe()], index=["uncentred", "centred"])[["a", "a_stderr", "n_pairs"]]
 
 # %% [markdown]
 # ### Uncentred or centred?
@@ -113,9 +119,9 @@ pd.DataFrame(braking.fit_rows(S)).set_index("form")
 # predictions on the held-out fifth.
 
 # %%
-forms = braking.select_form(S)  # fails if the measurement contradicts laws.OPTIMIZER_CENTRED
-print(f"the optimizers use the {S.form_used} form (laws.fit_for_optimizers)")
-plots.save_ar1_diagnostics(opt, S.fits["uncentred"], S.fits["centred"], FIG, receptivity_ar=st.braking.receptivity_ar)
+forms = braking.select_form(opt)  # fails if the measurement contradicts laws.OPTIMIZER_CENTRED
+print(f"the optimizers use the {braking.FORM_USED} form (laws.fit_for_optimizers)")
+plots.save_ar1_diagnostics(opt, uncentred, centred, FIG, receptivity_ar=st.braking.receptivity_ar)
 pd.DataFrame(braking.form_rows(forms)).set_index("form")
 
 # %% [markdown]
@@ -143,15 +149,19 @@ plots.save_conditional_means(held_out, laws.fit_log_ar1(fit_part), laws.fit_log_
 # ## μ_of: per-step k-means (§V-C)
 #
 # SDPO's offline law: the values of the optimization set at each step, quantized by
-# k-means into $K$ atoms. A step with zeros keeps an exact atom at 0 with the zero share;
-# the other atoms are the means of their clusters, so each step's mean is preserved
-# exactly.
+# k-means into $K$ atoms (the profile's `scenarios.n_atoms`). A step with zeros keeps an exact
+# atom at 0 with the zero share; the other atoms are the means of their clusters, so each
+# step's mean is preserved exactly: the cell measures how far each step's mean of the atoms is
+# from the sample mean.
 
 # %%
-mu_of = braking.quantize(S)
-k = S.found["kmeans"]
-print(f"K = {k['n_atoms']} atoms per step in {k['seconds']:.1f} s; largest error on a step's mean: "
-      f"{k['max_abs_step_mean_error_kwh']:.1e} kWh")
+t0 = time.perf_counter()
+mu_of = laws.kmeans_law(opt, S.profile.scenarios.n_atoms)  # one DiscreteLaw: atoms and probabilities, (T+1, K)
+kmeans_s = time.perf_counter() - t0
+mean_error = np.abs(mu_of.mean() - opt.braking_kwh.mean(axis=0))  # each step's mean of the atoms against the sample's (kWh)
+kmeans = {"n_atoms": mu_of.n_atoms, "max_abs_step_mean_error_kwh": float(mean_error.max()), "seconds": kmeans_s}
+print(f"K = {kmeans['n_atoms']} atoms per step in {kmeans['seconds']:.1f} s; largest error on a step's mean: "
+      f"{kmeans['max_abs_step_mean_error_kwh']:.1e} kWh")
 plots.save_kmeans_atoms(mu_of, st.dt_h, FIG);
 
 # %% [markdown]
@@ -163,7 +173,7 @@ plots.save_kmeans_atoms(mu_of, st.dt_h, FIG);
 # mean profile (no use of $w_t$, what $a = 0$ would forecast) is shown for reference.
 
 # %%
-fc = braking.select_forecast(S)  # fails if the measurement contradicts laws.FORECAST_STATISTIC
+fc = braking.select_forecast(opt, S.profile.mpc.horizon_steps)  # fails if it contradicts laws.FORECAST_STATISTIC
 print(f"the MPC uses the {laws.FORECAST_STATISTIC} (laws.FORECAST_STATISTIC)")
 plots.save_forecast_comparison(fc, st.dt_h, FIG)
 pd.DataFrame(braking.forecast_rows(fc)).set_index("statistic")
@@ -182,7 +192,9 @@ pd.DataFrame(braking.forecast_rows(fc)).set_index("statistic")
 # the forecast statistic used, the scenario statistics, the timings, the counts and seeds.
 
 # %%
-print(f"wrote {paths.relative_to_project(braking.write_record(S, FIG))}")
+record = braking.write_record(S, FIG, fits={"uncentred": uncentred, "centred": centred}, forms=forms, kmeans=kmeans,
+                              forecasts=fc)
+print(f"wrote {paths.relative_to_project(record)}")
 
 # %%
 r = outputs.read_json(FIG / "braking_laws.json")

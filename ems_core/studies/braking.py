@@ -1,36 +1,35 @@
-"""What notebook 02 computes: the sealed braking sets, the laws fitted on the optimization set,
-the checks of the laws' two options, and the record ``braking_laws.json``.
+"""What notebook 02 records beside its own cells: the sealed sets, the checks of the laws' options.
 
-:func:`prepare` generates both sets (timed), checks that the cached sets the optimizers read
-are the same arrays, and fits the log-AR(1) in both forms. :func:`select_form`,
-:func:`quantize` and :func:`select_forecast` run the measurements of the notebook's sections
-and fail when a measurement contradicts an option of :mod:`ems_core.laws`;
-:func:`write_record` writes what they found. The statistics the figures show beside the laws
-(autocorrelation of log W, standardized residuals, binned conditional means) are here too.
+The notebook fits the log-AR(1) and the k-means law in its cells. This module generates and
+checks the two sealed sets (:func:`prepare`), runs the two measurements that must agree with the
+options of :mod:`ems_core.laws` (:func:`select_form`, :func:`select_forecast`), writes
+``braking_laws.json`` (:func:`write_record`), and computes the statistics the figures show beside
+the laws. The generator and the laws are described in ``docs/braking.md``.
 """
 
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
 
 import numpy as np
 
 from ems_core import laws, outputs, scenarios
-from ems_core.laws import DiscreteLaw, LogAR1
+from ems_core.laws import LogAR1
 from ems_core.profiles import Profile, get_profile
 from ems_core.scenarios import ScenarioSet
 from ems_core.station import Station
 from ems_core.studies import law_selection
 
-FORMS = {"uncentred": False, "centred": True}
+#: the log-AR(1) form the optimizers use (:data:`ems_core.laws.OPTIMIZER_CENTRED`)
+FORM_USED = "centred" if laws.OPTIMIZER_CENTRED else "uncentred"
+FORMS = ("uncentred", "centred")
 
 
-@dataclass
-class BrakingStudy:
-    """The profile's two sealed sets, both log-AR(1) fits, and what the measurements found."""
+@dataclass(frozen=True)
+class BrakingSets:
+    """The profile's two sealed sets, the key of the cached copies, and how long drawing them took."""
 
     station: Station
     profile: Profile
@@ -38,21 +37,28 @@ class BrakingStudy:
     ass: ScenarioSet
     sets_key: str  # the key of the cached sets the optimizers read
     generation_s: float
-    fits: dict[str, LogAR1]  # "uncentred", "centred", fitted on the whole optimization set
-    found: dict[str, Any] = field(default_factory=dict)  # filled by select_form, quantize, select_forecast
-
-    @property
-    def form_used(self) -> str:
-        """The form the optimizers use (:data:`ems_core.laws.OPTIMIZER_CENTRED`)."""
-        return "centred" if laws.OPTIMIZER_CENTRED else "uncentred"
-
-    @property
-    def law(self) -> LogAR1:
-        return self.fits[self.form_used]
 
 
-def prepare(station: Station, profile: str | Profile) -> BrakingStudy:
-    """Generate both sealed sets (timed), check them against the cached sets, fit both forms of the log-AR(1)."""
+def prepare(station: Station, profile: str | Profile) -> BrakingSets:
+    """Draw both sealed sets (timed) and check them against the cached sets the optimizers read.
+
+    Parameters
+    ----------
+    station : Station
+        The station whose braking generator draws the sets.
+    profile : str or Profile
+        The profile that sets the sizes and the seed.
+
+    Returns
+    -------
+    BrakingSets
+        The sets, the cache key and the drawing time (s).
+
+    Raises
+    ------
+    RuntimeError
+        If a cached set is not the set the generator draws now.
+    """
     prof = get_profile(profile) if isinstance(profile, str) else profile
     t0 = time.perf_counter()
     opt, ass = scenarios.make_sets(station, prof.scenarios)
@@ -61,111 +67,182 @@ def prepare(station: Station, profile: str | Profile) -> BrakingStudy:
     for fresh, cached in ((opt, cached_opt), (ass, cached_ass)):
         if fresh.braking_kwh.tobytes() != cached.braking_kwh.tobytes():
             raise RuntimeError(f"the cached {fresh.role} set ({cached.key}) is not the set the generator draws now")
-    fits = {name: laws.fit_log_ar1(opt, centred=c) for name, c in FORMS.items()}
-    return BrakingStudy(station, prof, opt, ass, cached_opt.key, generation_s, fits)
+    return BrakingSets(station, prof, opt, ass, cached_opt.key, generation_s)
 
 
-def set_statistics(study: BrakingStudy) -> dict[str, dict]:
-    """Per set: daily braking mean ± std (kWh) and the share of service steps without braking."""
-    return {s.role: scenarios.summary(s, study.station.inputs.trains_per_h) for s in (study.opt, study.ass)}
+def set_statistics(sets: BrakingSets) -> dict[str, dict]:
+    """Daily braking of each set and its share of service steps without braking.
 
+    Parameters
+    ----------
+    sets : BrakingSets
+        The two sealed sets.
 
-def fit_rows(study: BrakingStudy) -> list[dict]:
-    """Both fits on the whole optimization set: a, its standard error, the pairs of positive values it used."""
-    return [{"form": name, "a": f.a, "a_stderr": f.a_stderr, "n_pairs": f.n_pairs, "used": name == study.form_used}
-            for name, f in study.fits.items()]
-
-
-def select_form(study: BrakingStudy) -> dict:
-    """Uncentred against centred, scored one step ahead on a held-out part of the optimization set.
-
-    Raises ``RuntimeError`` if the measurement contradicts :data:`ems_core.laws.OPTIMIZER_CENTRED`.
+    Returns
+    -------
+    dict
+        By role (``optimization``, ``assessment``): :func:`ems_core.scenarios.summary` (kWh, shares).
     """
-    forms = law_selection.compare_forms(study.opt)
-    if not forms["better_on_mse_kwh2"] == forms["better_on_mse_log"] == study.form_used:
+    return {s.role: scenarios.summary(s, sets.station.inputs.trains_per_h) for s in (sets.opt, sets.ass)}
+
+
+def select_form(opt: ScenarioSet) -> dict:
+    """Uncentred against centred fit, scored one step ahead on a held-out part of the optimization set.
+
+    Parameters
+    ----------
+    opt : ScenarioSet
+        The optimization set.
+
+    Returns
+    -------
+    dict
+        :func:`ems_core.studies.law_selection.compare_forms`: each form's a and held-out errors (kWh², log).
+
+    Raises
+    ------
+    RuntimeError
+        If the measurement contradicts :data:`ems_core.laws.OPTIMIZER_CENTRED`.
+    """
+    forms = law_selection.compare_forms(opt)
+    if not forms["better_on_mse_kwh2"] == forms["better_on_mse_log"] == FORM_USED:
         raise RuntimeError(f"the measurement contradicts laws.OPTIMIZER_CENTRED: better on kWh² "
-                             f"{forms['better_on_mse_kwh2']}, on log W {forms['better_on_mse_log']}")
-    study.found["holdout_comparison"] = forms
+                           f"{forms['better_on_mse_kwh2']}, on log W {forms['better_on_mse_log']}")
     return forms
 
 
 def form_rows(forms: dict) -> list[dict]:
-    """The held-out comparison of :func:`select_form`, one row a form."""
+    """The held-out comparison of :func:`select_form`, one row a form.
+
+    Parameters
+    ----------
+    forms : dict
+        What :func:`select_form` returned.
+
+    Returns
+    -------
+    list of dict
+        ``form``, ``a``, ``held_out_mse_kwh2`` (kWh²) and ``held_out_mse_log``.
+    """
     return [{"form": name, "a": forms[name]["a"], "held_out_mse_kwh2": forms[name]["mse_kwh2"],
              "held_out_mse_log": forms[name]["mse_log"]} for name in FORMS]
 
 
-def quantize(study: BrakingStudy) -> DiscreteLaw:
-    """μ_of: the per-step k-means law of the optimization set (timed), and how well it keeps each step's mean."""
-    t0 = time.perf_counter()
-    mu_of = laws.kmeans_law(study.opt, study.profile.scenarios.n_atoms)
-    seconds = time.perf_counter() - t0
-    mean_err = float(np.abs(mu_of.mean() - study.opt.braking_kwh.mean(axis=0)).max())
-    study.found["kmeans"] = {"n_atoms": mu_of.n_atoms, "max_abs_step_mean_error_kwh": mean_err, "seconds": seconds}
-    return mu_of
+def select_forecast(opt: ScenarioSet, horizon: int) -> dict:
+    """Mean, median and per-step profile forecasts over the MPC horizon, scored on held-out scenarios.
 
+    Parameters
+    ----------
+    opt : ScenarioSet
+        The optimization set.
+    horizon : int
+        The MPC horizon (steps).
 
-def select_forecast(study: BrakingStudy) -> dict:
-    """Mean, median and per-step profile forecasts over the MPC horizon, scored on held-out scenarios (timed).
+    Returns
+    -------
+    dict
+        :func:`ems_core.studies.law_selection.compare_forecasts` (errors in kWh and kWh²), and
+        ``seconds``, the time the comparison took (s).
 
-    Raises ``RuntimeError`` if the measurement contradicts :data:`ems_core.laws.FORECAST_STATISTIC`.
+    Raises
+    ------
+    RuntimeError
+        If the measurement contradicts :data:`ems_core.laws.FORECAST_STATISTIC`.
     """
     t0 = time.perf_counter()
-    fc = law_selection.compare_forecasts(study.opt, study.profile.mpc.horizon_steps)
-    study.found["forecast_comparison_s"] = time.perf_counter() - t0
+    fc = law_selection.compare_forecasts(opt, horizon)
+    seconds = time.perf_counter() - t0
     if not fc["better_on_mse"] == fc["better_on_total_rmse"] == laws.FORECAST_STATISTIC:
         raise RuntimeError(f"the measurement contradicts laws.FORECAST_STATISTIC: better on MSE {fc['better_on_mse']}, "
-                             f"on the horizon total {fc['better_on_total_rmse']}")
-    study.found["forecast_comparison"] = fc
-    return fc
+                           f"on the horizon total {fc['better_on_total_rmse']}")
+    return fc | {"seconds": seconds}
 
 
 def forecast_rows(fc: dict) -> list[dict]:
-    """The forecast comparison of :func:`select_forecast`, one row a statistic."""
+    """The forecast comparison of :func:`select_forecast`, one row a statistic.
+
+    Parameters
+    ----------
+    fc : dict
+        What :func:`select_forecast` returned.
+
+    Returns
+    -------
+    list of dict
+        ``statistic``, ``rmse_kwh``, ``mae_kwh``, ``horizon_total_bias_kwh``, ``horizon_total_rmse_kwh``.
+    """
     return [{"statistic": k, "rmse_kwh": float(np.sqrt(fc[k]["mse"])), "mae_kwh": fc[k]["mae"],
              "horizon_total_bias_kwh": fc[k]["total_bias_kwh"], "horizon_total_rmse_kwh": fc[k]["total_rmse_kwh"]}
             for k in ("mean", "median", "profile")]
 
 
-def write_record(study: BrakingStudy, out_dir: str | Path) -> Path:
-    """``braking_laws.json`` in ``out_dir``: both fits, the form and the forecast statistic used, what the
-    measurements found, the scenario statistics, the timings, the counts and the seeds."""
-    missing = {"holdout_comparison", "kmeans", "forecast_comparison"} - set(study.found)
-    if missing:
-        raise ValueError(f"write_record: run {', '.join(sorted(missing))} first (select_form, quantize, select_forecast)")
-    fc = study.found["forecast_comparison"]
-    law = study.law
+def write_record(sets: BrakingSets, out_dir: str | Path, *, fits: dict[str, LogAR1], forms: dict, kmeans: dict,
+                 forecasts: dict) -> Path:
+    """Write ``braking_laws.json``, what notebook 02 found, into a folder.
+
+    Parameters
+    ----------
+    sets : BrakingSets
+        The sealed sets of :func:`prepare`.
+    out_dir : str or Path
+        The folder to write into.
+    fits : dict of LogAR1
+        Both forms fitted on the whole optimization set, by name (``uncentred``, ``centred``).
+    forms : dict
+        What :func:`select_form` returned.
+    kmeans : dict
+        The k-means law's ``n_atoms``, ``max_abs_step_mean_error_kwh`` (kWh) and ``seconds`` (s).
+    forecasts : dict
+        What :func:`select_forecast` returned.
+
+    Returns
+    -------
+    Path
+        The file written.
+    """
+    law = fits[FORM_USED]
+    reduced = {k: {m: forecasts[k][m] for m in ("mse", "mae", "total_bias_kwh", "total_rmse_kwh")}
+               for k in ("mean", "median", "profile")}
     record = {
-        "a": {name: {"a": f.a, "stderr": f.a_stderr, "n_pairs": f.n_pairs} for name, f in study.fits.items()},
+        "a": {name: {"a": f.a, "stderr": f.a_stderr, "n_pairs": f.n_pairs} for name, f in fits.items()},
         "a_used": law.a,
-        "form_used": study.form_used,
-        "holdout_comparison": study.found["holdout_comparison"],
+        "form_used": FORM_USED,
+        "holdout_comparison": forms,
         "forecast_statistic_used": laws.FORECAST_STATISTIC,
-        "forecast_comparison": {k: v for k, v in fc.items() if k not in ("mean", "median")}
-        | {k: {m: fc[k][m] for m in ("mse", "mae", "total_bias_kwh", "total_rmse_kwh")} for k in ("mean", "median", "profile")},
+        "forecast_comparison": {k: v for k, v in forecasts.items() if k not in ("mean", "median", "seconds")} | reduced,
         "zero_rule": {"prior_count": laws.PRIOR_COUNT, "min_pairs": laws.MIN_PAIRS,
                       "steps_with_fallback_residuals": int(law.residual_fallback.sum())},
-        "scenario_statistics": set_statistics(study),
-        "kmeans": study.found["kmeans"],
-        "generation_s": study.generation_s,
-        "forecast_comparison_s": study.found["forecast_comparison_s"],
-        "counts": {"optimization": study.opt.n, "assessment": study.ass.n, "n_steps": study.opt.n_steps},
-        "seeds": {"root": study.profile.scenarios.seed, "optimization_spawn_key": list(study.opt.spawn_key),
-                  "assessment_spawn_key": list(study.ass.spawn_key), "sets_key": study.sets_key},
-        "generator": {k: v for k, v in study.opt.generator.items() if k != "trains_per_h"},
+        "scenario_statistics": set_statistics(sets),
+        "kmeans": kmeans,
+        "generation_s": sets.generation_s,
+        "forecast_comparison_s": forecasts["seconds"],
+        "counts": {"optimization": sets.opt.n, "assessment": sets.ass.n, "n_steps": sets.opt.n_steps},
+        "seeds": {"root": sets.profile.scenarios.seed, "optimization_spawn_key": list(sets.opt.spawn_key),
+                  "assessment_spawn_key": list(sets.ass.spawn_key), "sets_key": sets.sets_key},
+        "generator": {k: v for k, v in sets.opt.generator.items() if k != "trains_per_h"},
     }
-    return outputs.write_json(Path(out_dir) / "braking_laws.json", record, profile=study.profile.name,
-                              station=study.station.name)
+    return outputs.write_json(Path(out_dir) / "braking_laws.json", record, profile=sets.profile.name,
+                              station=sets.station.name)
 
 
 # -- the statistics beside the laws' figures ---------------------------------------------
 
 
 def log_autocorrelation(opt: ScenarioSet, max_lag: int = 10) -> dict[str, np.ndarray]:
-    """Autocorrelation of log W over pairs of positive values, at lags 1..max_lag.
+    """Autocorrelation of log W over pairs of positive values, at lags 1 to ``max_lag``.
 
-    ``raw``: of log W as it is (what the uncentred fit sees); ``centred``: of log W minus its
-    per-step mean over positive values (what the centred fit sees).
+    Parameters
+    ----------
+    opt : ScenarioSet
+        The optimization set (kWh per step).
+    max_lag : int
+        The largest lag (steps).
+
+    Returns
+    -------
+    dict of ndarray
+        ``lag``; ``raw``, of log W as it is (what the uncentred fit sees); ``centred``, of log W
+        minus its per-step mean over positive values (what the centred fit sees).
     """
     W = opt.braking_kwh
     pos = W > 0
@@ -184,7 +261,18 @@ def log_autocorrelation(opt: ScenarioSet, max_lag: int = 10) -> dict[str, np.nda
 
 
 def residuals_standardized(law: LogAR1) -> np.ndarray:
-    """Residuals z_t minus their step's mean, pooled over steps with memory, divided by their std."""
+    """Residuals z_t minus their step's mean, pooled over steps with memory, divided by their std.
+
+    Parameters
+    ----------
+    law : LogAR1
+        A fitted log-AR(1).
+
+    Returns
+    -------
+    ndarray
+        The standardized residuals (no unit), steps with fallback residuals left out.
+    """
     parts = []
     for t in range(1, law.n_steps + 1):
         z = law.residuals(t)
@@ -195,7 +283,22 @@ def residuals_standardized(law: LogAR1) -> np.ndarray:
 
 
 def empirical_conditional_mean(opt: ScenarioSet, t: int, n_bins: int = 8) -> dict[str, np.ndarray]:
-    """Mean of W_t over scenarios binned by W_{t-1} (zero, then quantile bins of the positive values), with standard errors."""
+    """Mean of W_t over scenarios binned by W_{t-1}, with standard errors.
+
+    Parameters
+    ----------
+    opt : ScenarioSet
+        Scenarios of the optimization set (kWh per step).
+    t : int
+        The step of W_t.
+    n_bins : int
+        Quantile bins of the positive values of W_{t-1}, after the bin of zero.
+
+    Returns
+    -------
+    dict of ndarray
+        ``w_prev`` (kWh, 0 then each bin's mean), ``mean`` and ``se`` of W_t in each bin (kWh).
+    """
     prev, cur = opt.braking_kwh[:, t - 1], opt.braking_kwh[:, t]
     pos = prev > 0
     edges = np.quantile(prev[pos], np.linspace(0, 1, n_bins + 1))
