@@ -9,7 +9,6 @@ import dataclasses
 import numpy as np
 import pytest
 
-from ems_core import paper
 from ems_core.assess import METRICS, AssessmentResult
 from ems_core.profiles import QUICK
 from ems_core.report import win_counts
@@ -103,11 +102,11 @@ def test_win_matrix_reads_the_win_counts_both_ways():
     np.testing.assert_array_equal(m, expected)
 
 
-def test_paper_offline_times_read_table_i(monkeypatch):
-    table = {k: dict(v) for k, v in paper.TABLE_I.items()}
-    table["sdpo"]["offline"] = "2h05"
-    monkeypatch.setattr(paper, "TABLE_I", table)
-    assert sdp_study.paper_offline_s("SDPO") == 2 * 3600 + 5 * 60
+def test_paper_offline_times_read_table_i():
+    """Table I prints the offline times as 3h47 (SDPA), 0h06 (SDPO) and 0h00 (MPC): hours, then minutes."""
+    assert sdp_study.paper_offline_s("SDPA") == 3 * 3600 + 47 * 60
+    assert sdp_study.paper_offline_s("sdpo") == 6 * 60
+    assert sdp_study.paper_offline_s("MPC") == 0.0
 
 
 def test_refinement_grids_keep_zero_power_on_the_grid_and_reach_twice_the_profile():

@@ -12,7 +12,7 @@ import matplotlib.pyplot as plt
 import numpy as np
 
 from ems_core.plots._style import save
-from ems_core.sdp.solve import SdpResult, policy_at
+from ems_core.sdp import SdpResult, policy_at
 from ems_core.studies.sdp_study import step_of_hour
 
 HOURS = (3.0, 8.0, 18.0)  # night, morning peak, evening

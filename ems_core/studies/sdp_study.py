@@ -1,81 +1,91 @@
-"""What notebook 03 computes: the profile's two SDP policies, the grids, refinement and timing tables.
+"""The tables of notebook 03: the policies' grids, the refinement of the grids, the times beside the paper's.
 
-:func:`prepare` fits the laws on the optimization set and builds SDPO and SDPA through the
-cache; :func:`refinement_table` and :func:`timing_table` write their tables (CSV and
-Markdown, and JSON where useful) into the study's ``out_dir`` and return the rows. The
-figures (:mod:`ems_core.plots.sdp`) only read the results.
+The notebook fits the laws, solves a small SDPO and builds the profile's SDPO and SDPA in its
+own cells; these functions tabulate what it built (CSV and Markdown, and JSON where useful).
+The method is described in ``docs/sdp.md``.
 """
 
 from __future__ import annotations
 
 import dataclasses
 import time
-from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
 from ems_core import paper
 from ems_core.outputs import write_json, write_table
-from ems_core.profiles import Profile, SdpGrid, get_profile
-from ems_core.sdp.build import build_sdpa_policy, build_sdpo_policy, fit_laws
-from ems_core.sdp.grids import Grids, as_stage_data, make_grids
-from ems_core.sdp.policy import SdpaPolicy, SdpoPolicy
-from ems_core.sdp.solve import SdpResult, backward, tabulate
+from ems_core.profiles import Profile, SdpGrid
+from ems_core.sdp import Grids, make_grids, solve_sdpa, solve_sdpo
 from ems_core.station import Station
 
 
-@dataclass
-class SdpStudy:
-    """The profile's inputs and its two solved policies."""
-
-    profile: Profile
-    station: Station
-    out_dir: Path  # where the tables go
-    opt_set: object  # scenarios.ScenarioSet, role "optimization"
-    assess_set: object  # scenarios.ScenarioSet, role "assessment" (only to time decisions here)
-    law_of: object  # laws.DiscreteLaw, μ_of
-    law: object  # laws.LogAR1: μ_on and f^w
-    sdpo: SdpoPolicy
-    sdpa: SdpaPolicy
-    build_s: dict  # wall time of each build (cache hits are fast)
-
-
-def prepare(station: Station, profile: str | Profile, out_dir: str | Path) -> SdpStudy:
-    """Load the sets, fit the laws on the optimization set, build SDPO and SDPA (through the cache)."""
-    from ems_core.scenarios import load_or_make_sets
-
-    prof = get_profile(profile) if isinstance(profile, str) else profile
-    opt, ass = load_or_make_sets(station, prof)
-    law_of, law = fit_laws(opt, prof)
-    t0 = time.perf_counter()
-    po = build_sdpo_policy(station, prof, opt, law_of=law_of, law_on=law)
-    t1 = time.perf_counter()
-    pa = build_sdpa_policy(station, prof, opt, law=law)
-    t2 = time.perf_counter()
-    return SdpStudy(prof, station, Path(out_dir), opt, ass, law_of, law, po, pa, {"sdpo": t1 - t0, "sdpa": t2 - t1})
-
-
 def step_of_hour(station: Station, hour: float) -> int:
-    """The decision step t that starts at ``hour`` (h), modulo the day."""
+    """The decision step that starts at a given hour of the day.
+
+    Parameters
+    ----------
+    station : Station
+        The station (its step Δ and number of steps T).
+    hour : float
+        The hour (h), taken modulo the day.
+
+    Returns
+    -------
+    int
+        The step t in 0..T-1 that starts at ``hour``.
+    """
     return int(round(hour / station.dt_h)) % station.n_steps
 
 
-def policy_rows(study: SdpStudy) -> list[dict]:
-    """One row per policy: its grid sizes, the offline time of its value functions, whether from the cache."""
+def policy_rows(*policies) -> list[dict]:
+    """One row a policy: its grid sizes, the offline time of its value functions, whether from the cache.
+
+    Parameters
+    ----------
+    *policies : SdpoPolicy or SdpaPolicy
+        Built policies.
+
+    Returns
+    -------
+    list of dict
+        ``method``, the grid sizes (points), ``offline_s`` (s) and ``from_cache``.
+    """
     return [{"method": p.name, **p.result.grids.sizes(), "offline_s": p.offline_time_s, "from_cache": p.result.from_cache}
-            for p in (study.sdpo, study.sdpa)]
+            for p in policies]
 
 
 def grid_rows(grids: Grids) -> list[dict]:
-    """Each axis of the grids: its number of points, its first and last values."""
+    """Each axis of the grids: its number of points, its first and last values.
+
+    Parameters
+    ----------
+    grids : Grids
+        The grids of a solve.
+
+    Returns
+    -------
+    list of dict
+        ``grid`` (its name and unit), ``points``, ``min`` and ``max``.
+    """
     axes = [("SoC (kWh)", grids.soc_kwh), ("PM10 (µg/m³)", grids.pm10_ugm3), ("u^b offline (kW)", grids.ub_kw),
             ("u^b online (kW)", grids.ub_online_kw), ("w (kWh)", grids.w_kwh)]
     return [{"grid": name, "points": a.size, "min": float(a[0]), "max": float(a[-1])} for name, a in axes]
 
 
 def refinement_specs(profile: Profile) -> list[SdpGrid]:
-    """SDPO grids from coarse to twice the profile's grid along every axis."""
+    """SDPO grids from coarse to twice the profile's grid along every axis.
+
+    Parameters
+    ----------
+    profile : Profile
+        The profile whose grid is scaled by 1/4, 1/2, 1 and 2 (in intervals).
+
+    Returns
+    -------
+    list of SdpGrid
+        The grids, coarse first; each keeps 0 on the battery-power grid (an odd count of powers).
+    """
     g = profile.sdp
 
     def scaled(n: int, f: float, even_intervals: bool = False) -> int:
@@ -89,43 +99,86 @@ def refinement_specs(profile: Profile) -> list[SdpGrid]:
             for f in (0.25, 0.5, 1.0, 2.0)]
 
 
-def refinement_table(study: SdpStudy) -> list[dict]:
+def _refine_sdpo(station: Station, profile: Profile, law_of) -> list[dict]:
+    """V_0(s_0, c_0) of SDPO on each grid of :func:`refinement_specs`."""
+    s0, c0 = station.battery.initial_soc_kwh, station.air.initial_pm10_ugm3
+    rows = []
+    for spec in refinement_specs(profile):
+        g = make_grids(station, spec, name="refine")
+        t0 = time.perf_counter()
+        v0 = float(solve_sdpo(station, g, law_of).value_at(0, s0, c0))
+        rows.append({"method": "SDPO", **g.sizes(), "V0_eur": v0, "solve_s": time.perf_counter() - t0})
+    return rows
+
+
+def _refine_sdpa(station: Station, profile: Profile, opt_set, law) -> list[dict]:
+    """V_0(s_0, c_0, w_0) of SDPA, averaged over the optimization set's w_0, as the w grid is refined."""
+    s0, c0 = station.battery.initial_soc_kwh, station.air.initial_pm10_ugm3
+    w0 = np.asarray(opt_set.braking_kwh)[:, 0]
+    nw0 = profile.sdp.n_w
+    rows = []
+    for n_w in sorted({max(2, nw0 // 4), max(2, nw0 // 2), nw0, 2 * nw0}):
+        spec = dataclasses.replace(profile.sdp, n_w=n_w)
+        g = make_grids(station, spec, braking_samples_kwh=opt_set.braking_kwh, name="refine")
+        t0 = time.perf_counter()
+        res = solve_sdpa(station, g, law)
+        v0 = float(np.mean(res.value_at(0, np.full(w0.size, s0), np.full(w0.size, c0), w0)))
+        rows.append({"method": "SDPA", **g.sizes(), "V0_eur": v0, "solve_s": time.perf_counter() - t0})
+    return rows
+
+
+def refinement_table(station: Station, profile: Profile, opt_set, laws: tuple, out_dir: str | Path) -> list[dict]:
     """V_0 at (s_0, c_0) as the grids are refined: SDPO along (SoC, PM10, u^b), SDPA along w.
 
-    For SDPA the value at t = 0 depends on w_0: the table gives its mean over the
-    optimization set's w_0 values. Written as ``sdp_grid_refinement.{csv,md}``.
+    Written as ``sdp_grid_refinement.{csv,md}``.
+
+    Parameters
+    ----------
+    station : Station
+        The station of the assessment (its λ chosen).
+    profile : Profile
+        The profile whose grid is refined.
+    opt_set : ScenarioSet
+        The optimization set: the w grids and the values w_0 that SDPA's V_0 is averaged over.
+    laws : tuple
+        (μ_of, the log-AR(1)) of :func:`ems_core.sdp.fit_laws`.
+    out_dir : str or Path
+        The folder to write into.
+
+    Returns
+    -------
+    list of dict
+        One row a solve: method, grid sizes, ``V0_eur`` (€), ``solve_s`` (s), ``V0_minus_finest_eur`` (€).
     """
-    st, prof = study.station, study.profile
-    data = as_stage_data(st)
-    s0, c0 = st.battery.initial_soc_kwh, st.air.initial_pm10_ugm3
-    rows = []
-    for spec in refinement_specs(prof):
-        g = make_grids(st, spec, name="refine").without_w()
-        t0 = time.perf_counter()
-        values, _, _ = backward(data, g, tabulate(data, g, study.law_of, "sdpo"))
-        v0 = float(SdpResult("sdpo", g, values).value_at(0, s0, c0))
-        rows.append({"method": "SDPO", **g.sizes(), "V0_eur": v0, "solve_s": time.perf_counter() - t0})
-    w0 = np.asarray(study.opt_set.braking_kwh)[:, 0]
-    nw0 = prof.sdp.n_w
-    for n_w in sorted({max(2, nw0 // 4), max(2, nw0 // 2), nw0, 2 * nw0}):
-        spec = dataclasses.replace(prof.sdp, n_w=n_w)
-        g = make_grids(st, spec, braking_samples_kwh=study.opt_set.braking_kwh, name="refine")
-        t0 = time.perf_counter()
-        values, _, _ = backward(data, g, tabulate(data, g, study.law, "sdpa"))
-        v0 = float(np.mean(SdpResult("sdpa", g, values).value_at(0, np.full(w0.size, s0), np.full(w0.size, c0), w0)))
-        rows.append({"method": "SDPA", **g.sizes(), "V0_eur": v0, "solve_s": time.perf_counter() - t0})
+    law_of, law = laws
+    rows = _refine_sdpo(station, profile, law_of) + _refine_sdpa(station, profile, opt_set, law)
     for m in ("SDPO", "SDPA"):
         finest = [r for r in rows if r["method"] == m][-1]["V0_eur"]
         for r in rows:
             if r["method"] == m:
                 r["V0_minus_finest_eur"] = r["V0_eur"] - finest
-    write_table(study.out_dir / "sdp_grid_refinement", rows, digits=7,
-                preamble=f"V_0(s_0, c_0) as the grids are refined (profile {prof.name}); SDPA: mean over w_0 of the optimization set.")
+    write_table(Path(out_dir) / "sdp_grid_refinement", rows, digits=7,
+                preamble=f"V_0(s_0, c_0) as the grids are refined (profile {profile.name}); SDPA: mean over w_0 of the optimization set.")
     return rows
 
 
 def time_online(policy, station: Station, scenarios: np.ndarray) -> dict:
-    """Wall time of every ``decide`` call of ``policy`` in closed loop on ``scenarios`` (one day a row), in ms."""
+    """Wall time of every ``decide`` call of a policy in closed loop on a few scenarios.
+
+    Parameters
+    ----------
+    policy : Policy
+        The policy to time.
+    station : Station
+        The station it runs on.
+    scenarios : ndarray
+        Braking scenarios, one day a row (kWh per step).
+
+    Returns
+    -------
+    dict
+        Mean, median, 99th percentile and largest decision time (ms), and the number of decisions.
+    """
     from ems_core.policies import run_day
 
     times = np.concatenate([run_day(station, policy, w).decision_times_s for w in scenarios])
@@ -135,21 +188,54 @@ def time_online(policy, station: Station, scenarios: np.ndarray) -> dict:
 
 
 def paper_offline_s(method: str) -> float:
-    """The paper's offline time of ``method`` ("SDPO", "SDPA"; Table I's "3h47" form), in seconds."""
+    """The paper's offline time of a method, read from Table I.
+
+    Parameters
+    ----------
+    method : str
+        ``"SDPO"``, ``"SDPA"`` or ``"MPC"`` (any case).
+
+    Returns
+    -------
+    float
+        The time (s) that Table I gives in its ``3h47`` form.
+    """
     hours, _, minutes = paper.TABLE_I[method.lower()]["offline"].partition("h")
     return 3600.0 * int(hours) + 60.0 * int(minutes)
 
 
-def timing_table(study: SdpStudy, n_days: int = 3) -> list[dict]:
-    """Offline and online times of this run beside the paper's (Table I), as ``sdp_timings.{csv,md,json}``.
+def timing_table(policies, station: Station, profile: Profile, sets: tuple, out_dir: str | Path,
+                 n_days: int = 3) -> list[dict]:
+    """Offline and online times of this run beside the paper's Table I, as ``sdp_timings.{csv,md,json}``.
 
-    Offline is the solve time recorded when the value functions were computed (tabulation
-    of the laws + backward induction); online is the wall time of each ``decide`` call in
-    closed loop on ``n_days`` assessment scenarios.
+    Offline is the solve time recorded when the value functions were computed (tabulation of
+    the laws and backward induction); online is the wall time of each ``decide`` call in closed
+    loop on the first ``n_days`` assessment scenarios.
+
+    Parameters
+    ----------
+    policies : sequence of SdpoPolicy or SdpaPolicy
+        The built policies; the grids recorded are the last one's.
+    station : Station
+        The station they run on.
+    profile : Profile
+        The profile they were built for.
+    sets : tuple
+        (optimization set, assessment set); only the assessment set's first days are played.
+    out_dir : str or Path
+        The folder to write into.
+    n_days : int
+        Assessment scenarios played to time the decisions.
+
+    Returns
+    -------
+    list of dict
+        One row a policy: ``offline_s`` (s), online median and 99th percentile (ms), the paper's.
     """
+    opt_set, assess_set = sets
     rows = []
-    for pol in (study.sdpo, study.sdpa):
-        on = time_online(pol, study.station, np.asarray(study.assess_set.braking_kwh)[:n_days])
+    for pol in policies:
+        on = time_online(pol, station, np.asarray(assess_set.braking_kwh)[:n_days])
         rows.append({
             "method": pol.name,
             "offline_s": pol.offline_time_s,
@@ -159,9 +245,10 @@ def timing_table(study: SdpStudy, n_days: int = 3) -> list[dict]:
             "paper_online_ms": paper.TABLE_I[pol.name.lower()]["online_ms"],
             "from_cache": pol.result.from_cache,
         })
-    write_table(study.out_dir / "sdp_timings", rows, digits=3,
-                preamble=f"SDP times, profile {study.profile.name}, grids {study.sdpa.result.grids.sizes()}; "
-                         "paper: Core i7 2.2 GHz, Julia.")
-    write_json(study.out_dir / "sdp_timings.json", {"rows": rows, "grids": study.sdpa.result.grids.sizes()},
-               profile=study.profile.name, n_optimization=study.opt_set.n, station=study.station.name)
+    grids = policies[-1].result.grids.sizes()
+    out_dir = Path(out_dir)
+    write_table(out_dir / "sdp_timings", rows, digits=3,
+                preamble=f"SDP times, profile {profile.name}, grids {grids}; paper: Core i7 2.2 GHz, Julia.")
+    write_json(out_dir / "sdp_timings.json", {"rows": rows, "grids": grids},
+               profile=profile.name, n_optimization=opt_set.n, station=station.name)
     return rows
