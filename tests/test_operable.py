@@ -122,8 +122,16 @@ def test_bad_operating_costs_are_refused_by_name(changes, message):
         default_station().replace(**changes)
 
 
-def test_a_dwell_of_a_whole_day_is_accepted():
-    assert default_station().replace(ventilation__min_dwell_steps=720).ventilation.min_dwell_steps == 720
+def test_a_dwell_of_a_whole_day_is_accepted_and_keeps_a_mode_to_the_end_of_the_day():
+    """d = T, the longest dwell accepted (T + 1 is refused above): one switch is allowed, any second one is too soon."""
+    from ems_core.dynamics import InfeasibleControl, simulate
+
+    st = default_station().replace(ventilation__min_dwell_steps=720)
+    T = st.n_steps
+    assert T == 720
+    simulate(st, np.zeros(T), _modes(T, [(1, 1), (0, T - 1)]), np.zeros(T + 1))  # the day's first mode, left at step 1
+    with pytest.raises(InfeasibleControl, match=rf"changed at step 1 and again at step {T - 1}"):
+        simulate(st, np.zeros(T), _modes(T, [(1, 1), (0, T - 2), (1, 1)]), np.zeros(T + 1))
 
 
 def test_wear_cost_from_a_pack_price_is_the_hand_division():
