@@ -31,17 +31,85 @@ n_workers = None  # local workers (process pool or LocalCluster); None: 2
 # bound on every step. Results are cached by chunk: a rerun resumes where it stopped.
 
 # %%
+import numpy as np
 import pandas as pd
 from IPython.display import Markdown, display
 
-from ems_core import experiment, outputs, paths, report
+from ems_core import assess, dynamics, experiment, outputs, paths, report, scenarios
 from ems_core.plots import assessment as plots
+from ems_core.policies import run_day
+from ems_core.profiles import get_profile
+from ems_core.sdp import build_sdpa_policy
 from ems_core.station import station_from
+from ems_core.ulps import ulps_apart
 
 st = station_from(station)
 FIG = paths.figures_dir(profile, st.run_tag)  # where experiment.run writes this station's report
-tuned, res, results = experiment.run(profile, station=st, executor="dask" if scheduler else executor,
-                                     scheduler=scheduler, n_workers=n_workers)
+run_on = {"executor": "dask" if scheduler else executor, "scheduler": scheduler, "n_workers": n_workers}
+tuned, lam = experiment.tuned_station(profile, st, **run_on)  # λ by the rule of the next section (cached)
+opt, sealed = scenarios.load_or_make_sets(tuned, get_profile(profile))
+print(f"λ = {lam.pm10_price:g} €·m³/µg per step; {opt.n:,} optimization and {sealed.n:,} sealed assessment scenarios")
+
+# %% [markdown]
+# ## One day of one policy
+#
+# SDPA on the first sealed scenario, as the assessment plays it. `run_day` runs the closed loop:
+# at each step the policy observes the state $(s_t, c_t)$ and the last braking $w_t$, decides
+# $(u^b_t, m_t)$ from the value functions notebook 03 cached, and the state moves by $f_t$; the
+# braking of the step is revealed only after the decision. The simulator `dynamics.simulate` then
+# replays the day's controls and checks every bound on every step. The reference day is the
+# simulator on explicit controls: high airflow, battery idle, no braking recovered.
+
+# %%
+policy = build_sdpa_policy(tuned, profile, opt)
+w = sealed.braking_kwh[0]  # the first sealed scenario: T + 1 braking energies (kWh per step)
+day = run_day(tuned, policy, w)
+T = tuned.n_steps
+ref = dynamics.simulate(tuned, np.zeros(T), np.ones(T, dtype=int), np.zeros(T + 1))
+tr = day.trajectory
+print(f"{T} decisions in {day.decision_times_s.sum():.2f} s; faults: {day.failures} failed, "
+      f"{day.fallback_decisions} fallback, {day.clips} clipped")
+
+# %% [markdown]
+# The day's cost split: the money paid for the energy bought, the discomfort price $\lambda \sum c$,
+# and the switching and wear charges (zero in the paper's model), whose sum is the criterion the
+# policy minimizes. The money saved against the reference splits exactly into the braking energy
+# used (valued at its step's price), what the ventilation saved, and what moving energy in time
+# through the battery earned net of its losses (`assess.savings_split`).
+
+# %% tags=["nbval-check-output"]
+split = assess.savings_split(tuned, tr)
+costs = pd.DataFrame({"reference": [ref.cost_eur, ref.discomfort.sum(), ref.switch_cost_eur, ref.wear_cost_eur, ref.objective],
+                      "SDPA": [tr.cost_eur, tr.discomfort.sum(), tr.switch_cost_eur, tr.wear_cost_eur, tr.objective]},
+                     index=["money (€)", "λ Σ c", "switching (€)", "wear (€)", "criterion"])
+saved = ref.cost_eur - tr.cost_eur
+print(f"saved {saved:.2f} € = braking {split['saving_braking_eur']:.2f} + ventilation {split['saving_ventilation_eur']:.2f} "
+      f"+ battery shift {split['saving_battery_shift_eur']:.2f} € (the split misses by {abs(saved - sum(split.values())):.1e} €)")
+costs.round(2)
+
+# %% [markdown]
+# The same day by blocks of four hours: the braking available and wasted, the battery's charge and
+# discharge, the energy bought and its price, the hours at the high airflow.
+
+# %%
+block = pd.Index((np.arange(T) * tuned.dt_h // 4 * 4).astype(int), name="from hour")
+pd.DataFrame({"braking (kWh)": tr.braking_kwh, "wasted (kWh)": tr.wasted_braking_kwh,
+              "charged (kWh)": np.maximum(tr.battery_kw, 0.0) * tuned.dt_h,
+              "discharged (kWh)": np.maximum(-tr.battery_kw, 0.0) * tuned.dt_h, "bought (kWh)": tr.grid_kwh,
+              "money (€)": tr.money_eur, "high airflow (h)": tr.mode * tuned.dt_h}, index=block).groupby(level=0).sum().round(1)
+
+# %% [markdown]
+# ## Every strategy on every sealed scenario
+#
+# `experiment.run` plays each strategy's day, as above, on every sealed scenario (reading the
+# cached chunks of a previous run) and writes the report. Its SDPA day on the first scenario is
+# the day above, to the bit.
+
+# %%
+tuned, res, results = experiment.run(profile, station=st, **run_on)
+print(f"the assessment's SDPA on scenario 0: {res.metrics['sdpa']['cost_eur'][0]:.6f} €, the day above "
+      f"{tr.cost_eur:.6f} € ({ulps_apart(res.metrics['sdpa']['cost_eur'][0], tr.cost_eur):.0f} ulps apart); "
+      f"same controls: {np.array_equal(res.controls['sdpa'][0][0], tr.battery_kw) and np.array_equal(res.controls['sdpa'][1][0], tr.mode)}")
 
 # %% [markdown]
 # ## The price of PM10 discomfort λ
