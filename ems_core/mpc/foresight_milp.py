@@ -1,32 +1,10 @@
 """The clairvoyant MILP solved to a stated gap with no time limit: the check of the bracket.
 
-:func:`solve_foresight_milp` solves the paper's MILP (:mod:`ems_core.mpc.milp`,
-one ventilation binary a step, McCormick rows on the per-step PM10
-envelope) over the whole day with HiGHS until the relative gap
-``(incumbent − dual bound) / incumbent`` is at most ``mip_gap``. There is no
-time limit: the answer depends on the model, the gap and HiGHS's version,
-not on the machine's speed. Anything but "optimal within the gap" raises
-:class:`MilpCheckError`.
-
-The bracket's plan (:func:`ems_core.mpc.foresight_bounds.foresight_bracket`)
-is handed to HiGHS twice: as a complete MIP start (every column, from the
-re-simulated plan) and as the objective cutoff ``objective_bound``, so
-branch and bound prunes every node that cannot beat it. The result says
-where the MILP lands in the bracket: a valid bound net of the tie-break
-(``dual_bound_eur``) and the incumbent's Σ L_t re-simulated
-(``objective_eur``), which is never above the start's.
-
-A station with a switching cost, a minimum dwell or a wear cost (issue 13) is
-solved with them: the model then has the switch columns and the dwell rows of
-:func:`ems_core.mpc.milp.mode_rows`. The bracket refuses such a station
-(:func:`~ems_core.mpc.foresight_bounds.check_paper_model`), so the start is
-then :func:`clairvoyant_mpc_start`, the day of an MPC told the true scenario
-(a feasible plan that pays the costs, in a fraction of a second), a weaker
-start and cutoff than the bracket's: expect the check to take longer.
-
-The model's arrays are those of :mod:`ems_core.mpc.highs` (the same rows as
-the PuLP model of :mod:`ems_core.mpc.milp`, which the MILP tests compare);
-this module only adds the start, the cutoff and the checks.
+It is the paper's MILP of :func:`ems_core.mpc.milp.build_pulp` over the whole day, handed to
+highspy directly because the check needs a complete MIP start, which PuLP's HiGHS interface
+cannot pass, and HiGHS's dual bound and node count, which it does not return; this is the one
+module of the package that uses highspy. docs/foresight.md, "The exact MILP check", explains
+the start, the cutoff and the stations with operating costs.
 """
 
 from __future__ import annotations
@@ -38,7 +16,6 @@ import numpy as np
 
 from ems_core import dynamics
 from ems_core.mpc import milp
-from ems_core.mpc.highs import HighsSolver, quiet_highs
 from ems_core.station import Station
 
 #: The cutoff sits this far (relative) above the start's solver objective, so that
@@ -53,6 +30,8 @@ class MilpCheckError(RuntimeError):
 
 @dataclass(frozen=True)
 class ForesightMilp:
+    """The day-long MILP's answer: its incumbent re-simulated, and where it stands against its bound."""
+
     objective_eur: float  # Σ L_t of the incumbent, re-simulated with its net battery power
     solver_objective_eur: float  # HiGHS's objective (Σ L_t + the tie-break ε Δ (u⁺ − u⁻))
     dual_bound_eur: float  # valid lower bound of min Σ L_t: HiGHS's bound minus the most the tie-break adds
@@ -66,20 +45,129 @@ class ForesightMilp:
     solve_time_s: float  # wall time of the solve (measurement only)
 
     def as_dict(self) -> dict:
+        """The scalar fields by name (€, s, counts)."""
         return {"objective_eur": self.objective_eur, "dual_bound_eur": self.dual_bound_eur, "mip_gap": self.mip_gap,
                 "mip_gap_asked": self.mip_gap_asked, "start_eur": self.start_eur, "nodes": self.nodes,
                 "build_time_s": self.build_time_s, "solve_time_s": self.solve_time_s}
 
 
-def _start_values(station: Station, offsets: dict, n_col: int, h: int, battery_kw, mode, w,
-                  z_block=()) -> np.ndarray:
-    """Every column's value for the plan (battery_kw, mode), from the simulator (layout of ems_core.mpc.highs);
-    ``z_block``: the steps whose switch columns there are (one binary a step, so block = step)."""
+def quiet_highs():
+    """A ``highspy.Highs`` that prints nothing and uses one thread.
+
+    Returns
+    -------
+    highspy.Highs
+        Its log off from its first line, ``threads`` set to 1.
+
+    Notes
+    -----
+    ``highspy.Highs()`` prints HiGHS's banner while it is built, before any option can be
+    set: this builds the compiled object, turns the log off, then finishes the wrapper's
+    initialisation (falling back to the plain constructor should highspy change it). HiGHS's
+    task scheduler is global to the process and its thread count is fixed by the first solve,
+    so every HiGHS object of the project, PuLP's included, uses one thread.
+    """
+    import highspy
+
+    try:
+        from highspy.highs import HighsCallback
+
+        h = highspy.Highs.__new__(highspy.Highs)
+        super(highspy.Highs, h).__init__()  # the compiled _Highs object alone: no log yet
+        super(highspy.Highs, h).setOptionValue("output_flag", False)
+        h.callbacks = [HighsCallback(highspy.cb.HighsCallbackType(i), h)
+                       for i in range(int(highspy.cb.HighsCallbackType.kCallbackMax) + 1)]
+        h.enableCallbacks()
+    except (AttributeError, ImportError, TypeError):
+        h = highspy.Highs()
+    h.setOptionValue("output_flag", False)
+    h.setOptionValue("threads", 1)
+    return h
+
+
+# -- the PuLP model as highspy arrays -------------------------------------------------------------
+
+#: Row groups of the PuLP model in the order they are handed to HiGHS (name prefixes of build_pulp)
+_ROW_GROUPS = ("soc_dyn_", "pm10_dyn_", "prod_", "grid_", "mode_")
+_PRODUCT_ROWS = ("ub_y", "lb_y", "ub_c", "lb_c")
+
+
+def _row_key(name: str, order: int) -> tuple:
+    """Sort key of a constraint of :func:`~ems_core.mpc.milp.build_pulp`: group, step, product row."""
+    group = next(g for g, prefix in enumerate(_ROW_GROUPS) if name.startswith(prefix))
+    if group == 2:  # prod_<kind>_<j>
+        kind, _, j = name[len("prod_"):].rpartition("_")
+        return group, int(j), _PRODUCT_ROWS.index(kind)
+    if group == 4:  # the switching and dwell rows keep the order they were built in
+        return group, order, 0
+    return group, int(name.rpartition("_")[2]), 0
+
+
+@dataclass(frozen=True)
+class _Columns:
+    """The columns of the day's model in HiGHS's order: ``[u⁺ | u⁻ | s | c | e | a | y | z]``."""
+
+    variables: list  # the PuLP variables in that order
+    offsets: dict  # first column of each group
+    n_blocks: int
+    z_block: np.ndarray  # the block whose first step each switch column counts
+
+
+def _columns(data: milp.HorizonData, v: dict) -> _Columns:
+    """Order the PuLP variables of ``build_pulp`` into :class:`_Columns`."""
+    h = data.h
+    groups = (("ubp", v["ubp"]), ("ubm", v["ubm"]), ("soc", v["soc"]), ("c", v["c"]), ("e", v["e"]),
+              ("a", [v["a"][j] for j in range(1, h)]), ("y", v["y"]), ("z", v["z"]))
+    offsets, cols = {}, []
+    for name, xs in groups:
+        offsets[name] = len(cols)
+        cols.extend(xs)
+    z_block = milp.mode_rows(data).z_block if data.mode_costs else np.empty(0, dtype=np.int64)
+    return _Columns(cols, offsets, data.n_blocks, z_block)
+
+
+def _highs_lp(highspy, prob, columns: _Columns):
+    """The PuLP problem as a ``highspy.HighsLp`` over ``columns``, rows in :data:`_ROW_GROUPS` order."""
+    inf = highspy.kHighsInf
+    index = {x.name: k for k, x in enumerate(columns.variables)}
+    constraints = prob.constraints()
+    order = sorted(range(len(constraints)), key=lambda r: _row_key(constraints[r].name, r))
+    rows, cols, vals, lo, up = [], [], [], [], []
+    for i, r in enumerate(order):
+        con = constraints[r]
+        for x, a in con.items():
+            rows.append(i), cols.append(index[x.name]), vals.append(a)
+        lb, ub = con.getLb(), con.getUb()
+        lo.append(-inf if lb is None else lb), up.append(inf if ub is None else ub)
+    rows, cols, vals = np.array(rows), np.array(cols), np.array(vals, dtype=float)
+    at = np.lexsort((rows, cols))  # column-major
+    xs = columns.variables
+    lp = highspy.HighsLp()
+    lp.num_col_, lp.num_row_ = len(xs), len(order)
+    lp.col_cost_ = np.array([prob.objective.get(x, 0.0) for x in xs], dtype=float)
+    lp.col_lower_ = np.array([x.lowBound for x in xs], dtype=float)
+    lp.col_upper_ = np.array([x.upBound for x in xs], dtype=float)
+    lp.row_lower_, lp.row_upper_ = np.array(lo, dtype=float), np.array(up, dtype=float)
+    lp.a_matrix_.format_ = highspy.MatrixFormat.kColwise
+    lp.a_matrix_.start_ = np.searchsorted(cols[at], np.arange(len(xs) + 1)).astype(np.int32)
+    lp.a_matrix_.index_ = rows[at].astype(np.int32)
+    lp.a_matrix_.value_ = vals[at]
+    lp.integrality_ = [highspy.HighsVarType.kInteger if x.cat == "Integer" else highspy.HighsVarType.kContinuous
+                       for x in xs]
+    return lp
+
+
+# -- the start -------------------------------------------------------------------------------------
+
+
+def _start_values(station: Station, columns: _Columns, battery_kw, mode, w) -> np.ndarray:
+    """Every column's value for the plan (battery_kw, mode), from the simulator (one binary a step)."""
     tr = dynamics.simulate(station, battery_kw, mode, w)
     u = np.asarray(battery_kw, dtype=float)
     m = np.asarray(mode, dtype=float)
-    x = np.zeros(n_col)
-    o = offsets
+    h = u.size
+    x = np.zeros(len(columns.variables))
+    o = columns.offsets
     x[o["ubp"] : o["ubp"] + h] = np.maximum(u, 0.0)
     x[o["ubm"] : o["ubm"] + h] = np.minimum(u, 0.0)
     x[o["soc"] : o["soc"] + h] = tr.soc_kwh[1:]
@@ -87,7 +175,7 @@ def _start_values(station: Station, offsets: dict, n_col: int, h: int, battery_k
     x[o["e"] : o["e"] + h] = tr.grid_kwh
     x[o["a"] : o["a"] + h - 1] = m[1:] * tr.pm10_ugm3[1:h]
     x[o["y"] : o["y"] + h] = m
-    zb = np.asarray(z_block, dtype=np.int64)
+    zb = columns.z_block
     if zb.size:  # z_k = |v_k − v_{k−1}| (no switch column into step 0: no previous mode at the day's start)
         x[o["z"] : o["z"] + zb.size] = np.abs(m[zb] - m[zb - 1])
     return x
@@ -95,9 +183,23 @@ def _start_values(station: Station, offsets: dict, n_col: int, h: int, battery_k
 
 def clairvoyant_mpc_start(station: Station, braking_kwh, *, horizon_steps: int = 60, replan_steps: int = 5,
                           block_steps: int = 5):
-    """A feasible day for the MIP start when the bracket cannot give one: the closed-loop day of
-    the MPC (fast solver ``enum-dp``) told the true scenario. It pays the station's switching and
-    wear costs and keeps its dwell; returns its ``(battery_kw, mode)`` as an object with those fields."""
+    """A feasible day for the MIP start where the bracket cannot give one.
+
+    Parameters
+    ----------
+    station : Station
+        Any station, operating costs included.
+    braking_kwh : array_like, shape (T+1,)
+        The scenario (kWh a step), told to the MPC as its forecast.
+    horizon_steps, replan_steps, block_steps : int
+        The settings of that MPC (solver ``enum-dp``).
+
+    Returns
+    -------
+    types.SimpleNamespace
+        ``battery_kw`` (T,) in kW and ``mode`` (T,): the closed-loop day, which pays the
+        station's switching and wear costs and keeps its dwell.
+    """
     from types import SimpleNamespace
 
     from ems_core.mpc.controller import MpcPolicy
@@ -111,6 +213,9 @@ def clairvoyant_mpc_start(station: Station, braking_kwh, *, horizon_steps: int =
     return SimpleNamespace(battery_kw=np.asarray(tr.battery_kw), mode=np.asarray(tr.mode))
 
 
+# -- the solve -------------------------------------------------------------------------------------
+
+
 def solve_foresight_milp(
     station: Station,
     braking_kwh,
@@ -121,44 +226,50 @@ def solve_foresight_milp(
     presolve: str = "off",
     options: dict | None = None,
 ) -> ForesightMilp:
-    """The day-long clairvoyant MILP to a relative gap ``mip_gap``, no time limit (module doc).
+    """The day-long clairvoyant MILP to a relative gap, with no time limit.
 
-    The day starts from the station's initial SoC and PM10.
-    ``start`` is a :class:`~ems_core.mpc.foresight_bounds.ForesightBracket` (or
-    anything with ``battery_kw`` and ``mode``, e.g. :func:`clairvoyant_mpc_start`) of
-    this scenario: MIP start and cutoff. The station's switching, dwell and wear costs
-    are in the model (module doc). ``presolve`` is HiGHS's option: off by default, since the start and the
-    cutoff leave it little to reduce (``benchmarks/bench_foresight.py`` times both).
-    ``options`` are further HiGHS options (a time limit among them is refused).
-    Raises :class:`MilpCheckError` unless HiGHS proves the gap.
+    Parameters
+    ----------
+    station : Station
+        The day starts from its initial SoC and PM10; its switching, dwell and wear costs are in the model.
+    braking_kwh : array_like, shape (T+1,)
+        The scenario (kWh a step).
+    mip_gap : float
+        Relative gap to prove, in (0, 1).
+    start : object, optional
+        Anything with ``battery_kw`` and ``mode`` for this scenario (a
+        :class:`~ems_core.mpc.foresight_bounds.ForesightBracket`, :func:`clairvoyant_mpc_start`):
+        the MIP start and the objective cutoff.
+    threads : int
+        HiGHS's thread count (one everywhere in the project).
+    presolve : str
+        HiGHS's ``presolve`` option; off, since the start and the cutoff leave it little to reduce.
+    options : dict, optional
+        Further HiGHS options; a time limit among them is refused.
+
+    Returns
+    -------
+    ForesightMilp
+
+    Raises
+    ------
+    MilpCheckError
+        Unless HiGHS proves the gap.
     """
     import highspy
 
-    T = station.n_steps
-    w = np.asarray(braking_kwh, dtype=float)
-    if w.shape != (T + 1,):
-        raise ValueError(f"one scenario of T+1={T + 1} values expected, got shape {w.shape}")
-    if not 0.0 < mip_gap < 1.0:
-        raise ValueError(f"mip_gap must lie in (0, 1), got {mip_gap}")
+    w = _scenario(station, braking_kwh, mip_gap)
     t_build = time.perf_counter()
     b = station.battery
-    data = milp.horizon_data(station, 0, T, b.initial_soc_kwh, station.air.initial_pm10_ugm3, w[1:])
-    lp, pattern = HighsSolver(time_limit_s=None, mip_gap=mip_gap)._model(data, relax=False)
-    o, h_ = pattern.o, data.h
-    h = quiet_highs()  # no banner; one thread, as every HiGHS object of the process
-    h.setOptionValue("threads", int(threads))
-    h.setOptionValue("mip_rel_gap", float(mip_gap))
-    h.setOptionValue("mip_abs_gap", 0.0)
-    h.setOptionValue("presolve", presolve)
-    for k, val in (options or {}).items():
-        if k == "time_limit":
-            raise ValueError("no time limit: the check must not depend on the machine's speed")
-        h.setOptionValue(k, val)
+    data = milp.horizon_data(station, 0, station.n_steps, b.initial_soc_kwh, station.air.initial_pm10_ugm3, w[1:])
+    prob, v = milp.build_pulp(data)
+    columns = _columns(data, v)
+    lp = _highs_lp(highspy, prob, columns)
+    h = _configured_highs(mip_gap, threads, presolve, options)
     h.passModel(lp)
     start_eur = float("nan")
     if start is not None:
-        z_block = pattern.mode_rows.z_block if pattern.mode_rows is not None else ()
-        x0 = _start_values(station, o, pattern.n_col, h_, start.battery_kw, start.mode, w, z_block)
+        x0 = _start_values(station, columns, start.battery_kw, start.mode, w)
         start_eur = float(dynamics.simulate(station, start.battery_kw, start.mode, w).objective)
         h.setSolution(_solution(highspy, x0))
         obj0 = float(np.dot(np.asarray(lp.col_cost_), x0))
@@ -167,16 +278,48 @@ def solve_foresight_milp(
     t0 = time.perf_counter()
     h.run()
     elapsed = time.perf_counter() - t0
+    return _result(highspy, h, station, data, columns, w, mip_gap, start_eur, build, elapsed)
+
+
+def _scenario(station: Station, braking_kwh, mip_gap: float) -> np.ndarray:
+    """The scenario as floats, after checking its shape and the gap."""
+    T = station.n_steps
+    w = np.asarray(braking_kwh, dtype=float)
+    if w.shape != (T + 1,):
+        raise ValueError(f"one scenario of T+1={T + 1} values expected, got shape {w.shape}")
+    if not 0.0 < mip_gap < 1.0:
+        raise ValueError(f"mip_gap must lie in (0, 1), got {mip_gap}")
+    return w
+
+
+def _configured_highs(mip_gap: float, threads: int, presolve: str, options: dict | None):
+    """A quiet HiGHS with the check's options; a time limit is refused."""
+    h = quiet_highs()
+    h.setOptionValue("threads", int(threads))
+    h.setOptionValue("mip_rel_gap", float(mip_gap))
+    h.setOptionValue("mip_abs_gap", 0.0)
+    h.setOptionValue("presolve", presolve)
+    for k, val in (options or {}).items():
+        if k == "time_limit":
+            raise ValueError("no time limit: the check must not depend on the machine's speed")
+        h.setOptionValue(k, val)
+    return h
+
+
+def _result(highspy, h, station: Station, data: milp.HorizonData, columns: _Columns, w, mip_gap: float,
+            start_eur: float, build: float, elapsed: float) -> ForesightMilp:
+    """Read the incumbent back, re-simulate it, and net the bound of the tie-break."""
     status = h.getModelStatus()
     info = h.getInfo()
     if status != highspy.HighsModelStatus.kOptimal or info.primal_solution_status != 2:
         raise MilpCheckError(f"perfect-foresight MILP ended {h.modelStatusToString(status)}, not optimal within "
                              f"gap {mip_gap} (gap reached {info.mip_gap})")
     x = np.asarray(h.getSolution().col_value)
-    ubp = np.clip(x[o["ubp"] : o["ubp"] + h_], 0.0, b.power_max_kw)
-    ubm = np.clip(x[o["ubm"] : o["ubm"] + h_], b.power_min_kw, 0.0)
+    o, T, b = columns.offsets, data.h, station.battery
+    ubp = np.clip(x[o["ubp"] : o["ubp"] + T], 0.0, b.power_max_kw)
+    ubm = np.clip(x[o["ubm"] : o["ubm"] + T], b.power_min_kw, 0.0)
     ub = _feasible_net(station, ubp + ubm)
-    mode = (x[o["y"] : o["y"] + pattern.nb][data.block] > 0.5).astype(np.int64)
+    mode = (x[o["y"] : o["y"] + columns.n_blocks][data.block] > 0.5).astype(np.int64)
     objective = float(dynamics.simulate(station, ub, mode, w).objective)
     max_penalty = data.throughput_penalty * data.dt_h * T * (b.power_max_kw - b.power_min_kw)
     return ForesightMilp(
