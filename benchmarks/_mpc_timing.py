@@ -7,9 +7,8 @@ MPC day actually met at its re-planning steps (:func:`instances_from_day`).
 
 What "the cost given up" means here: for the same instance, the block
 problem's objective (ventilation held over ``block_steps``, solved to the
-gap) against the paper's problem with one binary a step solved by HiGHS to
-``REFERENCE_GAP`` (its dual bound, so the figure is an upper bound of what is
-given up).
+gap) against the paper's problem with one binary a step solved by PuLP's HiGHS
+to ``REFERENCE_GAP`` (its incumbent, within that gap of the optimum).
 """
 
 from __future__ import annotations
@@ -24,6 +23,7 @@ import numpy as np
 from ems_core import policies
 from ems_core.mpc import milp
 from ems_core.mpc.controller import MpcPolicy, make_solver
+from ems_core.profiles import DEFAULT_MPC_SOLVER
 from ems_core.station import Station
 
 #: Gap of the per-step-binary reference solve, and its time limit (s).
@@ -57,8 +57,8 @@ def machine() -> dict:
 def instances_from_day(station: Station, forecaster, braking_kwh, *, horizon_steps: int, replan_steps: int,
                        block_steps: int, statistic: str = "mean", every: int = 1) -> list[Instance]:
     """The (state, forecast) pairs an MPC day met at its re-planning steps (every ``every``-th)."""
-    pol = MpcPolicy(station, forecaster, horizon_steps=horizon_steps, replan_steps=replan_steps, solver="highs-enum",
-                    block_steps=block_steps, statistic=statistic)
+    pol = MpcPolicy(station, forecaster, horizon_steps=horizon_steps, replan_steps=replan_steps,
+                    solver=DEFAULT_MPC_SOLVER, block_steps=block_steps, statistic=statistic)
     states = {}
     orig = pol._replan
 
@@ -80,10 +80,9 @@ def reforecast(instances, forecaster, horizon_steps: int, statistic: str = "mean
 
 
 def time_solves(station: Station, instances, solver: str, *, horizon_steps: int, block_steps: int,
-                mip_gap: float | None, time_limit_s: float | None, warm_start: bool = False, repeat: int = 1,
-                bounds: str = "envelope") -> dict:
+                mip_gap: float | None, time_limit_s: float | None, repeat: int = 1, bounds: str = "envelope") -> dict:
     """Solve every instance (``repeat`` times, the fastest kept); times in ms, gaps, objectives."""
-    solve = make_solver(solver, time_limit_s=time_limit_s, mip_gap=mip_gap, warm_start=warm_start)
+    solve = make_solver(solver, time_limit_s=time_limit_s, mip_gap=mip_gap)
     times, objs, gaps, statuses, comp = [], [], [], [], []
     for ins in instances:
         d = milp.horizon_data(station, ins.t, horizon_steps, ins.soc_kwh, ins.pm10_ugm3, ins.forecast_kwh,
@@ -102,7 +101,7 @@ def time_solves(station: Station, instances, solver: str, *, horizon_steps: int,
     g = np.array(gaps, dtype=float)
     return {
         "solver": solver, "horizon_steps": horizon_steps, "block_steps": block_steps, "mip_gap_asked": mip_gap,
-        "warm_start": warm_start, "bounds": bounds, "n": len(instances),
+        "bounds": bounds, "n": len(instances),
         "median_ms": float(np.median(t)), "p90_ms": float(np.percentile(t, 90)), "max_ms": float(t.max()),
         "gap_reached_max": float(np.nanmax(g)) if np.isfinite(g).any() else float("nan"),
         "failed": int(sum(s == milp.FAILED for s in statuses)),
@@ -113,32 +112,25 @@ def time_solves(station: Station, instances, solver: str, *, horizon_steps: int,
 
 
 def reference_objectives(station: Station, instances, *, horizon_steps: int) -> dict:
-    """The paper's problem (one binary a step) by HiGHS to REFERENCE_GAP: incumbents, bounds, times."""
-    from ems_core.mpc.highs import HighsSolver
-
-    hs = HighsSolver(time_limit_s=REFERENCE_TIME_LIMIT_S, mip_gap=REFERENCE_GAP)
-    objs, bounds, times, statuses = [], [], [], []
+    """The paper's problem (one binary a step) by PuLP's HiGHS to REFERENCE_GAP: incumbents, times."""
+    objs, times, statuses = [], [], []
     for ins in instances:
         d = milp.horizon_data(station, ins.t, horizon_steps, ins.soc_kwh, ins.pm10_ugm3, ins.forecast_kwh, block_steps=1)
         t0 = time.perf_counter()
-        p = hs.solve(d)
+        p = milp.solve_pulp(d, "pulp-highs", time_limit_s=REFERENCE_TIME_LIMIT_S, mip_gap=REFERENCE_GAP)
         times.append(time.perf_counter() - t0)
         objs.append(p.objective)
-        # the dual bound includes the tie-break; so does nothing else here, so subtract its maximum
-        bounds.append(p.dual_bound - d.throughput_penalty * d.dt_h * d.h * (d.power_max_kw - d.power_min_kw))
         statuses.append(p.status)
-    return {"objectives": objs, "bounds": bounds, "times_s": times, "statuses": statuses}
+    return {"objectives": objs, "times_s": times, "statuses": statuses}
 
 
 def given_up(objs, ref: dict) -> dict:
-    """Cost given up by a formulation against the per-step reference (its incumbent and its bound)."""
+    """Cost given up by a formulation against the per-step reference's incumbent."""
     o = np.asarray(objs, dtype=float)
     inc = np.asarray(ref["objectives"], dtype=float)
-    bnd = np.asarray(ref["bounds"], dtype=float)
     return {
         "given_up_vs_incumbent_eur_mean": float(np.mean(o - inc)),
         "given_up_vs_incumbent_rel_max": float(np.max((o - inc) / np.abs(inc))),
-        "given_up_vs_bound_rel_max": float(np.max((o - bnd) / np.abs(bnd))),
     }
 
 

@@ -1,6 +1,6 @@
 """Benchmark of the clairvoyant bracket: its cost per scenario, its width, and the MILP inside it.
 
-    .venv/bin/python benchmarks/bench_foresight.py --profile quick|paper [--scenarios N] [--milp M] [--legacy K]
+    .venv/bin/python benchmarks/bench_foresight.py --profile quick|paper [--scenarios N] [--milp M]
 
 On the assessment station (λ as the profile's last run chose it, read from
 ``pm10_price_choice.json`` in the figures folder, or ``--pm10-price``) and
@@ -16,9 +16,7 @@ the first ``N`` sealed assessment scenarios of the profile, writes
    started from the bracket's plan (again with presolve on, on fewer)
    (its time, its gap, where its incumbent and its bound fall: position
    ``(objective − lower) / (upper − lower)``, 1 when it does not beat the
-   plan, and its bound's distance below ``lower``);
-3. *legacy*: the time-limited MILP of :func:`solve_perfect_foresight` (the
-   profile's previous settings) on the first ``K``, for comparison.
+   plan, and its bound's distance below ``lower``).
 
 CPU times: the bracket's own (its thread's ``time.thread_time``), the MILPs'
 ``time.process_time`` (HiGHS's threads included). The machine's load and the
@@ -35,7 +33,7 @@ import time
 import numpy as np
 
 from ems_core import paths, scenarios
-from ems_core.mpc import foresight_bracket, foresight_settings, solve_foresight_milp, solve_perfect_foresight
+from ems_core.mpc import foresight_bracket, foresight_settings, solve_foresight_milp
 from ems_core.outputs import write_sections
 from ems_core.profiles import get_profile
 from ems_core.station import default_station
@@ -43,8 +41,8 @@ from ems_core.tuning import with_pm10_price
 
 import _mpc_timing as timing  # benchmarks/, this script's folder
 
-DEFAULTS = {"quick": dict(scenarios=100, milp=5, presolve_on=5, legacy=2),
-            "paper": dict(scenarios=300, milp=200, presolve_on=20, legacy=5)}
+DEFAULTS = {"quick": dict(scenarios=100, milp=5, presolve_on=5),
+            "paper": dict(scenarios=300, milp=200, presolve_on=20)}
 BRACKET_COLS = ["n_scenarios", "lower_cpu_ms_mean", "upper_cpu_ms_mean", "cpu_ms_mean", "cpu_ms_p90", "cpu_ms_max",
                 "cpu_s_per_10000", "width_eur_mean", "width_eur_p90", "width_eur_max", "relative_width_mean",
                 "relative_width_max", "plans_mean", "bounds_mean", "upper_eur_mean", "lower_eur_mean"]
@@ -80,14 +78,12 @@ def main(argv=None) -> int:
     ap.add_argument("--scenarios", type=int, default=None, help="assessment scenarios bracketed")
     ap.add_argument("--milp", type=int, default=None, help="of those, how many also get the MILP check")
     ap.add_argument("--presolve-on", type=int, default=None, help="of those, how many get it again with presolve on")
-    ap.add_argument("--legacy", type=int, default=None, help="of those, how many get the time-limited MILP")
     ap.add_argument("--pm10-price", type=float, default=None, help="λ (default: the profile's last choice)")
     args = ap.parse_args(argv)
     prof = get_profile(args.profile)
     d = DEFAULTS[prof.name]
     n = d["scenarios"] if args.scenarios is None else args.scenarios
     n_milp = min(n, d["milp"] if args.milp is None else args.milp)
-    n_legacy = min(n, d["legacy"] if args.legacy is None else args.legacy)
     n_on = min(n_milp, d["presolve_on"] if args.presolve_on is None else args.presolve_on)
     fs = foresight_settings(prof)
     t_start = time.perf_counter()
@@ -96,7 +92,7 @@ def main(argv=None) -> int:
     _, sealed = scenarios.load_or_make_sets(station, prof)
     w = sealed.braking_kwh[:n]
     print(f"profile {prof.name}: λ = {lam} ({lam_source}), {n} scenarios, MILP check on {n_milp} "
-          f"(gap {fs.milp_check_gap}), legacy MILP on {n_legacy}", flush=True)
+          f"(gap {fs.milp_check_gap})", flush=True)
 
     foresight_bracket(station, w[0], settings=fs.bracket)  # compile the kernels outside the timings
     brackets = []
@@ -143,34 +139,6 @@ def main(argv=None) -> int:
         if milps:
             milp_rows.append(_milp_row(f"solve_foresight_milp from the plan (cutoff, no time limit, presolve {presolve})",
                                        milps, lower, upper, fs.milp_check_gap))
-    legacy = []
-    for k in range(n_legacy):
-        c0 = time.process_time()
-        r = solve_perfect_foresight(station, w[k], time_limit_s=fs.time_limit_s, mip_gap=fs.mip_gap, relaxation=True)
-        cpu_s = time.process_time() - c0
-        pos = (r.objective - lower[k]) / width[k] if width[k] > 0 else float("nan")
-        legacy.append((r, cpu_s, pos))
-        print(f"  legacy MILP #{k}: {r.solve_time_s:.1f} s, {r.plan.status}, position {pos:.2f}, LP bound "
-              f"{lower[k] - r.lp_bound:.3f} € below lower", flush=True)
-    if legacy:
-        objs = np.array([r.objective for r, _, _ in legacy])
-        bounds = np.array([r.dual_bound for r, _, _ in legacy])
-        lps = np.array([r.lp_bound for r, _, _ in legacy])
-        pos = np.array([p for _, _, p in legacy])
-        milp_rows.append({
-            "what": f"solve_perfect_foresight (time limit {fs.time_limit_s} s, gap {fs.mip_gap}; LP bound below lower: "
-                    f"mean {float(np.mean(lower[:n_legacy] - lps)):.3g} €)",
-            "n_scenarios": len(legacy), "mip_gap_asked": fs.mip_gap,
-            "cpu_s_mean": float(np.mean([c for _, c, _ in legacy])),
-            "cpu_s_max": float(np.max([c for _, c, _ in legacy])),
-            "wall_s_mean": float(np.mean([r.solve_time_s for r, _, _ in legacy])),
-            "gap_reached_max": float(np.max([r.mip_gap for r, _, _ in legacy])), "nodes_mean": float("nan"),
-            "beats_plan": int(np.sum(objs < upper[:n_legacy] - BEAT_TOL_EUR)),
-            "improvement_eur_max": float(np.max(upper[:n_legacy] - objs)), "position_mean": float(pos.mean()),
-            "position_min": float(pos.min()), "bound_below_lower_eur_mean": float(np.mean(lower[:n_legacy] - bounds)),
-            "bound_below_lower_eur_min": float(np.min(lower[:n_legacy] - bounds)),
-            "inside_bracket": int(np.sum((objs >= lower[:n_legacy]) & (bounds <= upper[:n_legacy] + BEAT_TOL_EUR))),
-        })
 
     meta = {"profile": prof.describe(), "machine": timing.machine(), "pm10_price": lam, "pm10_price_from": lam_source,
             "scenarios": f"first {n} sealed assessment scenarios ({sealed.key})", "bracket_settings": fs.bracket,

@@ -1,16 +1,16 @@
-"""Benchmark of the MPC's MILP: one solve and one controller day, CBC against HiGHS, and the levers.
+"""Benchmark of the MPC's two solve paths: one solve and one controller day, enum-dp against the MILP, and the levers.
 
     .venv/bin/python benchmarks/bench_mpc.py --profile quick|paper
 
 Writes ``mpc_benchmark.md`` / ``.csv`` to ``paths.figures_dir(profile)``:
 
-1. *one solve* at the profile's h, blocks and gap, each solver, on the states and
-   AR(1) forecasts an MPC day met (median, p90, max ms; gap reached; the cost given up
-   against the paper's problem with one binary a step, solved by HiGHS to 1e-4);
-2. *levers*: ventilation blocks, gap, warm start, horizon, big-M against McCormick,
-   enumeration of the block schedules;
+1. *one solve* at the profile's h, blocks and gap, each solver (``enum-dp``, and the paper's
+   MILP in PuLP with HiGHS and with CBC), on the states and AR(1) forecasts an MPC day met
+   (median, p90, max ms; gap reached; the cost given up against the paper's problem with one
+   binary a step, solved by PuLP's HiGHS to 1e-4);
+2. *levers*: ventilation blocks, gap, horizon, big-M against McCormick;
 3. *one controller day* per solver (wall time, solves, failures, the day's cost);
-4. *the fast path*: ``enum-dp`` (no MILP solver) beside ``highs-enum`` and CBC on the
+4. *the fast path*: ``enum-dp`` (no MILP solver) beside the MILP solvers on the
    same instances and day, as ratios of times, with its objective against CBC's, and
    its cost per simulated day over several days (Python overhead included);
 5. *forecast statistic*: the MPC's day cost with the AR(1) mean against its median,
@@ -36,14 +36,14 @@ import time
 import numpy as np
 
 from ems_core import paths, policies, scenarios
-from ems_core.mpc import default_forecaster, solve_perfect_foresight
+from ems_core.mpc import default_forecaster, foresight_bracket
 from ems_core.outputs import write_sections
 from ems_core.profiles import get_profile
 from ems_core.station import default_station
 
 import _mpc_timing as timing  # benchmarks/, this script's folder
 
-SOLVERS = ("cbc", "pulp-highs", "highs", "highs-enum", "enum-dp")
+SOLVERS = ("cbc", "pulp-highs", "enum-dp")
 #: repeats of each solve, the fastest kept (sub-millisecond solves need more to see past the noise)
 REPEATS = {"cbc": 1, "enum-dp": 20}
 FAST_COLS = ["solver", "solve_median_ms", "solve_median_over_enum_dp", "day_wall_s", "day_wall_over_enum_dp",
@@ -51,24 +51,24 @@ FAST_COLS = ["solver", "solve_median_ms", "solve_median_over_enum_dp", "day_wall
 TIE_COLS = ["tie_break", "n_scenarios", "objective_mean", "objective_diff_vs_nearest_idle", "diff_standard_error"]
 PERDAY_COLS = ["solver", "n_days", "solves_per_day", "day_wall_s_mean", "day_wall_s_median", "day_wall_s_max",
                "solve_total_s_mean", "solve_median_us", "failures", "clips"]
-SOLVE_COLS = ["solver", "horizon_steps", "block_steps", "mip_gap_asked", "warm_start", "bounds", "n", "median_ms",
+SOLVE_COLS = ["solver", "horizon_steps", "block_steps", "mip_gap_asked", "bounds", "n", "median_ms",
               "p90_ms", "max_ms", "gap_reached_max", "failed", "timeouts", "given_up_vs_incumbent_eur_mean",
-              "given_up_vs_bound_rel_max", "max_complementarity_kw"]
+              "given_up_vs_incumbent_rel_max", "max_complementarity_kw"]
 DAY_COLS = ["solver", "horizon_steps", "replan_steps", "block_steps", "solves", "failures", "timeouts_with_incumbent",
             "clips", "solve_median_ms", "solve_max_ms", "solve_total_s", "day_wall_s", "objective", "money_eur",
             "max_complementarity_kw"]
 LOOP_COLS = ["horizon_steps", "block_steps", "solver", "n_scenarios", "objective_mean", "objective_diff_vs_first",
              "day_wall_s_mean", "failures"]
 #: closed-loop configurations (h, blocks, solver) compared on optimization scenarios
-LOOP_CFGS = [(30, 10, "highs-enum"), (30, 10, "enum-dp"), (30, 5, "highs"), (30, 1, "highs"), (60, 20, "highs-enum"),
-             (60, 10, "highs")]
+LOOP_CFGS = [(30, 10, "enum-dp"), (30, 10, "cbc"), (30, 5, "enum-dp"), (30, 1, "pulp-highs"), (60, 20, "enum-dp"),
+             (60, 10, "enum-dp")]
 STAT_COLS = ["statistic", "n_scenarios", "objective_mean", "money_eur_mean", "mean_pm10_ugm3", "objective_diff_vs_mean"]
-PF_COLS = ["what", "objective", "dual_bound", "lp_bound", "money_eur", "mip_gap", "solve_time_s"]
+PF_COLS = ["what", "objective", "lower_bound", "money_eur"]
 
 #: Section 6: the station's switching cost (€), minimum dwell (steps: 20 min) and wear cost (€/kWh),
 #: and the solvers timed with them on and off.
 OPERABLE = dict(switch_cost_eur=0.01, min_dwell_steps=10, wear_cost_eur_per_kwh=0.0)
-OPERABLE_SOLVERS = ("enum-dp", "highs-enum", "highs", "cbc")
+OPERABLE_SOLVERS = ("enum-dp", "pulp-highs", "cbc")
 OPERABLE_COLS = ["solver", "switch_cost_eur", "min_dwell_steps", "wear_cost_eur_per_kwh", "pm10_price", "n",
                  "solve_median_ms_off", "solve_median_ms_on", "solve_median_on_over_off", "solve_max_ms_on", "failed_on",
                  "day_wall_s_off", "day_wall_s_on", "day_wall_on_over_off", "day_switches_off", "day_switches_on",
@@ -205,9 +205,9 @@ def main(argv=None) -> int:
         rows = operable_rows(station, fc, w, h=h, N=N, bs=bs, gap=gap, tl=tl, n_instances=sz["instances"])
         meta = {"profile": prof.describe(), "machine": timing.machine(), "scenario": f"assessment #{args.scenario}",
                 "scenario_key": ass.key, "wall_s": round(time.perf_counter() - t_start, 1)}
-        csv_path, md_path = timing.write_tables(
-            [(OPERABLE_TITLE, rows, OPERABLE_COLS)], timing.figures_path(prof.name, "mpc_operable_benchmark"), meta,
-            f"MPC with switching cost and dwell, profile {prof.name}")
+        csv_path, md_path = write_sections(paths.figures_dir(prof.name) / "mpc_operable_benchmark",
+                                           [(OPERABLE_TITLE, rows, OPERABLE_COLS)], meta=meta,
+                                           title=f"MPC with switching cost and dwell, profile {prof.name}")
         print(md_path.read_text())
         print(f"wrote {md_path} and {csv_path}")
         return 0
@@ -235,16 +235,16 @@ def main(argv=None) -> int:
         print(f"  {solver:11s} median {row['median_ms']:.1f} ms, max {row['max_ms']:.1f} ms", flush=True)
 
     levers = [
-        dict(solver="highs", block_steps=1, mip_gap=1e-2),
-        dict(solver="highs", block_steps=1, mip_gap=1e-2, bounds="bigm"),
-        dict(solver="highs", block_steps=5, mip_gap=gap),
-        dict(solver="highs", block_steps=10, mip_gap=gap),
-        dict(solver="highs", block_steps=10, mip_gap=gap, warm_start=True),
-        dict(solver="highs", block_steps=10, mip_gap=gap, bounds="bigm"),
-        dict(solver="highs", block_steps=15, mip_gap=gap),
-        dict(solver="highs-enum", block_steps=10, mip_gap=gap),
-        dict(solver="highs-enum", block_steps=15, mip_gap=gap),
-        dict(solver="highs-enum", block_steps=20, mip_gap=gap),
+        dict(solver="pulp-highs", block_steps=1, mip_gap=1e-2),
+        dict(solver="pulp-highs", block_steps=1, mip_gap=1e-2, bounds="bigm"),
+        dict(solver="pulp-highs", block_steps=5, mip_gap=gap),
+        dict(solver="pulp-highs", block_steps=10, mip_gap=gap),
+        dict(solver="pulp-highs", block_steps=10, mip_gap=gap, bounds="bigm"),
+        dict(solver="pulp-highs", block_steps=15, mip_gap=gap),
+        dict(solver="enum-dp", block_steps=5, mip_gap=gap),
+        dict(solver="enum-dp", block_steps=10, mip_gap=gap),
+        dict(solver="enum-dp", block_steps=15, mip_gap=gap),
+        dict(solver="enum-dp", block_steps=20, mip_gap=gap),
     ]
     lever_rows = []
     for lv in levers:
@@ -254,7 +254,7 @@ def main(argv=None) -> int:
         print(f"  lever {lv}: median {row['median_ms']:.1f} ms", flush=True)
     for h2, b2 in ((30, 10), (60, 20)) if h != 30 else ((60, 20), (60, 10)):
         inst2 = timing.reforecast(inst, fc, h2)
-        for solver in ("highs", "highs-enum"):
+        for solver in ("pulp-highs", "enum-dp"):
             row = timing.time_solves(station, inst2, solver=solver, horizon_steps=h2, block_steps=b2, mip_gap=gap,
                                      time_limit_s=tl, repeat=3)
             lever_rows.append(row)
@@ -266,13 +266,13 @@ def main(argv=None) -> int:
         day_rows.append(r)
         print(f"  day {solver:11s} {r['day_wall_s']:.3f} s, objective {r['objective']:.3f}", flush=True)
 
-    # the fast path beside highs-enum and CBC: same instances, same day, one run
+    # the fast path beside the MILP solvers: same instances, same day, one run
     by_solve = {r["solver"]: r for r in solve_rows}
     by_day = {r["solver"]: r for r in day_rows}
     cbc_obj = np.array(by_solve["cbc"]["objectives"])
     cbc_modes = first_modes(station, inst, "cbc", h, N, bs, gap, tl)
     fast_rows = []
-    for solver in ("enum-dp", "highs-enum", "cbc"):
+    for solver in ("enum-dp", "pulp-highs", "cbc"):
         sr, dr = by_solve[solver], by_day[solver]
         modes = cbc_modes if solver == "cbc" else first_modes(station, inst, solver, h, N, bs, gap, tl)
         fast_rows.append({
@@ -284,7 +284,7 @@ def main(argv=None) -> int:
             "day_objective_diff_vs_cbc_eur": dr["objective"] - by_day["cbc"]["objective"],
         })
     perday_rows = []
-    for solver in ("enum-dp", "highs-enum"):
+    for solver in ("enum-dp", "pulp-highs"):
         n_days = sz["fast_days"] if solver == "enum-dp" else max(1, sz["fast_days"] // 10)
         days = [timing.time_day(station, fc, opt.braking_kwh[k], solver, horizon_steps=h, replan_steps=N,
                                 block_steps=bs, time_limit_s=tl, mip_gap=gap) for k in range(n_days)]
@@ -345,23 +345,24 @@ def main(argv=None) -> int:
     operable = operable_rows(station, fc, w, h=h, N=N, bs=bs, gap=gap, tl=tl, n_instances=sz["instances"])
 
     greedy = policies.run_day(station, policies.GreedyPolicy(station), w).trajectory
-    pf = solve_perfect_foresight(station, w, time_limit_s=30.0, mip_gap=1e-3)
-    pf_rows = [dict(what="perfect foresight (HiGHS, 720 binaries)", **pf.as_dict()),
+    br = foresight_bracket(station, w)
+    pf_rows = [dict(what="perfect foresight (the clairvoyant bracket's plan)", objective=br.upper_eur,
+                    lower_bound=br.lower_eur, money_eur=br.money_eur),
                dict(what="greedy", objective=float(greedy.objective), money_eur=float(greedy.cost_eur)),
                dict(what=f"MPC {m.solver}", objective=by_day[m.solver]["objective"],
                     money_eur=by_day[m.solver]["money_eur"])]
 
     meta = {"profile": prof.describe(), "machine": timing.machine(), "scenario": f"assessment #{args.scenario}",
             "scenario_key": ass.key, "instances": f"{len(inst)} re-planning states of that day's MPC, every {every}",
-            "reference": f"one binary a step, HiGHS gap {timing.REFERENCE_GAP}, limit {timing.REFERENCE_TIME_LIMIT_S}s, "
+            "reference": f"one binary a step, PuLP's HiGHS gap {timing.REFERENCE_GAP}, limit {timing.REFERENCE_TIME_LIMIT_S}s, "
                          f"{len(ref_inst)} instances; median {np.median(ref['times_s']):.2f} s, "
                          f"max {np.max(ref['times_s']):.2f} s, statuses {sorted(set(ref['statuses']))}",
             "forecast": type(fc).__name__, "wall_s": round(time.perf_counter() - t_start, 1)}
     sections = [
         ("One solve at the profile's settings", solve_rows, SOLVE_COLS),
-        ("Levers (HiGHS)", lever_rows, SOLVE_COLS),
+        ("Levers (PuLP's HiGHS and enum-dp)", lever_rows, SOLVE_COLS),
         ("One controller day", day_rows, DAY_COLS),
-        ("The fast path: enum-dp beside highs-enum and CBC (same instances and day; ratios of times)",
+        ("The fast path: enum-dp beside the MILP in PuLP (same instances and day; ratios of times)",
          fast_rows, FAST_COLS),
         ("Cost per simulated day (optimization scenarios; Python overhead included)", perday_rows, PERDAY_COLS),
         ("enum-dp's tie rule in closed loop (MPC days on optimization scenarios, paired differences)",

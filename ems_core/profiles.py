@@ -16,6 +16,8 @@ from pathlib import Path
 #: the MPC's horizon solvers (``mpc.solver``), described in :class:`MpcSettings`; the controller
 #: (:data:`ems_core.mpc.controller.SOLVERS`) reads this tuple, so that ``--set`` checks the same list
 MPC_SOLVERS = ("enum-dp", "highs-enum", "highs", "pulp-highs", "cbc")
+#: the solver of both profiles: what the assessment runs
+DEFAULT_MPC_SOLVER = "enum-dp"
 
 
 @dataclass(frozen=True)
@@ -48,7 +50,7 @@ class MpcSettings:
     # solver: gap 0, cannot time out; the fastest, figures/mpc_benchmark.md), "highs-enum" (the
     # same schedules, one LP each), "highs" (the MILP built once in highspy), "pulp-highs"
     # (PuLP's HiGHS interface) or "cbc" (PuLP's bundled CBC, the reference formulation)
-    solver: str = "enum-dp"
+    solver: str = DEFAULT_MPC_SOLVER
     time_limit_s: float = 5.0  # per solve; past it the controller falls back
     mip_gap: float = 1e-3  # relative optimality gap accepted
     ventilation_block_steps: int = 10  # ventilation held over blocks of this many steps

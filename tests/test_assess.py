@@ -104,13 +104,17 @@ def test_bad_inputs_are_refused(station, braking, tmp_path):
         assess.assess(station, QUICK, braking[:, :10], ["greedy"], cache_root=tmp_path)
 
 
-@pytest.mark.slow  # SDPO's value functions and two perfect-foresight MILPs; the bound is also checked on a short day in test_mpc_controller
-def test_perfect_foresight_is_below_every_strategy_on_each_scenario(station, tmp_path):
-    """The clairvoyant plan bounds every non-anticipative strategy, scenario by scenario.
+#: The bracket's upper is dynamics.simulate's Σ L_t of its plan, which the assessment's simulator plays
+#: again: the same sums of ≤ 720 terms of ≤ 1 €, equal to ~1e-13 €.
+RESIMULATED_TOL_EUR = 1e-9
 
-    The plan is solved to the quick profile's 1 % gap; the margin to the best
-    strategy is tens of euros on the criterion, far beyond that gap.
-    """
+
+@pytest.mark.slow  # SDPO's value functions and two clairvoyant brackets; the bound is also checked on a short day in test_mpc_controller
+def test_perfect_foresight_is_below_every_strategy_on_each_scenario(station, tmp_path):
+    """The clairvoyant bracket, scenario by scenario: its lower bound is below every non-anticipative
+    strategy (a theorem: each plays a feasible plan of the clairvoyant problem), and so is the
+    bracket's own plan here (not a theorem: on these days its margin to the best strategy is
+    several euros, far more than the bracket's width)."""
     from ems_core.scenarios import load_or_make_sets
 
     _, sealed = load_or_make_sets(station, QUICK)
@@ -119,6 +123,9 @@ def test_perfect_foresight_is_below_every_strategy_on_each_scenario(station, tmp
         station, QUICK, w, ["greedy", "mpc", "sdpo", "perfect_foresight"], executor="serial",
         cache_root=tmp_path, progress=False,
     )
-    pf = res.metrics["perfect_foresight"]["objective"]
+    pf = res.metrics["perfect_foresight"]
+    assert np.all(pf["lower_eur"] <= pf["upper_eur"])
+    np.testing.assert_allclose(pf["upper_eur"], pf["objective"], rtol=0, atol=RESIMULATED_TOL_EUR)  # the plan it played
     for s in ("greedy", "mpc", "sdpo"):
-        assert np.all(pf < res.metrics[s]["objective"]), s
+        assert np.all(pf["lower_eur"] < res.metrics[s]["objective"]), s
+        assert np.all(pf["objective"] < res.metrics[s]["objective"]), s

@@ -329,8 +329,3 @@ def test_bracket_refuses_bad_input(station):
         foresight_bracket(station, np.full(T + 1, -1.0))
     with pytest.raises(ValueError, match="non-negative integer"):
         BracketSettings(n_line=1.5)
-
-
-def test_paper_profile_checks_at_least_200_scenarios_by_milp():
-    assert FORESIGHT_SETTINGS["paper"].milp_check_scenarios >= 200
-    assert FORESIGHT_SETTINGS["quick"].milp_check_scenarios < FORESIGHT_SETTINGS["paper"].milp_check_scenarios

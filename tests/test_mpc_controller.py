@@ -1,4 +1,4 @@
-"""The MPC controller and the perfect-foresight bound in closed loop (policies.run_day)."""
+"""The MPC controller in closed loop (policies.run_day), and the clairvoyant bound against it."""
 
 from __future__ import annotations
 
@@ -8,12 +8,13 @@ import pytest
 from ems_core import policies
 from ems_core.mpc import (
     ExactForecast,
+    ForesightBracketPolicy,
     MpcPolicy,
-    PerfectForesightPolicy,
     PersistenceForecast,
     ProfileForecast,
     build_mpc_policy,
-    solve_perfect_foresight,
+    foresight_bracket,
+    solve_foresight_milp,
 )
 from ems_core.mpc import milp
 from ems_core.station import default_station
@@ -30,9 +31,8 @@ PLAN_STATE_ATOL = 1e-6
 #: allowance below; 30 s is far more than a 60-step day needs (a timeout would fail the test loudly).
 SHORT_DAY_MIP_GAP = 1e-6
 SHORT_DAY_TIME_LIMIT_S = 30
-#: The full day's MILP is solved to 1 % (the quick profile's check gap), within 20 s.
+#: The full day's MILP check is solved to 1 %, with no time limit, from the bracket's plan.
 FULL_DAY_MIP_GAP = 1e-2
-FULL_DAY_TIME_LIMIT_S = 20
 #: a time limit no solve can meet (a nanosecond): every re-planning must fall back
 IMPOSSIBLE_TIME_LIMIT_S = 1e-9
 
@@ -70,7 +70,7 @@ def braking_scenario(station, seed=3):
     return w
 
 
-@pytest.mark.parametrize("solver", ["highs", "enum-dp"])
+@pytest.mark.parametrize("solver", ["pulp-highs", "enum-dp"])
 def test_exact_forecast_mpc_equals_its_prediction(short_station, solver):
     """h = T, N_mpc = T and the true braking as forecast: one solve, whose prediction the simulator reproduces."""
     T = short_station.n_steps
@@ -85,53 +85,52 @@ def test_exact_forecast_mpc_equals_its_prediction(short_station, solver):
     np.testing.assert_allclose(res.trajectory.pm10_ugm3, pol.plans[0].pm10_ugm3, rtol=0, atol=PLAN_STATE_ATOL)
 
 
-def test_perfect_foresight_policy_plays_its_plan_and_bounds(short_station):
+def test_clairvoyant_bounds_every_strategy_on_the_short_day(short_station):
+    """The bracket's plan is played as planned; its lower bound, and the dual bound of the MILP solved
+    to SHORT_DAY_MIP_GAP (net of the tie-break), are below greedy, the reference and MPC days; the
+    MILP's incumbent is within its gap of its bound, and neither plan costs more than greedy."""
     T = short_station.n_steps
     w = braking_scenario(short_station, seed=4)
-    pol = PerfectForesightPolicy(short_station, mip_gap=SHORT_DAY_MIP_GAP, time_limit_s=SHORT_DAY_TIME_LIMIT_S, relaxation=True)
+    pol = ForesightBracketPolicy(short_station)
     assert pol.clairvoyant
     res = policies.run_day(short_station, pol, w)
-    r = pol.result
-    assert r.plan.status == milp.OPTIMAL
-    assert res.trajectory.objective == pytest.approx(r.objective, abs=OBJECTIVE_TOL_EUR)
-    assert r.lp_bound <= r.objective + OBJECTIVE_TOL_EUR and r.dual_bound <= r.objective + OBJECTIVE_TOL_EUR
-    # solved to the gap asked, the bound is the optimum up to the tie-break allowance
-    assert r.objective - r.dual_bound <= (SHORT_DAY_MIP_GAP * r.objective + tie_break_allowance_eur(short_station)
-                                          + OBJECTIVE_TOL_EUR)
-    # the bound holds against every strategy on this scenario
+    br = pol.result
+    assert res.trajectory.objective == pytest.approx(br.upper_eur, abs=OBJECTIVE_TOL_EUR)
+    m = solve_foresight_milp(short_station, w, mip_gap=SHORT_DAY_MIP_GAP, start=br)
+    assert m.dual_bound_eur <= m.objective_eur + OBJECTIVE_TOL_EUR
+    assert m.objective_eur - m.dual_bound_eur <= (SHORT_DAY_MIP_GAP * m.objective_eur
+                                                  + tie_break_allowance_eur(short_station) + OBJECTIVE_TOL_EUR)
     greedy = policies.run_day(short_station, policies.GreedyPolicy(short_station), w).trajectory.objective
     ref = policies.run_day(short_station, policies.ReferencePolicy(), w).trajectory.objective
+    others = [greedy, ref]
     for fc in (PersistenceForecast(T), ProfileForecast(np.stack([w, braking_scenario(short_station, 9)]))):
-        mpc = policies.run_day(short_station, MpcPolicy(short_station, fc, horizon_steps=20, replan_steps=5,
-                                                        block_steps=5, solver="highs-enum"), w)
-        assert r.dual_bound <= mpc.trajectory.objective
-    assert r.dual_bound <= greedy and r.dual_bound <= ref
-    assert r.objective <= greedy
+        others.append(policies.run_day(short_station, MpcPolicy(short_station, fc, horizon_steps=20, replan_steps=5,
+                                                                block_steps=5), w).trajectory.objective)
+    for bound in (br.lower_eur, m.dual_bound_eur):
+        assert all(bound <= o for o in others)
+    assert br.upper_eur <= greedy and m.objective_eur <= greedy
 
 
-def test_perfect_foresight_needs_the_scenario(short_station):
-    with pytest.raises(ValueError):
-        PerfectForesightPolicy(short_station).start_day(None)
-
-
-@pytest.mark.slow  # a full-day MILP and three MPC days; the same bounds hold on the short day above by default
+@pytest.mark.slow  # a full-day bracket, its MILP check and three MPC days; the short day above checks the same by default
 def test_full_day_bounds_against_greedy_and_mpc(station):
-    """Default station, one day: LP ≤ MILP bound ≤ MILP plan ≤ greedy, and the bound ≤ MPC (three solvers)."""
+    """Default station, one day: bracket lower ≤ MILP incumbent ≤ greedy, and the MILP's bound ≤ MPC (each solver)."""
     w = braking_scenario(station, seed=8)
-    pf = solve_perfect_foresight(station, w, time_limit_s=FULL_DAY_TIME_LIMIT_S, mip_gap=FULL_DAY_MIP_GAP)
-    assert pf.plan.ok
-    assert pf.lp_bound <= pf.objective + OBJECTIVE_TOL_EUR
-    assert pf.dual_bound <= pf.objective + OBJECTIVE_TOL_EUR
+    br = foresight_bracket(station, w)
+    m = solve_foresight_milp(station, w, mip_gap=FULL_DAY_MIP_GAP, start=br)
+    assert br.lower_eur <= m.objective_eur + OBJECTIVE_TOL_EUR
+    assert m.dual_bound_eur <= m.objective_eur + OBJECTIVE_TOL_EUR
     # within the gap asked, up to the tie-break
-    assert pf.objective - pf.dual_bound <= FULL_DAY_MIP_GAP * pf.objective + tie_break_allowance_eur(station) + OBJECTIVE_TOL_EUR
+    assert m.objective_eur - m.dual_bound_eur <= (FULL_DAY_MIP_GAP * m.objective_eur + tie_break_allowance_eur(station)
+                                                  + OBJECTIVE_TOL_EUR)
     greedy = policies.run_day(station, policies.GreedyPolicy(station), w).trajectory.objective
-    assert pf.objective <= greedy
+    assert m.objective_eur <= greedy
     fc = ProfileForecast(np.stack([braking_scenario(station, s) for s in range(10, 20)]))
-    for solver in ("highs-enum", "cbc", "enum-dp"):
+    for solver in ("pulp-highs", "cbc", "enum-dp"):
         pol = MpcPolicy(station, fc, horizon_steps=30, replan_steps=10, block_steps=10, solver=solver)
         mpc = policies.run_day(station, pol, w)
         assert mpc.failures == 0
-        assert pf.dual_bound <= mpc.trajectory.objective
+        assert m.dual_bound_eur <= mpc.trajectory.objective
+        assert br.lower_eur <= mpc.trajectory.objective
 
 
 def test_timeout_triggers_fallback_and_is_counted(short_station):
@@ -139,7 +138,7 @@ def test_timeout_triggers_fallback_and_is_counted(short_station):
     T = short_station.n_steps
     w = braking_scenario(short_station)
     pol = MpcPolicy(short_station, PersistenceForecast(T), horizon_steps=30, replan_steps=10, block_steps=1,
-                    solver="highs", time_limit_s=IMPOSSIBLE_TIME_LIMIT_S)
+                    solver="pulp-highs", time_limit_s=IMPOSSIBLE_TIME_LIMIT_S)
     res = policies.run_day(short_station, pol, w)
     assert len(pol.solve_log) == T // 10
     assert res.failures == T // 10 == pol.stats.failures
@@ -151,8 +150,7 @@ def test_timeout_triggers_fallback_and_is_counted(short_station):
 def test_replanning_schedule_and_interface(short_station):
     T = short_station.n_steps
     w = braking_scenario(short_station)
-    pol = MpcPolicy(short_station, PersistenceForecast(T), horizon_steps=20, replan_steps=7, block_steps=10,
-                    solver="highs-enum")
+    pol = MpcPolicy(short_station, PersistenceForecast(T), horizon_steps=20, replan_steps=7, block_steps=10)
     res = policies.run_day(short_station, pol, w)
     assert [r.t for r in pol.solve_log] == list(range(0, T, 7))
     assert res.decision_times_s.shape == (T,)
@@ -171,7 +169,7 @@ def test_build_mpc_policy_plays_the_profile(short_station):
 
     mpc = get_profile("quick").mpc
     T = short_station.n_steps
-    pol = build_mpc_policy(short_station, get_profile("quick"), forecaster=PersistenceForecast(T), solver="highs-enum")
+    pol = build_mpc_policy(short_station, get_profile("quick"), forecaster=PersistenceForecast(T))
     res = policies.run_day(short_station, pol, braking_scenario(short_station))
     assert res.failures == 0
     assert [r.t for r in pol.solve_log] == list(range(0, T, mpc.replan_steps))

@@ -5,7 +5,10 @@ model: with them every MPC solver must return the plans it returned before these
 features existed: the same modes, and floats equal to the cross-machine tolerance of
 :mod:`ems_core.ulps`. ``data/golden_mpc.npz`` holds them, computed by
 :func:`golden_plans` with the code of commit 2ae0064 (main before issue 13 was merged: before the MPC side of
-issue 13): regenerate it only on purpose, with
+issue 13). It also holds the plans of the solvers issue 18 deleted (``highs``, ``highs-enum`` and the
+LP relaxation): they are no longer compared as golden plans, but their objectives bound enum-dp's on
+the same horizons (:func:`test_deleted_solvers_golden_objectives_bound_enum_dp`). Regenerate the file
+only on purpose, with
 
     PYTHONPATH=. .venv/bin/python tests/test_mpc_operable.py --write-golden
 """
@@ -23,7 +26,6 @@ from ems_core import policies
 from ems_core.mpc import ExactForecast, MpcPolicy, milp
 from ems_core.mpc.controller import make_solver
 from ems_core.mpc.enumdp import _code_costs, solve_enum_dp
-from ems_core.mpc.highs import HighsSolver
 from ems_core.station import default_station
 
 #: Primal feasibility of HiGHS and CBC is 1e-7 on rows of O(1-100) entries: an optimum
@@ -45,16 +47,21 @@ PLAN_FIELDS = ("objective", "battery_kw", "charge_kw", "discharge_kw", "mode", "
 GOLDEN_CASES = (
     ("enum-dp", 30, 10, "all"),
     ("enum-dp", 60, (5, 5, 10), "all"),
-    ("highs", 30, 10, "all"),
-    ("highs", 30, 5, "all"),
-    ("highs", 12, 1, "first3"),
-    ("highs-enum", 30, 10, "all"),
     ("cbc", 30, 10, "first3"),
     ("pulp-highs", 30, 10, "first3"),
-    ("highs-relax", 30, 1, "first3"),
 )
 #: Closed-loop days of the golden file: (solver, block steps), the true scenario as forecast.
-GOLDEN_DAYS = (("enum-dp", 10), ("highs-enum", 10))
+GOLDEN_DAYS = (("enum-dp", 10),)
+#: Cases of the golden file whose solver issue 18 deleted: (solver, horizon, blocks, which states, exact).
+#: ``exact``: the solver was exact on the block problem (highs-enum), else a MILP to GOLDEN_GAP.
+DELETED_CASES = (
+    ("highs", 30, 10, "all", False),
+    ("highs", 30, 5, "all", False),
+    ("highs", 12, 1, "first3", False),
+    ("highs-enum", 30, 10, "all", True),
+)
+#: Keys of the golden file that no kept case writes: the deleted solvers' plans and day.
+DELETED_PREFIXES = ("highs__", "highs-enum__", "highs-relax__", "day__highs-enum__")
 #: Re-planning states kept from the day (every k-th of its 144).
 GOLDEN_EVERY = 18
 #: Solver settings of the golden plans (the profile's time limit and gap).
@@ -66,10 +73,12 @@ def _case_key(solver, h, blocks) -> str:
     return f"{solver}__h{h}__b{b}"
 
 
+def _horizon(station, h, blocks, t, soc, pm10, fc) -> milp.HorizonData:
+    return milp.horizon_data(station, int(t), h, float(soc), float(pm10), fc[:h], block_steps=blocks)
+
+
 def _solve(station, solver, h, blocks, t, soc, pm10, fc):
-    d = milp.horizon_data(station, int(t), h, float(soc), float(pm10), fc[:h], block_steps=blocks)
-    if solver == "highs-relax":
-        return make_solver("highs", time_limit_s=GOLDEN_TIME_LIMIT_S, mip_gap=GOLDEN_GAP)(d, relax=True)
+    d = _horizon(station, h, blocks, t, soc, pm10, fc)
     return make_solver(solver, time_limit_s=GOLDEN_TIME_LIMIT_S, mip_gap=GOLDEN_GAP)(d)
 
 
@@ -100,7 +109,8 @@ def _golden_inputs(station):
     """The states and forecasts an MPC day met, and that day's scenario (for the generator only)."""
     from ems_core import scenarios
     from ems_core.mpc import make_forecaster
-    from ems_core.mpc.timing import instances_from_day, reforecast
+    sys.path.insert(0, str(Path(__file__).parents[1] / "benchmarks"))
+    from _mpc_timing import instances_from_day, reforecast
     from ems_core.profiles import get_profile
 
     prof = get_profile("quick")
@@ -137,7 +147,8 @@ def test_defaults_reproduce_the_golden_plans(station):
 
     golden, states, w = _load_golden()
     now = golden_plans(station, states, w)
-    assert sorted(now) == sorted(k for k in golden if not k.startswith("state__") and k != "braking_kwh")
+    kept = [k for k in golden if not k.startswith(("state__", "braking_kwh", *DELETED_PREFIXES))]
+    assert sorted(now) == sorted(kept)
     power_kw = power_scale_kw(station)
     scales = {"battery_kw": power_kw, "charge_kw": power_kw, "discharge_kw": power_kw, "ub_kw": power_kw,
               "grid_kwh": power_kw * station.dt_h}  # a step's grid energy can cancel to near zero
@@ -147,6 +158,25 @@ def test_defaults_reproduce_the_golden_plans(station):
         problems[key] = disagreement(val, golden[key], exact=field == "mode", scale=scales.get(field, 0.0))
     problems = {k: v for k, v in problems.items() if v}
     assert not problems, "differs from the plans before issue 13:\n" + "\n".join(f"{k}: {v}" for k, v in problems.items())
+
+
+def test_deleted_solvers_golden_objectives_bound_enum_dp(station):
+    """The golden plans of the deleted solvers, on the same horizons: enum-dp's optimum is never above
+    a MILP's incumbent, which is within GOLDEN_GAP of it (plus the most the tie-break ε can shift
+    Σ L between two optima of the ε-objective); the exact enumeration (highs-enum) found the same optimum."""
+    golden, states, _ = _load_golden()
+    for solver, h, blocks, which, exact in DELETED_CASES:
+        before = golden[f"{_case_key(solver, h, blocks)}__objective"][:, 0]
+        idx = range(len(states["t"])) if which == "all" else range(3)
+        for i, old in zip(idx, before, strict=True):
+            d = _horizon(station, h, blocks, states["t"][i], states["soc_kwh"][i], states["pm10_ugm3"][i],
+                         states["forecast_kwh"][i])
+            now = solve_enum_dp(d).objective
+            eps = d.throughput_penalty * d.dt_h * d.h * (d.power_max_kw - d.power_min_kw)
+            assert now <= old + eps + AGREE_TOL_EUR, (solver, i, now, old)
+            assert old <= (now + eps) / (1.0 - GOLDEN_GAP) + AGREE_TOL_EUR, (solver, i, now, old)
+            if exact:
+                assert abs(now - old) <= eps + AGREE_TOL_EUR, (solver, i, now, old)
 
 
 # -- a MILP worked by hand: one forced switch ----------------------------------------------------
@@ -173,13 +203,11 @@ def forced_switch_problem(**changes) -> milp.HorizonData:
     return milp.HorizonData(**kw)
 
 
-MILP_SOLVERS = ["cbc", "pulp-highs", "highspy"]
+MILP_SOLVERS = ["cbc", "pulp-highs"]
 
 
 def solve_milp(d: milp.HorizonData, name: str) -> milp.Plan:
-    if name == "highspy":
-        return HighsSolver(time_limit_s=60.0, mip_gap=REFERENCE_GAP).solve(d)
-    return milp.solve_pulp(d, "cbc" if name == "cbc" else "highs", time_limit_s=60.0, mip_gap=REFERENCE_GAP)
+    return milp.solve_pulp(d, name, time_limit_s=60.0, mip_gap=REFERENCE_GAP)
 
 
 @pytest.mark.parametrize("name", MILP_SOLVERS)
@@ -346,7 +374,7 @@ def assert_operable(d: milp.HorizonData, plan: milp.Plan):
 
 
 def test_enum_dp_equals_milp_with_switching_dwell_and_wear(station):
-    """The same optimum as HiGHS's MILP (and CBC's on every fourth) on random horizons; and the
+    """The same optimum as the MILP by PuLP's HiGHS (and CBC's on every fourth) on random horizons; and the
     costs matter: on many of them the plan without them is dearer or infeasible under them."""
     rng = np.random.default_rng(2025)
     changed = 0
@@ -354,7 +382,7 @@ def test_enum_dp_equals_milp_with_switching_dwell_and_wear(station):
     for trial in range(n):
         d = random_operable_instance(station, rng)
         fast = solve_enum_dp(d)
-        refs = [solve_milp(d, "highspy")] + ([solve_milp(d, "cbc")] if trial % 4 == 0 else [])
+        refs = [solve_milp(d, "pulp-highs")] + ([solve_milp(d, "cbc")] if trial % 4 == 0 else [])
         for ref in refs:
             assert ref.status == milp.OPTIMAL, trial
             assert abs(fast.objective - ref.objective) <= AGREE_TOL_EUR, (trial, fast.objective, ref.objective)
@@ -365,19 +393,18 @@ def test_enum_dp_equals_milp_with_switching_dwell_and_wear(station):
     assert changed >= n // 4, f"the costs changed the plan on {changed} of {n} instances only"
 
 
-def test_highs_enum_with_carried_in_dwell(station):
-    """The LP-per-schedule enumeration skips the schedules the carried-in dwell forbids."""
+def test_enum_dp_with_carried_in_dwell_equals_milp(station):
+    """enum-dp skips the schedules the carried-in dwell forbids: the MILP's optimum, and both plans hold
+    the previous mode over the held steps."""
     rng = np.random.default_rng(5)
     for _ in range(10):
         d = random_operable_instance(station, rng)
         d = dataclasses.replace(d, prev_mode=1 - int(solve_enum_dp(d).mode[0]), held_steps=min(3, d.h),
                                 min_dwell_steps=max(4, d.min_dwell_steps))
-        if d.n_blocks > 6:
-            continue
-        fast, lp = solve_enum_dp(d), HighsSolver(time_limit_s=60.0, mip_gap=REFERENCE_GAP).solve_enumerate(d)
-        assert lp.status == milp.OPTIMAL
-        assert abs(fast.objective - lp.objective) <= AGREE_TOL_EUR
-        assert np.all(fast.mode[:3] == d.prev_mode) and np.all(lp.mode[:3] == d.prev_mode)
+        fast, ref = solve_enum_dp(d), solve_milp(d, "pulp-highs")
+        assert ref.status == milp.OPTIMAL
+        assert abs(fast.objective - ref.objective) <= AGREE_TOL_EUR
+        assert np.all(fast.mode[:3] == d.prev_mode) and np.all(ref.mode[:3] == d.prev_mode)
 
 
 def test_horizon_data_reads_the_station_and_the_previous_mode(station):
@@ -421,11 +448,11 @@ def inner_runs(mode) -> np.ndarray:
 
 
 #: The plan's predicted Σ L_t against the simulator's for the same controls: enum-dp is exact,
-#: HiGHS's rows are feasible to 1e-7 (kWh, µg/m³) over 60 steps at ≤ 0.1 €/kWh: 1e-6 € is ample.
+#: PuLP's HiGHS's rows are feasible to 1e-7 (kWh, µg/m³) over 60 steps at ≤ 0.1 €/kWh: 1e-6 € is ample.
 PREDICTION_TOL_EUR = 1e-6
 
 
-@pytest.mark.parametrize("solver", ["enum-dp", "highs"])
+@pytest.mark.parametrize("solver", ["enum-dp", "pulp-highs"])
 def test_one_solve_with_exact_forecast_is_what_the_simulator_charges(station, solver):
     """h = T = N_mpc on a 2-hour day, the true braking as forecast: the simulator charges the plan's
     switches and wear exactly as the plan predicted them (money, PM10, switching and wear)."""
@@ -451,7 +478,7 @@ def test_one_solve_with_exact_forecast_is_what_the_simulator_charges(station, so
 LOOP_DWELL_STEPS = 10
 
 
-@pytest.mark.parametrize("solver", ["enum-dp", pytest.param("highs", marks=pytest.mark.slow)])
+@pytest.mark.parametrize("solver", ["enum-dp", pytest.param("pulp-highs", marks=pytest.mark.slow)])
 def test_closed_loop_day_keeps_the_dwell(station, solver):
     """One day of the quick profile's MPC (h = 30, N_mpc = 5) on 5-step blocks: every run of a mode
     between the day's first and last lasts at least the dwell, and the switching cost cuts the switches."""
@@ -476,11 +503,11 @@ def test_fallback_keeps_the_dwell(station):
     pol = MpcPolicy(st, ExactForecast(w), horizon_steps=30, replan_steps=5, solver="enum-dp", block_steps=5)
     solve, calls = pol._solve, [0]
 
-    def flaky(d, relax=False):
+    def flaky(d):
         calls[0] += 1
         if calls[0] % 2 == 0:
             raise RuntimeError("solver down")
-        return solve(d, relax)
+        return solve(d)
 
     pol._solve = flaky
     res = policies.run_day(st, pol, w)
@@ -536,10 +563,11 @@ def test_bracket_refuses_a_station_with_costs(station):
 
 @pytest.mark.parametrize("seed", [0, 1])
 def test_foresight_milp_with_costs_equals_brute_force(tiny_costly_station, seed):
-    """The MILP check (started from the clairvoyant MPC) and the time-limited MILP player find the
-    clairvoyant optimum of every schedule enumerated, switching, dwell and wear included; and the
+    """The MILP check (started from the clairvoyant MPC), and its plan played by the simulator, find
+    the clairvoyant optimum of every schedule enumerated, switching, dwell and wear included; and the
     costs matter (the optimum without them breaks the dwell or switches more)."""
-    from ems_core.mpc import PerfectForesightPolicy, solve_foresight_milp
+    from ems_core.mpc import solve_foresight_milp
+    from ems_core.mpc.foresight_check import ForesightMilpPolicy
     from ems_core.mpc.foresight_milp import clairvoyant_mpc_start
 
     st = tiny_costly_station
@@ -549,8 +577,7 @@ def test_foresight_milp_with_costs_equals_brute_force(tiny_costly_station, seed)
     check = solve_foresight_milp(st, w, mip_gap=1e-6, start=clairvoyant_mpc_start(st, w))
     assert abs(check.objective_eur - exact.objective) <= slack
     assert check.dual_bound_eur <= exact.objective + VALUE_TOL
-    pol = PerfectForesightPolicy(st, time_limit_s=60.0, mip_gap=1e-6)
-    tr = policies.run_day(st, pol, w).trajectory  # the simulator checks the dwell
+    tr = policies.run_day(st, ForesightMilpPolicy(st, mip_gap=1e-6), w).trajectory  # the simulator checks the dwell
     assert abs(float(tr.objective) - exact.objective) <= slack
     free = brute_force_clairvoyant(st.replace(ventilation__switch_cost_eur=0.0, ventilation__min_dwell_steps=1,
                                               battery__wear_cost_eur_per_kwh=0.0), w)

@@ -1,21 +1,12 @@
-"""Model predictive control (paper §IV-A, §V-B, appendix B) and the perfect-foresight bound.
+"""Model predictive control (paper §IV-A, §V-B, appendix B) and the clairvoyant bracket.
 
-* :mod:`~ems_core.mpc.milp`: the deterministic problem as a MILP (PuLP model, C̄, envelopes).
-* :mod:`~ems_core.mpc.highs`: the same model in memory for highspy (MILP or block enumeration).
-* :mod:`~ems_core.mpc.forecast`: forecasters (log-AR(1) via :mod:`ems_core.laws`, references, oracle).
-* :mod:`~ems_core.mpc.controller`: :class:`MpcPolicy`.
-* :mod:`~ems_core.mpc.foresight`: the clairvoyant MILP, its LP relaxation, :class:`PerfectForesightPolicy`,
-  and :class:`ForesightBracketPolicy`, which plays the bracket's plan.
-* :mod:`~ems_core.mpc.foresight_bounds`: :func:`foresight_bracket`, a valid lower bound and a feasible
-  plan of the clairvoyant optimum without a MILP, for the paper's model (a station with switching,
-  dwell or wear costs raises :class:`UnsupportedStation`) (:mod:`~ems_core.mpc.foresight_battery`: the exact
-  day-long battery with its duals; :mod:`~ems_core.mpc.foresight_ventilation`: the priced ventilation DP).
-* :mod:`~ems_core.mpc.foresight_milp`: the clairvoyant MILP to a gap with no time limit, started from
-  the bracket's plan (the check on a subsample).
+* :mod:`~ems_core.mpc.milp`: one horizon's deterministic problem, as data and as the paper's MILP in PuLP.
+* :mod:`~ems_core.mpc.enumdp`: the same problem solved exactly without a MILP solver (``enum-dp``).
+* :mod:`~ems_core.mpc.forecast`: the forecasters; :mod:`~ems_core.mpc.controller`: :class:`MpcPolicy`.
+* :mod:`~ems_core.mpc.foresight_bounds`, :mod:`~ems_core.mpc.foresight`: the clairvoyant bracket and
+  :class:`ForesightBracketPolicy`; :mod:`~ems_core.mpc.foresight_milp`: its exact MILP check.
 
-The assessment builds the strategies with :func:`build_mpc_policy`,
-:func:`build_perfect_foresight_policy` or :func:`build_foresight_bracket_policy`
-(and :class:`ems_core.policies.GreedyPolicy`).
+docs/mpc.md and docs/foresight.md explain the methods.
 """
 
 from __future__ import annotations
@@ -24,12 +15,7 @@ import logging
 from dataclasses import dataclass
 
 from ems_core.mpc.controller import MpcPolicy
-from ems_core.mpc.foresight import (
-    ForesightBracketPolicy,
-    ForesightResult,
-    PerfectForesightPolicy,
-    solve_perfect_foresight,
-)
+from ems_core.mpc.foresight import ForesightBracketPolicy
 from ems_core.mpc.foresight_bounds import BracketSettings, ForesightBracket, UnsupportedStation, foresight_bracket
 from ems_core.mpc.foresight_milp import ForesightMilp, MilpCheckError, clairvoyant_mpc_start, solve_foresight_milp
 from ems_core.mpc.forecast import ExactForecast, PersistenceForecast, ProfileForecast, make_forecaster
@@ -39,9 +25,6 @@ log = logging.getLogger(__name__)
 
 __all__ = [
     "MpcPolicy",
-    "PerfectForesightPolicy",
-    "ForesightResult",
-    "solve_perfect_foresight",
     "ForesightBracketPolicy",
     "BracketSettings",
     "ForesightBracket",
@@ -62,7 +45,6 @@ __all__ = [
     "pm10_upper_bound",
     "solve_pulp",
     "build_mpc_policy",
-    "build_perfect_foresight_policy",
     "default_forecaster",
     "FORESIGHT_SETTINGS",
     "foresight_settings",
@@ -71,36 +53,66 @@ __all__ = [
 
 @dataclass(frozen=True)
 class ForesightSettings:
-    """Perfect foresight in one profile."""
+    """The clairvoyant bracket and its MILP check in one profile.
 
-    time_limit_s: float  # the time-limited MILP player (PerfectForesightPolicy): its limit per scenario
-    mip_gap: float  # and its relative gap
-    bracket: BracketSettings  # foresight_bracket, on every assessment scenario (no time limit)
-    milp_check_scenarios: int  # solve_foresight_milp (no time limit) on the first this-many assessment scenarios
-    milp_check_gap: float  # the relative gap that check proves
+    Parameters
+    ----------
+    bracket : BracketSettings
+        The search counts of :func:`foresight_bracket`, run on every assessment scenario.
+    milp_check_scenarios : int
+        :func:`solve_foresight_milp` (no time limit) runs on the first this-many assessment scenarios.
+    milp_check_gap : float
+        The relative gap that check proves.
+    """
+
+    bracket: BracketSettings
+    milp_check_scenarios: int
+    milp_check_gap: float
 
 
-#: Perfect-foresight settings per profile. The full-day MILP has 720 binaries: with a time
-#: limit its result depends on the machine (figures/foresight_benchmark.md measures both ways).
+#: Clairvoyant settings per profile.
 FORESIGHT_SETTINGS = {
-    "quick": ForesightSettings(time_limit_s=10.0, mip_gap=1e-2, bracket=BracketSettings(), milp_check_scenarios=5,
-                               milp_check_gap=1e-3),
-    "paper": ForesightSettings(time_limit_s=30.0, mip_gap=1e-3, bracket=BracketSettings(), milp_check_scenarios=200,
-                               milp_check_gap=1e-3),
+    "quick": ForesightSettings(bracket=BracketSettings(), milp_check_scenarios=5, milp_check_gap=1e-3),
+    "paper": ForesightSettings(bracket=BracketSettings(), milp_check_scenarios=200, milp_check_gap=1e-3),
 }
 
 
 def foresight_settings(profile) -> ForesightSettings:
+    """The clairvoyant settings of a profile.
+
+    Parameters
+    ----------
+    profile : Profile or str
+        A profile or its name; an unknown name gets the quick profile's settings.
+
+    Returns
+    -------
+    ForesightSettings
+    """
     name = profile if isinstance(profile, str) else profile.name
     return FORESIGHT_SETTINGS.get(name, FORESIGHT_SETTINGS["quick"])
 
 
 def default_forecaster(station, profile):
-    """The profile's forecaster, fitted on its optimization set: the log-AR(1) if
-    :mod:`ems_core.laws` provides it, else the per-step mean profile (logged)."""
-    from ems_core import scenarios
+    """The profile's forecaster, fitted on its optimization set.
 
-    opt, _ = scenarios.load_or_make_sets(station, profile)
+    Parameters
+    ----------
+    station : Station
+        The station whose scenario sets are loaded (or made).
+    profile : Profile or str
+        The profile whose optimization set is fitted.
+
+    Returns
+    -------
+    object
+        The log-AR(1) of :mod:`ems_core.laws` (paper §V-B), or the per-step mean profile
+        (:class:`ProfileForecast`, logged) where the laws cannot give it.
+    """
+    from ems_core import scenarios
+    from ems_core.profiles import get_profile
+
+    opt, _ = scenarios.load_or_make_sets(station, get_profile(profile) if isinstance(profile, str) else profile)
     try:
         return make_forecaster(opt, prefer="ar1")
     except (ImportError, AttributeError) as e:  # laws not there yet
@@ -109,7 +121,23 @@ def default_forecaster(station, profile):
 
 
 def build_mpc_policy(station, profile, forecaster=None, **overrides) -> MpcPolicy:
-    """MPC with the profile's settings (``profile.mpc``); ``overrides`` replace any keyword of :class:`MpcPolicy`."""
+    """The MPC with the profile's settings.
+
+    Parameters
+    ----------
+    station : Station
+        The station to control.
+    profile : Profile or str
+        Its ``mpc`` settings give the horizon, re-planning step, solver, time limit, gap and blocks.
+    forecaster : object, optional
+        Anything with ``forecast``; :func:`default_forecaster` if omitted.
+    **overrides
+        Any keyword of :class:`MpcPolicy`, replacing the profile's.
+
+    Returns
+    -------
+    MpcPolicy
+    """
     if isinstance(profile, str):
         from ems_core.profiles import get_profile
 
@@ -129,16 +157,22 @@ def build_mpc_policy(station, profile, forecaster=None, **overrides) -> MpcPolic
     return MpcPolicy(station, forecaster, **kw)
 
 
-def build_perfect_foresight_policy(station, profile, **overrides) -> PerfectForesightPolicy:
-    """The time-limited MILP plan player with :data:`FORESIGHT_SETTINGS` of the profile."""
-    fs = foresight_settings(profile)
-    kw = dict(time_limit_s=fs.time_limit_s, mip_gap=fs.mip_gap)
-    kw.update(overrides)
-    return PerfectForesightPolicy(station, **kw)
-
-
 def build_foresight_bracket_policy(station, profile, **overrides) -> ForesightBracketPolicy:
-    """The bracket's plan player (:func:`foresight_bracket`) with :data:`FORESIGHT_SETTINGS` of the profile."""
+    """The bracket's plan player with the profile's bracket settings.
+
+    Parameters
+    ----------
+    station : Station
+        A station of the paper's model.
+    profile : Profile or str
+        Its :data:`FORESIGHT_SETTINGS` entry gives the bracket's settings.
+    **overrides
+        Keywords of :class:`ForesightBracketPolicy`, replacing the profile's.
+
+    Returns
+    -------
+    ForesightBracketPolicy
+    """
     kw = dict(settings=foresight_settings(profile).bracket)
     kw.update(overrides)
     return ForesightBracketPolicy(station, **kw)

@@ -65,7 +65,7 @@ ventilation switches, imposes a minimum dwell or charges battery wear
 ``battery.wear_cost_eur_per_kwh``) is refused with :class:`UnsupportedStation`
 rather than bracketed wrongly. Its clairvoyant optimum is the MILP's, which
 carries those costs: :func:`ems_core.mpc.foresight_milp.solve_foresight_milp`
-(to a gap, no time limit) or :func:`ems_core.mpc.foresight.solve_perfect_foresight`.
+(to a gap, no time limit).
 
 Every step is deterministic: the same scenario gives the same numbers, and
 a scenario's numbers do not depend on the others (nothing is carried from
@@ -104,7 +104,7 @@ def check_paper_model(station: Station) -> None:
         raise UnsupportedStation(
             f"foresight_bracket bounds the paper's model only (no switching cost, a one-step dwell, no wear cost); "
             f"this station has {given}. Its clairvoyant optimum is the MILP's: "
-            f"ems_core.mpc.solve_foresight_milp (to a gap, no time limit) or solve_perfect_foresight.")
+            f"ems_core.mpc.solve_foresight_milp (to a gap, no time limit).")
 
 
 @dataclass(frozen=True)

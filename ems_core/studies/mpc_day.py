@@ -1,10 +1,9 @@
-"""What notebook 04 computes: one day, every strategy on the same scenario (reference, greedy, MPC,
-perfect foresight), and the same MPC day with each MILP solver.
+"""What notebook 04 computes: one horizon solved both ways, and one MPC day beside the other strategies.
 
-:func:`run_one_day` plays them through :func:`ems_core.policies.run_day` on one assessment
-scenario and keeps what the figures (:mod:`ems_core.plots.mpc`) need: trajectories, the MPC's
-forecasts and solve log, the clairvoyant plan and its bounds. :func:`write_day_costs` and
-:func:`write_solver_days` write their tables into the folder they are given.
+:func:`first_decisions` sets the two solvers' plans of one horizon side by side; :func:`one_day`
+plays the reference, greedy and the clairvoyant bracket's plan on the scenario of an MPC day;
+:func:`solver_days` plays that MPC day with each solver. The ``write_*`` functions write tables
+into the folder they are given.
 """
 
 from __future__ import annotations
@@ -15,30 +14,54 @@ from pathlib import Path
 
 import numpy as np
 
-from ems_core import dynamics, outputs, policies, scenarios
-from ems_core.mpc import build_mpc_policy, build_perfect_foresight_policy, default_forecaster
-from ems_core.mpc.controller import MpcPolicy
-from ems_core.mpc.foresight import PerfectForesightPolicy
+from ems_core import dynamics, outputs, policies
+from ems_core.mpc import build_foresight_bracket_policy, build_mpc_policy, default_forecaster
+from ems_core.mpc.controller import SOLVERS, MpcPolicy
+from ems_core.mpc.foresight import ForesightBracketPolicy
+from ems_core.mpc.milp import HorizonData, Plan
 from ems_core.profiles import Profile, get_profile
 from ems_core.station import Station
 
-SOLVERS = ("cbc", "highs", "highs-enum")
+
+def first_decisions(data: HorizonData, plans: dict[str, Plan], n: int) -> list[dict]:
+    """The plans of one horizon side by side.
+
+    Parameters
+    ----------
+    data : HorizonData
+        The horizon they solve.
+    plans : dict of str to Plan
+        Each solver's plan of it.
+    n : int
+        How many first steps to show (the ones the controller plays, N_mpc).
+
+    Returns
+    -------
+    list of dict
+        One row per solver: status, predicted Σ L_t (€) and its money part (€), the first ``n``
+        battery powers (kW) and modes, as text.
+    """
+    return [{"solver": name, "status": p.status, "objective_eur": p.objective, "money_eur": p.money_eur(data.price),
+             "first_battery_kw": " ".join(f"{u:+.2f}" for u in p.battery_kw[:n]),
+             "first_modes": " ".join(str(int(m)) for m in p.mode[:n])} for name, p in plans.items()]
 
 
 @dataclass
 class OneDay:
+    """One scenario played by every strategy of notebook 04."""
+
     profile: str
     scenario: str  # which scenario, e.g. "assessment #0"
     braking_kwh: np.ndarray  # (T+1,)
     trajectories: dict[str, dynamics.Trajectory]  # name -> closed-loop trajectory
     decision_ms: dict[str, float]  # name -> mean decision time
     mpc: MpcPolicy
-    foresight: PerfectForesightPolicy
+    foresight: ForesightBracketPolicy
     meta: dict = field(default_factory=dict)
 
     def costs(self) -> list[dict]:
         """One row per strategy (criterion, money, discomfort, energy, PM10, saving, decision time),
-        then the clairvoyant problem's two lower bounds."""
+        then the bracket's lower bound of the clairvoyant optimum."""
         rows = []
         ref = self.trajectories["reference"]
         for name, tr in self.trajectories.items():
@@ -52,31 +75,46 @@ class OneDay:
                 "money_saving_vs_reference_eur": float(tr.cost_eur - ref.cost_eur),
                 "decision_mean_ms": self.decision_ms.get(name, float("nan")),
             })
-        r = self.foresight.result
-        rows.append({"strategy": "perfect_foresight_dual_bound", "objective": r.dual_bound})
-        rows.append({"strategy": "perfect_foresight_lp_bound", "objective": r.lp_bound})
+        rows.append({"strategy": "perfect_foresight_lower_bound", "objective": self.foresight.result.lower_eur})
         return rows
 
 
-def run_one_day(station: Station, profile: Profile | str, scenario: int = 0, *, solver: str = "highs-enum") -> OneDay:
-    """Reference (no braking), greedy, MPC (the profile's settings, ``solver``) and perfect foresight on one day."""
+def one_day(station: Station, profile: Profile | str, braking_kwh, mpc: MpcPolicy, played: policies.DayResult,
+            scenario: str) -> OneDay:
+    """The MPC's played day beside the reference, greedy and the bracket's plan on the same scenario.
+
+    Parameters
+    ----------
+    station : Station
+        The station the MPC played.
+    profile : Profile or str
+        The profile (its bracket settings; recorded).
+    braking_kwh : array_like, shape (T+1,)
+        The scenario (kWh a step).
+    mpc : MpcPolicy
+        The policy that played it, its solve log and forecasts kept.
+    played : DayResult
+        What :func:`ems_core.policies.run_day` returned for it.
+    scenario : str
+        Which scenario, for the tables' titles.
+
+    Returns
+    -------
+    OneDay
+    """
     prof = get_profile(profile) if isinstance(profile, str) else profile
-    _, ass = scenarios.load_or_make_sets(station, prof)
-    w = np.asarray(ass.braking_kwh[scenario])
-    fc = default_forecaster(station, prof)
-    mpc = build_mpc_policy(station, prof, fc, solver=solver)
-    pf = build_perfect_foresight_policy(station, prof, relaxation=True)
-    trs, dec = {}, {}
-    runs = [("reference", policies.ReferencePolicy(), False), ("greedy", policies.GreedyPolicy(station), True),
-            ("mpc", mpc, True), ("perfect_foresight", pf, True)]
-    for name, pol, recover in runs:
+    w = np.asarray(braking_kwh, dtype=float)
+    pf = build_foresight_bracket_policy(station, prof)
+    trs = {"mpc": played.trajectory}
+    dec = {"mpc": float(played.decision_times_s.mean() * 1e3)}
+    for name, pol, recover in (("reference", policies.ReferencePolicy(), False),
+                               ("greedy", policies.GreedyPolicy(station), True), ("perfect_foresight", pf, True)):
         res = policies.run_day(station, pol, w, recover_braking=recover)
-        trs[name] = res.trajectory
-        dec[name] = float(res.decision_times_s.mean() * 1e3)
-    meta = {"profile": prof.describe(), "station": station.name, "scenario": f"assessment #{scenario}",
-            "scenario_key": ass.key, "forecaster": type(fc).__name__, "mpc": mpc.summary(),
-            "perfect_foresight": pf.result.as_dict()}
-    return OneDay(prof.name, f"assessment #{scenario}", w, trs, dec, mpc, pf, meta)
+        trs[name], dec[name] = res.trajectory, float(res.decision_times_s.mean() * 1e3)
+    order = ("reference", "greedy", "mpc", "perfect_foresight")
+    meta = {"profile": prof.describe(), "station": station.name, "scenario": scenario,
+            "forecaster": type(mpc.forecaster).__name__, "mpc": mpc.summary(), "perfect_foresight": pf.day_summary()}
+    return OneDay(prof.name, scenario, w, {k: trs[k] for k in order}, dec, mpc, pf, meta)
 
 
 def write_day_costs(day: OneDay, out_dir: str | Path) -> tuple[Path, Path, Path]:
@@ -90,7 +128,14 @@ def write_day_costs(day: OneDay, out_dir: str | Path) -> tuple[Path, Path, Path]
 
 
 def solver_days(station: Station, profile: Profile | str, braking_kwh, solvers=SOLVERS) -> list[dict]:
-    """The same MPC day with each solver: per-solve times (ms), day wall time, the day's objective."""
+    """The same MPC day with each solver.
+
+    Returns
+    -------
+    list of dict
+        One row per solver: :meth:`MpcPolicy.summary`, the day's wall time (s) and objective (€),
+        and every solve's time (ms, ``solve_times_ms``).
+    """
     prof = get_profile(profile) if isinstance(profile, str) else profile
     fc = default_forecaster(station, prof)
     rows = []
