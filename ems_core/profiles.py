@@ -13,10 +13,11 @@ import math
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
-#: the MPC's horizon solvers (``mpc.solver``), described in :class:`MpcSettings`; the controller
-#: (:data:`ems_core.mpc.controller.SOLVERS`) reads this tuple, so that ``--set`` checks the same list
-MPC_SOLVERS = ("enum-dp", "highs-enum", "highs", "pulp-highs", "cbc")
-#: the solver of both profiles: what the assessment runs
+#: the MPC's horizon solvers (``mpc.solver``): ``enum-dp``, the exact solver without a MILP solver
+#: (:mod:`ems_core.mpc.enumdp`), and the paper's MILP in PuLP with HiGHS (``pulp-highs``) or CBC
+#: (``cbc``). :func:`ems_core.mpc.controller.make_solver` dispatches on it and ``--set`` checks it.
+MPC_SOLVERS = ("enum-dp", "pulp-highs", "cbc")
+#: the solver of both profiles and of a bare :class:`ems_core.mpc.MpcPolicy`: what the assessment runs
 DEFAULT_MPC_SOLVER = "enum-dp"
 
 
@@ -46,13 +47,9 @@ class SdpGrid:
 class MpcSettings:
     horizon_steps: int  # h: MILP horizon (steps of Δ)
     replan_steps: int  # N_mpc: re-solve every N_mpc steps
-    # "enum-dp" (every ventilation schedule of the blocks, the battery by exact DP, no MILP
-    # solver: gap 0, cannot time out; the fastest, figures/mpc_benchmark.md), "highs-enum" (the
-    # same schedules, one LP each), "highs" (the MILP built once in highspy), "pulp-highs"
-    # (PuLP's HiGHS interface) or "cbc" (PuLP's bundled CBC, the reference formulation)
-    solver: str = DEFAULT_MPC_SOLVER
-    time_limit_s: float = 5.0  # per solve; past it the controller falls back
-    mip_gap: float = 1e-3  # relative optimality gap accepted
+    solver: str = DEFAULT_MPC_SOLVER  # one of MPC_SOLVERS
+    time_limit_s: float = 5.0  # per MILP solve; past it the controller falls back (enum-dp needs none)
+    mip_gap: float = 1e-3  # relative optimality gap a MILP solve accepts (enum-dp reaches 0)
     ventilation_block_steps: int = 10  # ventilation held over blocks of this many steps
 
 
@@ -79,7 +76,7 @@ QUICK = Profile(
     name="quick",
     scenarios=ScenarioSizes(n_optimization=500, n_assessment=100, n_atoms=8),
     sdp=SdpGrid(n_soc=21, n_pm10=21, n_w=8, n_ub=11, n_ub_online=21),
-    mpc=MpcSettings(horizon_steps=30, replan_steps=5, solver="enum-dp"),
+    mpc=MpcSettings(horizon_steps=30, replan_steps=5),
     assess=AssessSettings(chunk_size=25),
     notes="small counts and coarse grids: for tests and CI, never for conclusions",
 )
@@ -88,7 +85,7 @@ PAPER = Profile(
     name="paper",
     scenarios=ScenarioSizes(n_optimization=5_000, n_assessment=10_000, n_atoms=20),
     sdp=SdpGrid(n_soc=101, n_pm10=81, n_w=30, n_ub=41, n_ub_online=81),
-    mpc=MpcSettings(horizon_steps=30, replan_steps=5, solver="enum-dp"),  # h = 30: bench_mpc.py measures what a longer one buys
+    mpc=MpcSettings(horizon_steps=30, replan_steps=5),  # h = 30: bench_mpc.py measures what a longer one buys
     assess=AssessSettings(chunk_size=250),
     notes="the paper's counts (5,000 / 10,000) and the SDP design's grids",
 )

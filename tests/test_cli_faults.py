@@ -314,7 +314,8 @@ def nothing_runs(monkeypatch):
         ("assess.chunk_size=0", "assess.chunk_size must be a whole number ≥ 1, got 0"),
         ("scenarios.n_assessment=0", "scenarios.n_assessment must be a whole number ≥ 1, got 0"),
         ("sdp.n_soc=1", "sdp.n_soc must be a whole number ≥ 2, got 1"),
-        ("mpc.solver=nonexistent", "mpc.solver must be one of enum-dp, highs-enum, highs, pulp-highs, cbc, got 'nonexistent'"),
+        ("mpc.solver=nonexistent", "mpc.solver must be one of enum-dp, pulp-highs, cbc, got 'nonexistent'"),
+        ("mpc.solver=highs", "mpc.solver must be one of enum-dp, pulp-highs, cbc, got 'highs'"),  # deleted in issue 18
         ("mpc.horizon_steps=0", "mpc.horizon_steps must be a whole number ≥ 1, got 0"),
         ("scenarios.seed=-1", "scenarios.seed must be a whole number ≥ 0, got -1"),
         # and more of the same kinds

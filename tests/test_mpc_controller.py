@@ -180,6 +180,15 @@ def test_build_mpc_policy_plays_the_profile(short_station):
         assert all(np.all(blk == blk[0]) for blk in blocks), plan.mode
 
 
+def test_a_bare_mpc_policy_runs_the_profiles_solver(short_station):
+    """One default, defined once: MpcPolicy without a solver runs what both profiles (and so the assessment) run."""
+    from ems_core.profiles import get_profile
+
+    pol = MpcPolicy(short_station, PersistenceForecast(short_station.n_steps))
+    assert pol.solver == get_profile("quick").mpc.solver == get_profile("paper").mpc.solver == "enum-dp"
+    assert build_mpc_policy(short_station, "quick", forecaster=PersistenceForecast(short_station.n_steps)).solver == pol.solver
+
+
 def test_forecaster_is_fitted_on_the_optimization_set_only(station):
     from ems_core import scenarios
     from ems_core.mpc import make_forecaster

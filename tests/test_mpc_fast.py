@@ -253,7 +253,13 @@ def test_enum_dp_each_schedule_equals_linprog_plus_pm10(station):
         net = station.dt_h * (station.inputs.demand_kw[t0 + 1 : t0 + h + 1] + uv[mode]) - d.braking_kwh
         ref = pm + linprog_battery(d.price, net, d.soc0_kwh, lim, d.throughput_penalty)
         assert abs(solver.last_totals[code] - ref) <= LINPROG_TOL_EUR, code
-    assert plan.dual_bound == pytest.approx(min(solver.last_totals), abs=0)
+    # the plan plays the schedule the documented tie rule picks among the totals, the first within
+    # DECISION_TIE_RTOL of the least
+    from ems_core.policies import DECISION_TIE_RTOL, first_within_tolerance
+
+    starts = np.searchsorted(d.block, np.arange(d.n_blocks))
+    code = int(np.sum(plan.mode[starts] << np.arange(d.n_blocks)))
+    assert code == first_within_tolerance(solver.last_totals, DECISION_TIE_RTOL)
     assert plan.status == milp.OPTIMAL and plan.mip_gap == 0.0
 
 
@@ -261,9 +267,9 @@ def test_enum_dp_refuses_too_many_blocks(station):
     d = milp.horizon_data(station, 0, ENUM_DP_MAX_BLOCKS + 1, 30.0, 80.0, np.ones(30), block_steps=1)
     with pytest.raises(ValueError, match="blocks"):
         solve_enum_dp(d)
-    # the controller's solver hands it to the HiGHS MILP instead
+    # the controller's solver hands it to the MILP through PuLP's HiGHS instead
     plan = make_solver("enum-dp", time_limit_s=30.0, mip_gap=1e-6)(d)
-    assert plan.ok and plan.solver == "highspy"
+    assert plan.ok and plan.solver == "pulp-highs"
 
 
 def eps_objective(d: milp.HorizonData, plan: milp.Plan) -> float:
@@ -283,7 +289,7 @@ def milp_with_first_controls(d: milp.HorizonData, plan: milp.Plan, n: int) -> fl
         v["ubm"][j].lowBound = v["ubm"][j].upBound = min(u, 0.0)
         y = v["y"][int(d.block[j])]
         y.lowBound = y.upBound = int(plan.mode[j])
-    prob.solve(milp.pulp_solver("highs", time_limit_s=60.0, mip_gap=CBC_GAP))
+    prob.solve(milp.pulp_solver("pulp-highs", time_limit_s=60.0, mip_gap=CBC_GAP))
     import pulp
 
     assert prob.sol_status == pulp.LpSolutionOptimal

@@ -1,4 +1,4 @@
-"""The deterministic MILP: a problem solved on paper, the linearizations, the back ends agreeing."""
+"""The deterministic MILP: a problem solved on paper, the linearizations, the two solve paths agreeing."""
 
 from __future__ import annotations
 
@@ -8,7 +8,6 @@ import pytest
 from ems_core import dynamics
 from ems_core.mpc import milp
 from ems_core.mpc.enumdp import solve_enum_dp
-from ems_core.mpc.highs import HighsSolver
 from ems_core.station import default_station
 
 #: Primal feasibility of HiGHS and CBC is 1e-7 on rows whose entries are O(1-100):
@@ -20,21 +19,14 @@ CBC_VALUE_TOL = 1e-5
 #: Relative gap asked of the solvers when two of them are compared.
 COMPARE_GAP = 1e-6
 
-SOLVERS = ["cbc", "pulp-highs", "highspy", "highspy-enum", "enum-dp"]
+SOLVERS = ["cbc", "pulp-highs", "enum-dp"]
 
 
 def solve(data, name, *, gap=COMPARE_GAP, time_limit_s=60.0, relax=False):
     if name == "enum-dp":  # exact, no gap nor time limit, no relaxation
         assert not relax
         return solve_enum_dp(data)
-    if name == "cbc":
-        return milp.solve_pulp(data, "cbc", time_limit_s=time_limit_s, mip_gap=gap, relax=relax)
-    if name == "pulp-highs":
-        return milp.solve_pulp(data, "highs", time_limit_s=time_limit_s, mip_gap=gap, relax=relax)
-    hs = HighsSolver(time_limit_s=time_limit_s, mip_gap=gap)
-    if name == "highspy-enum" and not relax:
-        return hs.solve_enumerate(data)
-    return hs.solve(data, relax=relax)
+    return milp.solve_pulp(data, name, time_limit_s=time_limit_s, mip_gap=gap, relax=relax)
 
 
 @pytest.fixture(scope="module")
@@ -79,7 +71,7 @@ def test_hand_problem_optimum(name):
     np.testing.assert_allclose(plan.grid_kwh, [0.0, 0.0], atol=VALUE_TOL)
 
 
-@pytest.mark.parametrize("name", ["highspy", "enum-dp"])
+@pytest.mark.parametrize("name", ["pulp-highs", "enum-dp"])
 def test_hand_problem_both_high_when_pm10_is_dear(name):
     """With λ = 1: PM10 costs 55, 47.5, 52.5, 46.25 against money 0, 0, 0, 1, so y = (1, 1) and 47.25."""
     plan = solve(hand_problem(lam=1.0), name)
@@ -135,7 +127,7 @@ def test_product_and_complementarity_at_optimum(station, bounds):
     """a_j = y_j c_j (big-M and McCormick) and u⁺ u⁻ = 0 at the optimum, and the plan re-simulates."""
     d = _peak_problem(station, bounds)
     A, B = dynamics.pm10_coefficients(station)
-    for name in ("highspy", "cbc", "enum-dp"):
+    for name in ("pulp-highs", "cbc", "enum-dp"):
         tol = CBC_VALUE_TOL if name == "cbc" else VALUE_TOL
         plan = solve(d, name)
         assert plan.status == milp.OPTIMAL
@@ -150,37 +142,37 @@ def test_product_and_complementarity_at_optimum(station, bounds):
 
 def test_bigm_and_envelope_same_optimum(station):
     """Both linearizations are exact for binary y: same optimum (only the relaxation differs)."""
-    a = solve(_peak_problem(station, "envelope"), "highspy")
-    b = solve(_peak_problem(station, "bigm"), "highspy")
+    a = solve(_peak_problem(station, "envelope"), "pulp-highs")
+    b = solve(_peak_problem(station, "bigm"), "pulp-highs")
     assert a.status == b.status == milp.OPTIMAL
     assert a.objective == pytest.approx(b.objective, rel=2 * COMPARE_GAP, abs=VALUE_TOL)
-    ra = solve(_peak_problem(station, "envelope"), "highspy", relax=True)
-    rb = solve(_peak_problem(station, "bigm"), "highspy", relax=True)
+    ra = solve(_peak_problem(station, "envelope"), "pulp-highs", relax=True)
+    rb = solve(_peak_problem(station, "bigm"), "pulp-highs", relax=True)
     assert rb.objective <= ra.objective + VALUE_TOL <= a.objective + 2 * VALUE_TOL
 
 
 def test_solvers_agree(station):
-    """CBC, PuLP's HiGHS, highspy and the enumeration: same optimum within 2·gap·|obj| + VALUE_TOL."""
+    """CBC, PuLP's HiGHS and enum-dp: same optimum within 2·gap·|obj| + VALUE_TOL."""
     d = _peak_problem(station, block_steps=5)
     plans = {name: solve(d, name) for name in SOLVERS}
     for name, p in plans.items():
         assert p.status == milp.OPTIMAL, name
-    ref = plans["highspy"].objective
+    ref = plans["enum-dp"].objective  # exact
     for name, p in plans.items():
         assert abs(p.objective - ref) <= 2 * COMPARE_GAP * abs(ref) + VALUE_TOL, name
 
 
 def test_lp_relaxation_below_milp(station):
     d = _peak_problem(station, block_steps=1, h=12)
-    lp = solve(d, "highspy", relax=True)
-    ip = solve(d, "highspy")
+    lp = solve(d, "pulp-highs", relax=True)
+    ip = solve(d, "pulp-highs")
     assert lp.status == ip.status == milp.OPTIMAL
     assert lp.objective <= ip.objective + VALUE_TOL
 
 
 def test_time_limit_without_solution_fails_cleanly(station):
     d = _peak_problem(station, block_steps=1, h=30)
-    for plan in (HighsSolver(time_limit_s=1e-9, mip_gap=0.0).solve(d),
+    for plan in (milp.solve_pulp(d, "pulp-highs", time_limit_s=1e-9, mip_gap=0.0),
                  milp.solve_pulp(d, "cbc", time_limit_s=0, mip_gap=0.0)):
         assert plan.status == milp.FAILED and not plan.ok
         assert np.isnan(plan.objective)
@@ -194,13 +186,7 @@ def test_horizon_truncated_at_day_end(station):
         milp.horizon_data(station, 0, 30, 30.0, 80.0, np.ones(5))
 
 
-def test_lp_time_limit_is_per_solve_on_a_reused_solver(station):
-    """HiGHS counts an LP's time limit on the object's cumulative clock: after MIPs that used up
-    more than the limit, the enumeration's LPs and the relaxation must still run (regression)."""
-    hs = HighsSolver(time_limit_s=0.3, mip_gap=0.0)
-    hard = _peak_problem(station, block_steps=1, h=30)
-    while hs.solver.getRunTime() < 0.7:
-        hs.solve(hard)
-    easy = _peak_problem(station, block_steps=10, h=30)
-    assert hs.solve_enumerate(easy).status == milp.OPTIMAL
-    assert hs.solve(easy, relax=True).status == milp.OPTIMAL
+def test_unknown_pulp_solver_is_refused_by_name(station):
+    d = _peak_problem(station)
+    with pytest.raises(ValueError, match="unknown PuLP solver 'highs'"):
+        milp.solve_pulp(d, "highs")

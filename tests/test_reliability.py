@@ -127,7 +127,7 @@ def test_a_strategy_sees_only_the_settings_in_its_key():
 @pytest.mark.slow
 def test_workers_run_the_overridden_settings_not_the_named_profile(station, braking, tmp_path):
     """An MPC time limit changed through the API must reach the worker processes."""
-    strict = with_overrides(QUICK, ["mpc.solver=highs", "mpc.time_limit_s=1e-6"])
+    strict = with_overrides(QUICK, ["mpc.solver=pulp-highs", "mpc.time_limit_s=1e-6"])
     res = assess.assess(station, strict, braking[:1], ["reference", "mpc"], executor="process", n_workers=1,
                         cache_root=tmp_path, progress=False)
     m = res.metrics["mpc"]

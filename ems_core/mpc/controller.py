@@ -1,48 +1,7 @@
 """The MPC controller (paper §IV-A): re-solve every N_mpc steps over h, apply the first N_mpc controls.
 
-At a re-planning step ``t`` the controller forecasts ``W̃_{t+1..t+h}`` from the
-last observation ``w_t``, solves the deterministic problem of
-:mod:`ems_core.mpc.milp` from the observed state ``(s_t, c_t)``, and plays the
-plan's controls at ``t, ..., t + N_mpc − 1`` (the horizon is truncated at T).
-
-Safety, never hidden:
-
-* **Fallback.** If a solve ends without a feasible solution (error, time
-  limit before any incumbent), the controller plays the *safe control*
-  until the next re-planning step: battery idle (``u^b = 0``, which keeps any
-  feasible SoC feasible) and ventilation high (the operator's comfort mode,
-  the reference case). Each such solve counts once in ``stats.failures``.
-  A time-out *with* an incumbent is played and counted in
-  :attr:`MpcPolicy.timeouts` (its gap is in the solve log).
-* **Clipping.** The applied battery power is clipped to
-  :func:`ems_core.dynamics.feasible_power_range` of the *actual* SoC. The
-  SoC dynamics carry no noise, so the plan's SoC is the actual one up to
-  rounding and the solver's feasibility tolerance; a clip larger than
-  :data:`CLIP_TOL_KW` is counted in :attr:`MpcPolicy.clips`.
-
-Switching cost and dwell (station fields, :mod:`ems_core.mpc.milp`): each
-solve is told the mode played at ``t − 1`` and how many steps it has been
-held (:meth:`ems_core.policies.Policy.observe_mode`, called by the simulator
-before each decision), so the plan pays for a switch into its first step and
-keeps the dwell of a switch made before it. The fallback keeps the previous
-mode while that dwell binds (:func:`ems_core.policies.locked_mode`) and goes
-high once it allows, so the safe control never breaks the dwell either.
-
-Solvers (``solver=``): ``"enum-dp"`` (:mod:`ems_core.mpc.enumdp`) enumerates the
-ventilation-block schedules and solves the battery of each exactly by convex
-piecewise-linear dynamic programming, no MILP solver: gap 0 and a fixed amount
-of work, so it cannot time out (only an exception on invalid input would make
-the controller fall back); the fastest (``benchmarks/bench_mpc.py``). Past
-:data:`~ems_core.mpc.enumdp.ENUM_DP_MAX_BLOCKS` blocks, and for the LP
-relaxation, it hands the problem to the highspy MILP. ``"highs"`` is the in-memory
-highspy MILP of :mod:`ems_core.mpc.highs`; ``"highs-enum"`` the same model solved
-exactly by one hot-started LP per ventilation-block schedule (≤ 4 blocks; more
-go to the MILP); ``"pulp-highs"`` PuLP's HiGHS interface; ``"cbc"`` PuLP's
-bundled CBC (the paper's kind of MILP solve, and the reference formulation).
-The MILP solvers keep the time limit, the fallback and the failure counts
-above. ``tie_break`` chooses which of enum-dp's optimal battery plans is
-played (:data:`ems_core.mpc.battery.TIE_BREAKS`): the same predicted cost,
-not quite the same closed loop.
+docs/mpc.md explains the solvers, the fallback to a safe control and the clipping ("The solvers",
+"The controller") and how the switching cost and the dwell reach each solve.
 """
 
 from __future__ import annotations
@@ -54,76 +13,94 @@ import numpy as np
 from ems_core import dynamics
 from ems_core.mpc import milp
 from ems_core.mpc.enumdp import ENUM_DP_MAX_BLOCKS, EnumDpSolver
-from ems_core.mpc.highs import HighsSolver
 from ems_core.policies import Policy, locked_mode
-from ems_core.profiles import MPC_SOLVERS
+from ems_core.profiles import MPC_SOLVERS, MpcSettings
 from ems_core.station import Station
 
 #: A clip of the planned battery power smaller than this (kW) is rounding, not a correction:
 #: 1e-6 kW over Δ = 2 min is ~3e-8 kWh, the order of HiGHS/CBC primal feasibility (1e-7 on rows in kWh).
 CLIP_TOL_KW = 1e-6
 
-#: "highs-enum" enumerates 2^n_blocks schedules up to this many blocks (16 LPs), and hands
-#: larger problems to the MILP, which ``benchmarks/bench_mpc.py`` finds faster on them.
-ENUM_MAX_BLOCKS = 4
-
 SOLVERS = MPC_SOLVERS  # one list, in ems_core.profiles: `--set mpc.solver=...` is checked against it before any work
 
 
-def make_solver(name: str, *, time_limit_s: float | None, mip_gap: float | None, warm_start: bool = False,
-                presolve: str = "on", tie_break: str = "nearest-idle"):
-    """A callable ``(HorizonData, relax=False) -> Plan`` for one of :data:`SOLVERS`.
+def make_solver(name: str, *, time_limit_s: float | None, mip_gap: float | None, tie_break: str = "nearest-idle"):
+    """The solve function of one of :data:`SOLVERS`.
 
-    ``tie_break`` (``"enum-dp"`` only): which optimal battery plan, see
-    :data:`ems_core.mpc.battery.TIE_BREAKS`; the MILP solvers return whichever vertex they find.
+    Parameters
+    ----------
+    name : str
+        ``"enum-dp"``, ``"pulp-highs"`` or ``"cbc"``.
+    time_limit_s : float or None
+        A MILP solve's time limit (s); None for none.
+    mip_gap : float or None
+        A MILP solve's relative gap; None for the solver's own.
+    tie_break : str
+        Which of enum-dp's optimal battery plans (:data:`ems_core.mpc.battery.TIE_BREAKS`).
+
+    Returns
+    -------
+    callable
+        ``solve(data: HorizonData) -> Plan``. enum-dp hands a horizon of more than
+        :data:`~ems_core.mpc.enumdp.ENUM_DP_MAX_BLOCKS` ventilation blocks to PuLP's HiGHS.
     """
-    if name == "enum-dp":
-        ed = EnumDpSolver(tie_break)
-        milp_solver: list[HighsSolver] = []  # built on first need only
+    if name not in SOLVERS:
+        raise ValueError(f"unknown solver {name!r}: expected one of {SOLVERS}")
 
-        def solve(d, relax=False):
-            if relax or d.n_blocks > ENUM_DP_MAX_BLOCKS:  # the LP relaxation, or too many schedules
-                if not milp_solver:
-                    milp_solver.append(HighsSolver(time_limit_s=time_limit_s, mip_gap=mip_gap, warm_start=warm_start,
-                                                   presolve=presolve))
-                return milp_solver[0].solve(d, relax=relax)
-            return ed.solve(d)
+    def solve_milp(d: milp.HorizonData, backend: str = name) -> milp.Plan:
+        return milp.solve_pulp(d, backend, time_limit_s=time_limit_s, mip_gap=mip_gap)
 
-        return solve
-    if name in ("highs", "highs-enum"):
-        hs = HighsSolver(time_limit_s=time_limit_s, mip_gap=mip_gap, warm_start=warm_start, presolve=presolve)
-        if name == "highs-enum":
+    if name != "enum-dp":
+        return solve_milp
+    exact = EnumDpSolver(tie_break)
 
-            def solve(d, relax=False):
-                if relax:
-                    return hs.solve(d, relax=True)
-                return hs.solve_enumerate(d) if d.n_blocks <= ENUM_MAX_BLOCKS else hs.solve(d)
+    def solve(d: milp.HorizonData) -> milp.Plan:
+        if d.n_blocks > ENUM_DP_MAX_BLOCKS:  # too many schedules to enumerate: the MILP, with its time limit
+            return solve_milp(d, "pulp-highs")
+        return exact.solve(d)
 
-            return solve
-        return hs.solve
-    if name in ("cbc", "pulp-highs"):
-        backend = "cbc" if name == "cbc" else "highs"
-
-        def solve(d, relax=False):
-            return milp.solve_pulp(d, backend, time_limit_s=time_limit_s, mip_gap=mip_gap, relax=relax)
-
-        return solve
-    raise ValueError(f"unknown solver {name!r}: expected one of {SOLVERS}")
+    return solve
 
 
 @dataclass(frozen=True)
 class SolveRecord:
+    """One re-planning step's solve, as the controller logs it."""
+
     t: int  # step of the solve
     status: str  # optimal | feasible | failed
     solve_time_s: float
     build_time_s: float
     mip_gap: float
-    objective: float  # predicted Σ L over the horizon, on the forecast
+    objective: float  # predicted Σ L over the horizon, on the forecast (€)
     complementarity_kw: float  # max min(u⁺, −u⁻) (kW) in the plan
 
 
 class MpcPolicy(Policy):
-    """Model predictive control with a braking forecaster (any object with ``forecast``)."""
+    """Model predictive control with a braking forecaster.
+
+    Parameters
+    ----------
+    station : Station
+        The station to control.
+    forecaster : object
+        Anything with ``forecast(t, w_t_kwh, horizon, statistic) -> array`` (kWh a step).
+    horizon_steps : int
+        h, the steps each solve plans over (truncated at T).
+    replan_steps : int
+        N_mpc, the steps played from each plan, 1 ≤ N_mpc ≤ h.
+    solver : str
+        One of :data:`SOLVERS`; the profiles' default if omitted.
+    time_limit_s, mip_gap : float or None
+        A MILP solve's time limit (s) and relative gap.
+    block_steps : int or tuple of int
+        The ventilation blocks (:func:`ems_core.mpc.milp.block_map`).
+    statistic : str
+        The forecast's statistic, ``"mean"`` or ``"median"``.
+    bounds : str
+        ``"envelope"`` (McCormick on the PM10 envelope) or ``"bigm"`` (the paper's rows).
+    tie_break : str
+        Which of enum-dp's optimal battery plans is played.
+    """
 
     name = "mpc"
 
@@ -134,13 +111,12 @@ class MpcPolicy(Policy):
         *,
         horizon_steps: int = 30,
         replan_steps: int = 5,
-        solver: str = "highs",
-        time_limit_s: float | None = 5.0,
-        mip_gap: float | None = 1e-3,
-        block_steps: int = 10,
+        solver: str = MpcSettings.solver,
+        time_limit_s: float | None = MpcSettings.time_limit_s,
+        mip_gap: float | None = MpcSettings.mip_gap,
+        block_steps: int | tuple[int, ...] = MpcSettings.ventilation_block_steps,
         statistic: str = "mean",
         bounds: str = "envelope",
-        warm_start: bool = False,
         tie_break: str = "nearest-idle",
     ):
         super().__init__()
@@ -155,12 +131,12 @@ class MpcPolicy(Policy):
         self.statistic = statistic
         self.bounds = bounds
         self.time_limit_s, self.mip_gap = time_limit_s, mip_gap
-        self._solve = make_solver(solver, time_limit_s=time_limit_s, mip_gap=mip_gap, warm_start=warm_start,
-                                  tie_break=tie_break)
+        self._solve = make_solver(solver, time_limit_s=time_limit_s, mip_gap=mip_gap, tie_break=tie_break)
         self.name = f"mpc-{solver}"
         self.start_day()
 
     def start_day(self, braking_kwh=None) -> None:
+        """Forget the last day's plans, logs and counts."""
         self.plan: milp.Plan | None = None
         self._plan_t = -(10**9)
         self.solve_log: list[SolveRecord] = []
@@ -170,11 +146,15 @@ class MpcPolicy(Policy):
         self.timeouts = 0
 
     # -- the decision ----------------------------------------------------------------
-    def _replan(self, t: int, soc: float, pm10: float, w: float) -> None:
+    def _horizon(self, t: int, soc: float, pm10: float, w: float) -> milp.HorizonData:
+        """The problem of re-planning step ``t`` from the state (kWh, µg/m³) and a forecast from w_t (kWh)."""
         fc = np.asarray(self.forecaster.forecast(t, w, self.horizon_steps, statistic=self.statistic), dtype=float)
         self.forecasts[t] = fc
-        d = milp.horizon_data(self.station, t, self.horizon_steps, soc, pm10, fc, block_steps=self.block_steps,
-                              bounds=self.bounds, prev_mode=self.prev_mode, steps_in_mode=self.steps_in_mode)
+        return milp.horizon_data(self.station, t, self.horizon_steps, soc, pm10, fc, block_steps=self.block_steps,
+                                 bounds=self.bounds, prev_mode=self.prev_mode, steps_in_mode=self.steps_in_mode)
+
+    def _replan(self, t: int, soc: float, pm10: float, w: float) -> None:
+        d = self._horizon(t, soc, pm10, w)
         try:
             plan = self._solve(d)
         except Exception:  # a solver crash is a failure like any other: fall back, count it
@@ -191,6 +171,13 @@ class MpcPolicy(Policy):
             self.stats.failures += 1
 
     def decide(self, t, soc_kwh, pm10_ugm3, last_braking_kwh):
+        """The control of step ``t``: the plan's, re-planned every N_mpc steps, or the safe control.
+
+        Returns
+        -------
+        tuple of (float, int)
+            The battery power (kW, clipped to the SoC's feasible range) and the ventilation mode.
+        """
         if t - self._plan_t >= self.replan_steps:
             self._replan(t, soc_kwh, pm10_ugm3, last_braking_kwh)
         if self.plan is None:  # safe control until the next re-planning step
@@ -212,9 +199,11 @@ class MpcPolicy(Policy):
 
     # -- summaries --------------------------------------------------------------------
     def solve_times_s(self) -> np.ndarray:
+        """Build plus solve time of each solve of the day (s)."""
         return np.array([r.solve_time_s + r.build_time_s for r in self.solve_log])
 
     def summary(self) -> dict:
+        """The day's settings, solve counts, faults and solve times (ms, s)."""
         st = self.solve_times_s()
         gaps = np.array([r.mip_gap for r in self.solve_log if r.status != milp.FAILED])
         return {

@@ -187,7 +187,7 @@ class EnumDpSolver:
         if d.mode_costs or d.wear_cost_eur_per_kwh:
             objective += switch_eur + wear_eur
         return Plan(OPTIMAL, LABEL, d.t0, float(objective), u, np.maximum(u, 0.0), np.minimum(u, 0.0), mode, soc, c,
-                    mode * c[:-1], e, elapsed, build, 0.0, float(totals[best]), False, switch_eur, wear_eur)
+                    mode * c[:-1], e, elapsed, build, 0.0, switch_eur, wear_eur)
 
 
 def solve_enum_dp(d: HorizonData, *, tie_break: str = "nearest-idle") -> Plan:

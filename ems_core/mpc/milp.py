@@ -1,81 +1,10 @@
-"""The deterministic problem (the paper's equation detproblem) over a horizon, as a MILP.
+"""One horizon's deterministic problem (the paper's equation detproblem) and its MILP in PuLP.
 
-From step ``t0``, with the state ``(s, c)`` known and a braking forecast
-``b̃_{t0+1..t0+h}`` (kWh per step), over ``j = 0..h-1`` (absolute step
-``t = t0 + j``)::
-
-    min   Σ_j  p_{t+1} e_j + λ c_{j+1}                                   (Σ L_t)
-    s.t.  s_{j+1} = s_j + Δ (ρ_c u⁺_j + u⁻_j / ρ_d)                       (sdyndis)
-          c_{j+1} = A⁰_t c_j + B⁰_t + g (c^o_{t+1} y_j − a_j)             (cdyndis)
-          e_j ≥ Δ (d_{t+1} + u^v_low + (u^v_high − u^v_low) y_j + u⁺_j + u⁻_j) − b̃_{t+1},  e_j ≥ 0
-          a_j = y_j c_j  through the big-M / McCormick rows below
-          s_min ≤ s_{j+1} ≤ s_max,   0 ≤ u⁺_j ≤ ū,   u_ ≤ u⁻_j ≤ 0,   y_j ∈ {0, 1}
-
-``y_j = 1`` is the high airflow. ``A⁰, B⁰`` are the low-mode coefficients of
-:func:`ems_core.dynamics.pm10_coefficients`; the high mode differs by
-``A¹ = A⁰ − g``, ``B¹ = B⁰ + g c^o`` with ``g = Δ ρ_v (u^v_high − u^v_low) / v``,
-which is how the paper's product ``u^v_t · c_t`` appears. ``e_j`` is the grid
-energy's positive part ``(E^r_{t+1})^+``: a variable bounded below by the
-balance, exact at the optimum because its price is positive.
-
-The product ``a_j = y_j c_j`` (appendix B of the paper) is linearized with
-bounds ``c̲_j ≤ c_j ≤ c̄_j``::
-
-    c̲_j y_j ≤ a_j ≤ c̄_j y_j,     c_j − c̄_j (1 − y_j) ≤ a_j ≤ c_j − c̲_j (1 − y_j)
-
-With ``c̲ = 0, c̄ = C̄`` these are the paper's rows (``bounds="bigm"``); with
-the per-step reachable envelope (:func:`pm10_envelope`, ``bounds="envelope"``,
-the default) they are McCormick's rows on tighter bounds. For a binary ``y``
-both give ``a_j = y_j c_j`` exactly. ``a_0`` needs no rows: ``c_0`` is data.
-
-``C̄`` (:func:`pm10_upper_bound`): the Euler map ``c ↦ A c + B`` with
-``0 < A < 1`` satisfies ``A c + B ≤ max(c, B / (1 − A))``, so by induction no
-control ever takes ``c`` above ``max(c_0, max_{t,m} B[t,m] / (1 − A[t,m]))``,
-the highest steady state of any step and mode (the low airflow at the peak).
-
-The split ``u^b = u⁺ + u⁻`` drops the complementarity ``u⁺ u⁻ = 0`` as the
-paper does: both nonzero at once moves no more energy than the net power and
-loses some in the round trip, so it never lowers the cost. It can *tie*
-(found: at night, when braking would be wasted anyway, PuLP's HiGHS returned
-61 kW both ways in one step), so the solver's objective carries a tiny
-tie-break ``ε Δ (u⁺ − u⁻)`` (:data:`THROUGHPUT_PENALTY_EUR_PER_KWH`) that makes
-the complementary split strictly better; :attr:`Plan.complementarity_kw`
-measures what is left and the controllers apply the net power ``u⁺ + u⁻``.
-
-Ventilation blocks: ``y`` may be shared by blocks of ``block_steps`` steps
-(one binary a block, counted from ``t0``), the lever measured by ``benchmarks/bench_mpc.py``;
-a tuple gives the block lengths (the last one repeated), e.g. ``(5, 5, 10)``.
-``block_steps=1`` is the paper's problem.
-
-Operable policies (issue 13): the station's switching cost ``σ``
-(``ventilation.switch_cost_eur``), minimum dwell ``d`` (``ventilation.min_dwell_steps``)
-and battery wear cost ``w`` (``battery.wear_cost_eur_per_kwh``) add to the objective
-and the rows, with ``v_j = y_{block(j)}`` the mode of step ``j`` and ``v_{-1}`` the
-mode the controller played at ``t0 − 1`` (:attr:`HorizonData.prev_mode`; none at the
-day's first step, where no switch is charged and no dwell binds)::
-
-    + σ Σ z_k + w Δ Σ_j (u⁺_j − u⁻_j)
-    z_k ≥ v_t − v_{t−1},  z_k ≥ v_{t−1} − v_t                (t: first step of block k, k ≥ 1; and t = 0)
-    v_t − v_{t−1} ≤ v_τ,  v_{t−1} − v_t ≤ 1 − v_τ           (τ = t..min(t+d−1, h−1): min-up, min-down)
-    v_j = v_{-1}                                           (j < held_steps: the dwell carried in)
-
-Within a block ``v`` is constant, so only block boundaries get a ``z_k`` and dwell
-rows (:func:`mode_rows`). ``z_k ∈ [0, 1]`` is continuous: for binary ``y`` and
-``σ > 0`` the minimum puts it at ``|v_t − v_{t−1}|``, so it is binary at every
-integer point without being branched on. ``held_steps = max(0, d − k)`` when
-the mode in force at ``t0`` has been held ``k`` steps (the dwell of a switch
-made before the horizon). The wear term is the tie-break's throughput with a
-real price: with ``w > 0`` the complementary split is strictly better, and
-``w Δ (u⁺ − u⁻) = w Δ |u^b|``. With ``σ = 0``, ``d = 1`` and ``w = 0`` (the
-paper's model, the defaults) none of this is built: the model is the one above,
-unchanged.
-
-Two back ends solve the same model: :func:`solve_pulp` (the readable PuLP
-model; CBC or PuLP's HiGHS interface, the reference formulation) and
-:mod:`ems_core.mpc.highs` (the same rows as arrays, straight into highspy).
-:mod:`ems_core.mpc.enumdp` solves the block problem exactly without a MILP
-solver (every ventilation schedule, the battery by convex piecewise-linear
-dynamic programming), the fast path. Tests check that they all agree.
+:func:`horizon_data` gathers the numbers of the problem from a state and a forecast into a
+:class:`HorizonData`; :func:`build_pulp` writes the paper's MILP of appendix B (McCormick rows on
+the PM10 envelope, the battery split with a tie-break, and the switching and dwell rows of a
+station that has them) and :func:`solve_pulp` solves it with CBC or HiGHS through PuLP into a
+:class:`Plan`. docs/mpc.md gives the model, its linearizations and why.
 """
 
 from __future__ import annotations
@@ -431,30 +360,57 @@ def switch_count(data: HorizonData, mode) -> int:
 
 @dataclass(frozen=True)
 class Plan:
-    """A solution of the deterministic problem: controls and predicted states over the horizon."""
+    """A solution of one horizon's problem: controls and predicted states.
 
-    status: str  # OPTIMAL | FEASIBLE | FAILED
-    solver: str  # which back end
+    Parameters
+    ----------
+    status : str
+        :data:`OPTIMAL`, :data:`FEASIBLE` (stopped with an incumbent) or :data:`FAILED`.
+    solver : str
+        The solver's name (one of :data:`ems_core.mpc.controller.SOLVERS`).
+    t0 : int
+        The horizon's first step.
+    objective : float
+        Predicted Σ L_t on the forecast (€): money, λ c, and the switching and wear costs; NaN if failed.
+    battery_kw, charge_kw, discharge_kw : ndarray, shape (h,)
+        Net power u⁺ + u⁻, u⁺ ≥ 0 and u⁻ ≤ 0 (kW).
+    mode : ndarray, shape (h,)
+        Ventilation, 0 low and 1 high.
+    soc_kwh, pm10_ugm3 : ndarray, shape (h+1,)
+        Predicted SoC (kWh) and PM10 (µg/m³), from the observed state.
+    product : ndarray, shape (h,)
+        a_j = y_j c_j of the linearization (µg/m³).
+    grid_kwh : ndarray, shape (h,)
+        e_j, the energy bought (kWh).
+    solve_time_s, build_time_s : float
+        Wall time of the solve and of building the model (s).
+    mip_gap : float
+        Relative gap reached; 0 for enum-dp, NaN where PuLP does not say.
+    switch_cost_eur, wear_cost_eur : float
+        σ × the mode changes and w × the battery throughput (€), both in ``objective``.
+    """
+
+    status: str
+    solver: str
     t0: int
-    objective: float  # predicted Σ L_t on the forecast (money + λ c, + switching and wear costs), NaN if failed
-    battery_kw: np.ndarray  # (h,) net u^b = u⁺ + u⁻
-    charge_kw: np.ndarray  # (h,) u⁺
-    discharge_kw: np.ndarray  # (h,) u⁻ (≤ 0)
-    mode: np.ndarray  # (h,) 0 low / 1 high
-    soc_kwh: np.ndarray  # (h+1,)
-    pm10_ugm3: np.ndarray  # (h+1,)
-    product: np.ndarray  # (h,) a_j (a_0 = y_0 c_0)
-    grid_kwh: np.ndarray  # (h,) e_j
-    solve_time_s: float  # wall time of the solve call (build excluded)
-    build_time_s: float  # wall time spent building the model
-    mip_gap: float  # relative gap reached (NaN where the back end does not say)
-    dual_bound: float  # best bound on the optimum (NaN where unknown)
-    relaxed: bool = False  # LP relaxation (y continuous)
-    switch_cost_eur: float = 0.0  # σ × the plan's mode changes (switch_count), in objective
-    wear_cost_eur: float = 0.0  # w × the plan's battery throughput (kWh), in objective
+    objective: float
+    battery_kw: np.ndarray
+    charge_kw: np.ndarray
+    discharge_kw: np.ndarray
+    mode: np.ndarray
+    soc_kwh: np.ndarray
+    pm10_ugm3: np.ndarray
+    product: np.ndarray
+    grid_kwh: np.ndarray
+    solve_time_s: float
+    build_time_s: float
+    mip_gap: float
+    switch_cost_eur: float = 0.0
+    wear_cost_eur: float = 0.0
 
     @property
     def ok(self) -> bool:
+        """The plan has controls to play (optimal, or feasible at the time limit)."""
         return self.status in (OPTIMAL, FEASIBLE)
 
     @property
@@ -465,33 +421,15 @@ class Plan:
         return float(np.max(np.minimum(self.charge_kw, -self.discharge_kw)))
 
     def money_eur(self, price: np.ndarray) -> float:
+        """The plan's grid bill at ``price`` (€/kWh, shape (h,)), in €."""
         return float(np.dot(price, self.grid_kwh))
 
 
-def failed_plan(solver: str, t0: int, h: int, solve_time_s: float, build_time_s: float, relaxed: bool = False) -> Plan:
+def failed_plan(solver: str, t0: int, h: int, solve_time_s: float, build_time_s: float) -> Plan:
+    """The :data:`FAILED` plan of a solve that found nothing: NaN controls, the high airflow."""
     nan = np.full(h, np.nan)
     return Plan(FAILED, solver, t0, float("nan"), nan, nan, nan, np.ones(h, dtype=np.int64), np.full(h + 1, np.nan),
-                np.full(h + 1, np.nan), nan, nan, solve_time_s, build_time_s, float("nan"), float("nan"), relaxed)
-
-
-def plan_from_values(data: HorizonData, status, solver, ubp, ubm, soc, c, a, e, y, solve_time_s, build_time_s,
-                     mip_gap=float("nan"), dual_bound=float("nan"), relaxed=False) -> Plan:
-    """Assemble a :class:`Plan` from the variable values (soc, c: j = 1..h; a: j = 1..h-1; y per block)."""
-    ubp = np.clip(np.asarray(ubp, dtype=float), 0.0, data.power_max_kw)
-    ubm = np.clip(np.asarray(ubm, dtype=float), data.power_min_kw, 0.0)
-    yb = np.asarray(y, dtype=float)
-    ys = yb[data.block]
-    mode = (ys > 0.5).astype(np.int64)
-    soc_all = np.concatenate([[data.soc0_kwh], np.asarray(soc, dtype=float)])
-    c_all = np.concatenate([[data.pm10_0_ugm3], np.asarray(c, dtype=float)])
-    a_all = np.concatenate([[ys[0] * data.pm10_0_ugm3], np.asarray(a, dtype=float)])
-    e = np.asarray(e, dtype=float)
-    obj = float(np.dot(data.price, e) + data.lam * c_all[1:].sum())
-    switch_eur, wear_eur = operating_costs(data, mode, data.dt_h * float(np.sum(ubp - ubm)))
-    if data.mode_costs or data.wear_cost_eur_per_kwh:
-        obj += switch_eur + wear_eur
-    return Plan(status, solver, data.t0, obj, ubp + ubm, ubp, ubm, mode, soc_all, c_all,
-                a_all, e, solve_time_s, build_time_s, float(mip_gap), float(dual_bound), relaxed, switch_eur, wear_eur)
+                np.full(h + 1, np.nan), nan, nan, solve_time_s, build_time_s, float("nan"))
 
 
 def operating_costs(data: HorizonData, mode, throughput_kwh: float) -> tuple[float, float]:
@@ -502,65 +440,124 @@ def operating_costs(data: HorizonData, mode, throughput_kwh: float) -> tuple[flo
 
 # -- the PuLP model ----------------------------------------------------------------------
 
+#: The PuLP back ends by solver name.
+PULP_BACKENDS = ("cbc", "pulp-highs")
+
 
 def build_pulp(data: HorizonData, *, relax: bool = False):
-    """The paper's MILP as a PuLP problem; returns ``(problem, variables)``."""
+    """The paper's MILP of one horizon as a PuLP problem.
+
+    Parameters
+    ----------
+    data : HorizonData
+        The horizon's numbers.
+    relax : bool
+        True for the LP relaxation (the ventilation binaries continuous in [0, 1]).
+
+    Returns
+    -------
+    tuple of (pulp.LpProblem, dict)
+        The problem, and its variables by name: lists ``ubp``, ``ubm``, ``soc`` (s_1..s_h),
+        ``c`` (c_1..c_h), ``e``, ``y`` (one a block), ``z`` (the switch columns) and the dict
+        ``a`` of a_j, j = 1..h-1.
+    """
     import pulp
 
-    h, nb = data.h, data.n_blocks
-    J = range(h)
     prob = pulp.LpProblem("mpc_detproblem", pulp.LpMinimize)
-    ubp = [prob.add_variable(f"ubp_{j}", 0.0, data.power_max_kw) for j in J]
-    ubm = [prob.add_variable(f"ubm_{j}", data.power_min_kw, 0.0) for j in J]
-    soc = [prob.add_variable(f"soc_{j + 1}", data.soc_min_kwh, data.soc_max_kwh) for j in J]
-    c = [prob.add_variable(f"c_{j + 1}", data.pm10_lo[j + 1], data.pm10_hi[j + 1]) for j in J]
-    e = [prob.add_variable(f"e_{j}", 0.0, data.base_load_kwh[j] + data.vent_extra_kwh + data.dt_h * data.power_max_kw) for j in J]
-    cat = pulp.LpContinuous if relax else pulp.LpBinary
-    y = [prob.add_variable(f"y_{k}", 0, 1, cat=cat) for k in range(nb)]
-    a = {j: prob.add_variable(f"a_{j}", min(0.0, data.pm10_lo[j]), data.pm10_hi[j]) for j in range(1, h)}
-
+    v = _pulp_variables(prob, data, relax)
     eps = data.battery_penalty * data.dt_h  # the tie-break ε, plus the wear cost w if any
-    objective = pulp.lpSum(data.price[j] * e[j] + data.lam * c[j] + eps * (ubp[j] - ubm[j]) for j in J)
-    z = []
-    if data.mode_costs:  # switching cost and dwell (module doc)
-        rows = mode_rows(data)
-        z = [prob.add_variable(f"z_{i}", 0.0, 1.0) for i in range(rows.z_block.size)]
-        objective += data.switch_cost_eur * pulp.lpSum(z)
-        lo, up = rows.bounds(data.prev_mode)
-        for r in range(rows.n_rows):
-            at = np.flatnonzero(rows.row == r)
-            expr = pulp.lpSum(rows.coef[i] * (z[rows.col[i]] if rows.is_z[i] else y[rows.col[i]]) for i in at)
-            if np.isfinite(lo[r]):
-                prob += expr >= lo[r], f"mode_lo_{r}"
-            if np.isfinite(up[r]):
-                prob += expr <= up[r], f"mode_up_{r}"
-        for k in range(data.held_blocks):  # the dwell carried in
-            y[k].lowBound = y[k].upBound = data.prev_mode
+    objective = pulp.lpSum(data.price[j] * v["e"][j] + data.lam * v["c"][j] + eps * (v["ubp"][j] - v["ubm"][j])
+                           for j in range(data.h))
+    if data.mode_costs:  # switching cost and dwell (docs/mpc.md)
+        objective += _pulp_mode_rows(prob, data, v)
     prob += objective
+    for j in range(data.h):
+        _pulp_step_rows(prob, data, v, j)
+    return prob, v
 
-    def soc_prev(j):
-        return data.soc0_kwh if j == 0 else soc[j - 1]
 
-    for j in J:
-        yj = y[data.block[j]]
-        prob += soc[j] == soc_prev(j) + data.dt_h * (data.rho_c * ubp[j] + (1.0 / data.rho_d) * ubm[j]), f"soc_dyn_{j}"
-        if j == 0:
-            prob += c[0] == data.A0[0] * data.pm10_0_ugm3 + data.B0[0] + (data.gco[0] - data.g * data.pm10_0_ugm3) * yj, "pm10_dyn_0"
-        else:
-            prob += c[j] == data.A0[j] * c[j - 1] + data.B0[j] + data.gco[j] * yj - data.g * a[j], f"pm10_dyn_{j}"
-            lo, hi = data.pm10_lo[j], data.pm10_hi[j]
-            prob += a[j] <= hi * yj, f"prod_ub_y_{j}"
-            prob += a[j] >= lo * yj, f"prod_lb_y_{j}"
-            prob += a[j] <= c[j - 1] - lo * (1 - yj), f"prod_ub_c_{j}"
-            prob += a[j] >= c[j - 1] - hi * (1 - yj), f"prod_lb_c_{j}"
-        prob += (
-            e[j] >= data.base_load_kwh[j] + data.vent_extra_kwh * yj + data.dt_h * (ubp[j] + ubm[j]) - data.braking_kwh[j],
-            f"grid_{j}",
-        )
-    return prob, dict(ubp=ubp, ubm=ubm, soc=soc, c=c, e=e, y=y, a=a, z=z)
+def _pulp_variables(prob, data: HorizonData, relax: bool) -> dict:
+    """The columns of :func:`build_pulp`, with their bounds."""
+    import pulp
+
+    J, add = range(data.h), prob.add_variable
+    e_max = data.base_load_kwh + data.vent_extra_kwh + data.dt_h * data.power_max_kw  # the most a step can draw
+    cat = pulp.LpContinuous if relax else pulp.LpBinary
+    return dict(
+        ubp=[add(f"ubp_{j}", 0.0, data.power_max_kw) for j in J],
+        ubm=[add(f"ubm_{j}", data.power_min_kw, 0.0) for j in J],
+        soc=[add(f"soc_{j + 1}", data.soc_min_kwh, data.soc_max_kwh) for j in J],
+        c=[add(f"c_{j + 1}", data.pm10_lo[j + 1], data.pm10_hi[j + 1]) for j in J],
+        e=[add(f"e_{j}", 0.0, e_max[j]) for j in J],
+        y=[add(f"y_{k}", 0, 1, cat=cat) for k in range(data.n_blocks)],
+        a={j: add(f"a_{j}", min(0.0, data.pm10_lo[j]), data.pm10_hi[j]) for j in range(1, data.h)},
+        z=[],
+    )
+
+
+def _pulp_mode_rows(prob, data: HorizonData, v: dict):
+    """Add the switch columns ``z`` and the rows of :func:`mode_rows`; fix the blocks the dwell holds.
+
+    Returns the switching cost's term of the objective.
+    """
+    import pulp
+
+    rows = mode_rows(data)
+    z = v["z"]
+    z.extend(prob.add_variable(f"z_{i}", 0.0, 1.0) for i in range(rows.z_block.size))
+    y = v["y"]
+    lo, up = rows.bounds(data.prev_mode)
+    for r in range(rows.n_rows):
+        at = np.flatnonzero(rows.row == r)
+        expr = pulp.lpSum(rows.coef[i] * (z[rows.col[i]] if rows.is_z[i] else y[rows.col[i]]) for i in at)
+        if np.isfinite(lo[r]):
+            prob += expr >= lo[r], f"mode_lo_{r}"
+        if np.isfinite(up[r]):
+            prob += expr <= up[r], f"mode_up_{r}"
+    for k in range(data.held_blocks):  # the dwell carried in
+        y[k].lowBound = y[k].upBound = data.prev_mode
+    return data.switch_cost_eur * pulp.lpSum(z)
+
+
+def _pulp_step_rows(prob, data: HorizonData, v: dict, j: int) -> None:
+    """Step j's rows: the SoC and PM10 dynamics, the McCormick rows of a_j (j ≥ 1), the grid energy."""
+    ubp, ubm, soc, c, a, e = v["ubp"][j], v["ubm"][j], v["soc"], v["c"], v["a"], v["e"][j]
+    yj = v["y"][data.block[j]]
+    soc_prev = data.soc0_kwh if j == 0 else soc[j - 1]
+    prob += soc[j] == soc_prev + data.dt_h * (data.rho_c * ubp + (1.0 / data.rho_d) * ubm), f"soc_dyn_{j}"
+    if j == 0:
+        prob += c[0] == data.A0[0] * data.pm10_0_ugm3 + data.B0[0] + (data.gco[0] - data.g * data.pm10_0_ugm3) * yj, "pm10_dyn_0"
+    else:
+        prob += c[j] == data.A0[j] * c[j - 1] + data.B0[j] + data.gco[j] * yj - data.g * a[j], f"pm10_dyn_{j}"
+        lo, hi = data.pm10_lo[j], data.pm10_hi[j]
+        prob += a[j] <= hi * yj, f"prod_ub_y_{j}"
+        prob += a[j] >= lo * yj, f"prod_lb_y_{j}"
+        prob += a[j] <= c[j - 1] - lo * (1 - yj), f"prod_ub_c_{j}"
+        prob += a[j] >= c[j - 1] - hi * (1 - yj), f"prod_lb_c_{j}"
+    prob += (
+        e >= data.base_load_kwh[j] + data.vent_extra_kwh * yj + data.dt_h * (ubp + ubm) - data.braking_kwh[j],
+        f"grid_{j}",
+    )
 
 
 def pulp_solver(name: str, *, time_limit_s: float | None, mip_gap: float | None, relax: bool = False):
+    """A PuLP solver object, one thread, its log off.
+
+    Parameters
+    ----------
+    name : str
+        ``"cbc"`` (PuLP's bundled CBC) or ``"pulp-highs"`` (PuLP's HiGHS interface).
+    time_limit_s : float or None
+        Time limit (s); None for none.
+    mip_gap : float or None
+        Relative gap; None for the solver's own.
+    relax : bool
+        Solve as an LP, whatever the variables' categories.
+
+    Returns
+    -------
+    pulp.LpSolver
+    """
     import pulp
 
     if name == "cbc":
@@ -569,33 +566,69 @@ def pulp_solver(name: str, *, time_limit_s: float | None, mip_gap: float | None,
 
         return pulp.COIN_CMD(path=pulp_cbc_path, msg=False, timeLimit=time_limit_s, gapRel=mip_gap, mip=not relax,
                              threads=1)
-    if name in ("highs", "pulp-highs"):
+    if name == "pulp-highs":
         return pulp.HiGHS(msg=False, timeLimit=time_limit_s, gapRel=mip_gap, mip=not relax, threads=1)
-    raise ValueError(f"unknown PuLP solver {name!r}: expected 'cbc' or 'highs'")
+    raise ValueError(f"unknown PuLP solver {name!r}: expected one of {PULP_BACKENDS}")
 
 
 def solve_pulp(data: HorizonData, solver: str = "cbc", *, time_limit_s: float | None = 5.0,
                mip_gap: float | None = 1e-3, relax: bool = False) -> Plan:
-    """Build and solve the PuLP model; a :class:`Plan` whose status says what happened."""
+    """Build the PuLP model of one horizon and solve it.
+
+    Parameters
+    ----------
+    data : HorizonData
+        The horizon's numbers.
+    solver : str
+        ``"cbc"`` or ``"pulp-highs"``.
+    time_limit_s : float or None
+        Time limit (s); None for none.
+    mip_gap : float or None
+        Relative gap; None for the solver's own.
+    relax : bool
+        Solve the LP relaxation instead.
+
+    Returns
+    -------
+    Plan
+        Its status says whether the solver proved the gap, stopped with an incumbent or found nothing.
+    """
     import pulp
 
+    backend = pulp_solver(solver, time_limit_s=time_limit_s, mip_gap=mip_gap, relax=relax)
     t_build = time.perf_counter()
     prob, v = build_pulp(data, relax=relax)
     build = time.perf_counter() - t_build
-    label = "cbc" if solver == "cbc" else "pulp-highs"
     t0 = time.perf_counter()
     try:
-        prob.solve(pulp_solver(solver, time_limit_s=time_limit_s, mip_gap=mip_gap, relax=relax))
+        prob.solve(backend)
     except pulp.PulpSolverError:
-        return failed_plan(label, data.t0, data.h, time.perf_counter() - t0, build, relax)
+        return failed_plan(solver, data.t0, data.h, time.perf_counter() - t0, build)
     elapsed = time.perf_counter() - t0
-    if prob.sol_status == pulp.LpSolutionOptimal:
-        status = OPTIMAL
-    elif prob.sol_status == pulp.LpSolutionIntegerFeasible:
-        status = FEASIBLE
-    else:
-        return failed_plan(label, data.t0, data.h, elapsed, build, relax)
-    val = lambda xs: [x.value() if x.value() is not None else 0.0 for x in xs]  # noqa: E731
-    a = val([v["a"][j] for j in range(1, data.h)])
-    return plan_from_values(data, status, label, val(v["ubp"]), val(v["ubm"]), val(v["soc"]), val(v["c"]), a,
-                            val(v["e"]), val(v["y"]), elapsed, build, relaxed=relax)
+    status = {pulp.LpSolutionOptimal: OPTIMAL, pulp.LpSolutionIntegerFeasible: FEASIBLE}.get(prob.sol_status)
+    if status is None:
+        return failed_plan(solver, data.t0, data.h, elapsed, build)
+    return _plan_from_pulp(data, v, status, solver, elapsed, build)
+
+
+def _plan_from_pulp(data: HorizonData, v: dict, status: str, solver: str, solve_time_s: float,
+                    build_time_s: float) -> Plan:
+    """The :class:`Plan` of a solved PuLP model: controls clipped to their bounds, costs recomputed."""
+
+    def val(xs):
+        return np.array([x.value() if x.value() is not None else 0.0 for x in xs], dtype=float)
+
+    ubp = np.clip(val(v["ubp"]), 0.0, data.power_max_kw)
+    ubm = np.clip(val(v["ubm"]), data.power_min_kw, 0.0)
+    ys = val(v["y"])[data.block]
+    mode = (ys > 0.5).astype(np.int64)
+    soc_all = np.concatenate([[data.soc0_kwh], val(v["soc"])])
+    c_all = np.concatenate([[data.pm10_0_ugm3], val(v["c"])])
+    a_all = np.concatenate([[ys[0] * data.pm10_0_ugm3], val(v["a"][j] for j in range(1, data.h))])
+    e = val(v["e"])
+    obj = float(np.dot(data.price, e) + data.lam * c_all[1:].sum())
+    switch_eur, wear_eur = operating_costs(data, mode, data.dt_h * float(np.sum(ubp - ubm)))
+    if data.mode_costs or data.wear_cost_eur_per_kwh:
+        obj += switch_eur + wear_eur
+    return Plan(status, solver, data.t0, obj, ubp + ubm, ubp, ubm, mode, soc_all, c_all, a_all, e, solve_time_s,
+                build_time_s, float("nan"), switch_eur, wear_eur)
