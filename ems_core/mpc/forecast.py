@@ -1,22 +1,7 @@
 """Braking forecasts for the MPC: ``forecast(t, w_t_kwh, horizon, statistic) -> W̃_{t+1..t+horizon}``.
 
-The controller takes any object with this method. The paper's forecast
-(§V-B) is the log-AR(1) of :func:`ems_core.laws.fit_for_optimizers`, fitted on
-the optimization set only; :func:`make_forecaster` builds it, and the
-statistic is :data:`ems_core.laws.FORECAST_STATISTIC` (the conditional mean:
-lower squared error at every lead and an unbiased horizon total, measured by
-the laws; benchmarks/bench_mpc.py also compares the two by MPC cost). The others here are
-references and test oracles:
-
-* :class:`ExactForecast` returns the true scenario: with it (and h = T) the
-  MPC is the perfect-foresight plan. For tests only; it breaks the
-  information structure on purpose.
-* :class:`ProfileForecast` ignores ``w_t`` and returns the per-step mean of
-  the optimization set: the forecast a log-AR(1) with a = 0 would give, and
-  the stand-in while no AR(1) fit is at hand.
-* :class:`PersistenceForecast` repeats ``w_t`` (the greedy rule's forecast).
-
-All truncate at T: from step t there are at most T − t values.
+The controller takes any object with this method; :func:`make_forecaster` builds the paper's
+log-AR(1) (§V-B), the others are references and test oracles. docs/mpc.md, "The forecast".
 """
 
 from __future__ import annotations
@@ -25,17 +10,34 @@ import numpy as np
 
 
 class ExactForecast:
-    """The true scenario (an oracle for tests), shape (T+1,)."""
+    """The true scenario as the forecast: an oracle for tests, which breaks the information structure.
+
+    Parameters
+    ----------
+    braking_kwh : array_like, shape (T+1,)
+        The scenario (kWh a step).
+    """
 
     def __init__(self, braking_kwh):
         self.braking_kwh = np.asarray(braking_kwh, dtype=float)
 
     def forecast(self, t: int, w_t_kwh: float, horizon: int, statistic: str = "mean") -> np.ndarray:
+        """The scenario's values w_{t+1..t+horizon} (kWh), truncated at T; ``w_t_kwh`` and ``statistic`` unused."""
         return self.braking_kwh[t + 1 : t + 1 + horizon].copy()
 
 
 class ProfileForecast:
-    """Per-step mean (or median) of a set of scenarios, whatever ``w_t``."""
+    """The per-step mean (or median) of a set of scenarios, whatever w_t.
+
+    Parameters
+    ----------
+    braking_kwh_set : array_like, shape (n, T+1)
+        The scenarios (kWh a step).
+
+    Notes
+    -----
+    It is the forecast a log-AR(1) with a = 0 would give, and the stand-in where no AR(1) fit is at hand.
+    """
 
     def __init__(self, braking_kwh_set):
         w = np.asarray(braking_kwh_set, dtype=float)
@@ -45,25 +47,43 @@ class ProfileForecast:
         self.median_kwh = np.median(w, axis=0)
 
     def forecast(self, t: int, w_t_kwh: float, horizon: int, statistic: str = "mean") -> np.ndarray:
+        """The profile's values at t+1..t+horizon (kWh), truncated at T: the mean, or the median if asked."""
         prof = self.mean_kwh if statistic == "mean" else self.median_kwh
         return prof[t + 1 : t + 1 + horizon].copy()
 
 
 class PersistenceForecast:
-    """W̃_{t+k} = w_t for every k, truncated at T."""
+    """W̃_{t+k} = w_t for every k: the greedy rule's forecast.
+
+    Parameters
+    ----------
+    n_steps : int
+        T, where the forecast is truncated.
+    """
 
     def __init__(self, n_steps: int):
         self.n_steps = n_steps
 
     def forecast(self, t: int, w_t_kwh: float, horizon: int, statistic: str = "mean") -> np.ndarray:
+        """``w_t_kwh`` repeated over min(horizon, T − t) steps (kWh)."""
         return np.full(max(0, min(horizon, self.n_steps - t)), float(w_t_kwh))
 
 
 def make_forecaster(opt_set, *, prefer: str = "ar1"):
-    """The MPC's forecaster from the *optimization* set (a ScenarioSet or an (n, T+1) array).
+    """The MPC's forecaster, fitted on the optimization set.
 
-    ``prefer="ar1"``: the log-AR(1) of :mod:`ems_core.laws` (paper §V-B);
-    ``"profile"``: :class:`ProfileForecast`. Sealed assessment sets are refused.
+    Parameters
+    ----------
+    opt_set : ScenarioSet or array_like, shape (n, T+1)
+        The optimization scenarios (kWh a step); a sealed assessment set is refused.
+    prefer : str
+        ``"ar1"``, the log-AR(1) of :mod:`ems_core.laws` (paper §V-B), or ``"profile"``,
+        :class:`ProfileForecast`.
+
+    Returns
+    -------
+    object
+        A forecaster: anything with ``forecast(t, w_t_kwh, horizon, statistic)``.
     """
     from ems_core import scenarios
 
