@@ -1,29 +1,7 @@
-"""Calibrate the unknown station parameters on the paper's reference case (§V-A).
+"""Calibrate the unknown station parameters on the four figures of the paper's reference case (§V-A).
 
-The paper gives four figures of its reference day (ventilation at 60 m³/s,
-no battery, no braking recovered) but not the parameters behind them. We
-solve for the four parameters that those figures pin down, holding the rest
-at the station's own values:
-
-* ``air.generation_ug_h_per_m3`` (α) and ``air.natural_ventilation_per_train``
-  (β): the daily mean and max of PM10, a 2 × 2 nonlinear system solved by
-  ``scipy.optimize.least_squares`` from the fixed start :data:`PM10_START`
-  (never from the station's current α, β), with c_0 at the periodic steady
-  state of the reference day (recomputed for every trial α, β). The system
-  has more than one root; the fixed start decides which;
-* ``timetable.demand_base_kw``: the daily energy (affine in it, solved by
-  ``brentq`` on a fixed bracket);
-* the price level, both prices scaled by one factor (their ratio held): the
-  daily cost (linear in it).
-
-The six values written (α, β, c_0, base demand, the two prices) are rounded
-to :data:`SIGNIFICANT_DIGITS` significant digits, and :func:`calibrate`
-repeats the solve until the rounded values reproduce themselves, so that
-calibrating a calibrated station changes nothing, to the last bit: the
-station file, and every cache key computed from it, is a fixed point of
-``python -m ems_core calibrate``. The rounding moves the reference figures
-by far less than their accepted tolerances; the residuals are stored in the
-station file under ``[calibration]``.
+α and β from mean and max PM10, the base demand from the daily energy, the price level
+from the daily cost, rounded to a fixed point; docs/station.md, "Calibration targets".
 """
 
 from __future__ import annotations
@@ -39,7 +17,7 @@ from ems_core.station import Provenance, Station
 
 @dataclass(frozen=True)
 class ReferenceTargets:
-    """The reference-case figures to reproduce; by default the paper's (§V-A, :data:`ems_core.paper.REFERENCE_CASE`)."""
+    """The reference-case figures to reproduce; by default the paper's (:data:`ems_core.paper.REFERENCE_CASE`)."""
 
     mean_pm10_ugm3: float = paper.REFERENCE_CASE["mean_pm10_ugm3"]
     max_pm10_ugm3: float = paper.REFERENCE_CASE["max_pm10_ugm3"]
@@ -53,6 +31,7 @@ ACCEPTED_TOLERANCE = ReferenceTargets(mean_pm10_ugm3=1.0, max_pm10_ugm3=2.0, ene
 
 @dataclass(frozen=True)
 class ReferenceFigures:
+    """The four figures of a reference day: mean and max PM10 (µg/m³), energy (kWh), cost (€)."""
     mean_pm10_ugm3: float
     max_pm10_ugm3: float
     energy_kwh: float
@@ -60,7 +39,16 @@ class ReferenceFigures:
 
 
 def reference_figures(station: Station) -> ReferenceFigures:
-    """The four figures of the station's reference day (dynamics.reference_case)."""
+    """The four figures of the station's reference day (:func:`ems_core.dynamics.reference_case`).
+
+    Parameters
+    ----------
+    station : Station
+
+    Returns
+    -------
+    ReferenceFigures
+    """
     tr = dynamics.reference_case(station)
     return ReferenceFigures(
         float(tr.mean_pm10_ugm3), float(tr.max_pm10_ugm3), float(tr.energy_kwh), float(tr.cost_eur)
@@ -97,7 +85,18 @@ CALIBRATED = (
 
 
 def round_significant(x: float, digits: int | None) -> float:
-    """``x`` to ``digits`` significant digits (the nearest float to the decimal); ``None``: unchanged."""
+    """``x`` to ``digits`` significant digits: the nearest float to the decimal.
+
+    Parameters
+    ----------
+    x : float
+    digits : int or None
+        None leaves ``x`` unchanged.
+
+    Returns
+    -------
+    float
+    """
     return float(x) if digits is None else float(f"{float(x):.{digits - 1}e}")
 
 
@@ -110,6 +109,7 @@ def _with_air(station: Station, alpha: float, beta: float, digits: int | None = 
 
 @dataclass(frozen=True)
 class CalibrationResult:
+    """The calibrated station, its reference figures, their residuals against the targets, and the rounding used."""
     station: Station
     figures: ReferenceFigures
     residuals: ReferenceFigures  # figures − targets
@@ -117,6 +117,7 @@ class CalibrationResult:
     significant_digits: int | None = None  # None: unrounded
 
     def as_dict(self) -> dict:
+        """The record stored in the station file's ``[calibration]`` table."""
         out = {
             "targets": asdict(self.targets),
             "figures": asdict(self.figures),
@@ -167,15 +168,28 @@ def calibrate(
     significant_digits: int | None = SIGNIFICANT_DIGITS,
     pm10_start: tuple[float, float] = PM10_START,
 ) -> CalibrationResult:
-    """Solve α, β, base demand and price level so that the reference day hits ``targets``.
+    """Solve α, β, c_0, the base demand and the price level so that the reference day hits ``targets``.
 
-    The station's other values are held; its current α, β and base demand play
-    no part (the PM10 solve starts from ``pm10_start``, default
-    :data:`PM10_START`, which decides the root). With
-    ``significant_digits`` (default :data:`SIGNIFICANT_DIGITS`) the six values
-    are rounded and the solve repeated until they reproduce themselves, so that
-    ``calibrate(calibrate(s).station).station == calibrate(s).station``;
-    ``None`` gives the unrounded solution, in one solve.
+    The station's other values are held, and its current α, β and base demand play no part.
+
+    Parameters
+    ----------
+    station : Station
+    targets : ReferenceTargets
+    significant_digits : int or None
+        Round the six values and solve again until they reproduce themselves, so that
+        calibrating a calibrated station changes nothing; None: the unrounded solution.
+    pm10_start : tuple of float
+        (α, β) where the PM10 solve starts, which decides the root.
+
+    Returns
+    -------
+    CalibrationResult
+
+    Raises
+    ------
+    RuntimeError
+        A solve failed, or no fixed point within :data:`MAX_FIXED_POINT_ROUNDS`.
     """
     if significant_digits is not None and not (isinstance(significant_digits, int) and significant_digits >= 1):
         raise ValueError(f"significant_digits must be a positive int or None, got {significant_digits!r}")
@@ -207,4 +221,15 @@ def calibrate(
 
 
 def within_tolerance(fig: ReferenceFigures, targets: ReferenceTargets = ReferenceTargets(), tol: ReferenceTargets = ACCEPTED_TOLERANCE) -> dict[str, bool]:
+    """Which figures lie within their tolerance of the targets.
+
+    Parameters
+    ----------
+    fig : ReferenceFigures
+    targets, tol : ReferenceTargets
+
+    Returns
+    -------
+    dict of str to bool
+    """
     return {k: abs(getattr(fig, k) - getattr(targets, k)) <= getattr(tol, k) for k in asdict(fig)}

@@ -1,33 +1,7 @@
-"""The paper's equations: ODEs, balance, discrete dynamics f_t, cost L_t, simulator.
+"""The paper's model: the battery and PM10 steps f_t, the stage cost L_t, the simulator.
 
-Continuous time (paper §II)::
-
-    ds/dt = ρ_c (u^b)^+ + (u^b)^- / ρ_d                                   (socdyn)
-    dc/dt = α n² + (ρ_v/v · u^v + β n)(c^o − c) − δ c                      (Cidyn)
-    d + u^v + u^b = b + u^r                                               (Balance)
-
-Discrete time (paper §III, forward Euler with Δ in hours)::
-
-    s_{t+1} = s_t + Δ (ρ_c (u^b_t)^+ + (u^b_t)^- / ρ_d)                    (sdyndis)
-    c_{t+1} = c_t − Δδ c_t + Δα n²_{t+1} + Δ(ρ_v/v u^v_t + β n_{t+1})(c^o_{t+1} − c_t)
-            = A_t[m] c_t + B_t[m]            for ventilation mode m          (cdyndis)
-    E^r_{t+1} = Δ (d_{t+1} + u^v_t + u^b_t) − b_{t+1}    grid energy, kWh   (Et)
-    L_t = p_{t+1} (E^r_{t+1})^+ + λ c_{t+1}                                  (instantaneous_cost)
-
-Braking ``b`` is an energy per step (kWh), as the scenarios are; the money
-term is therefore €/kWh × kWh. ``λ c`` is a discomfort price, not money: the
-simulator reports the two apart.
-
-Ventilation decisions are mode indices (0 = low airflow, 1 = high airflow);
-``u^v`` in kW is ``station.ventilation.powers_kw[mode]``.
-
-Operating costs (docs/station.md, "Operating costs"), zero in the paper's model::
-
-    L_t += K_sw [m_t ≠ m_{t−1}] + κ |u^b_t| Δ       (no switch at t = 0)
-
-with ``K_sw = ventilation.switch_cost_eur`` and ``κ = battery.wear_cost_eur_per_kwh``,
-and a minimum dwell d = ``ventilation.min_dwell_steps``: a mode set at step t ≥ 1
-is kept on steps t .. t+d−1 (the day's first mode may be left at once).
+Units: battery power u^b in kW (> 0 charges), braking and grid energy in kWh per step,
+ventilation as a mode index (0 low, 1 high). The equations: docs/model.md.
 """
 
 from __future__ import annotations
@@ -43,16 +17,12 @@ from scipy.integrate import solve_ivp
 from ems_core._jit import jit
 from ems_core.station import Station
 
-#: How far past ``[soc_min_kwh, soc_max_kwh]`` (kWh) :func:`simulate` accepts a SoC: a
-#: float64 sum of a day's steps carries rounding of order 1e-12, and controls taken from
-#: an LP or MILP solver's output meet its bounds only to the solver's own feasibility
-#: tolerance; 1e-7 leaves room for both.
+#: How far past ``[soc_min_kwh, soc_max_kwh]`` (kWh) :func:`simulate` accepts a SoC: room for
+#: float64 sums and a MILP solver's feasibility tolerance (docs/model.md, "Tolerances").
 SIMULATION_SOC_TOL_KWH = 1e-7
 
-#: How far past the SoC window (kWh) a state may lie from the rounding of f^s alone: an
-#: SoC of order 100 kWh computed as a sum of increments, or s + Δs(u) for a power u that
-#: brings s exactly onto a bound, is off by a few ulps (an ulp of 100 is 1.4e-14).
-#: A state within it is the bound (clipped, or accepted as feasible); beyond it, an error.
+#: How far past the SoC window (kWh) a state may lie from the rounding of f^s alone: within
+#: it, the state is the bound; beyond it, an error (docs/model.md, "Tolerances").
 SOC_ROUNDING_TOL_KWH = 1e-9
 
 
@@ -63,25 +33,41 @@ class InfeasibleControl(ValueError):
 # -- the pieces of f_t and L_t -----------------------------------------------------
 
 
-# The battery's formulas are written once, here, as jitted functions: the kernels of
-# ems_core.sdp and ems_core.mpc call them (compiled into the kernel), and NumPy code calls
-# the same functions (on floats, or on arrays of any shape: numba compiles each type once).
-# Numba's on-disk cache of a kernel does not notice an edit of a function it calls from
-# another file: after editing one of these, delete the __pycache__ folders of ems_core.
+# The battery's formulas, written once as jitted functions: the kernels of ems_core.sdp and
+# ems_core.mpc compile them in, NumPy code calls them on floats or arrays (docs/model.md).
 
 
 @jit
 def soc_change_kwh(ub_kw, dt_h, charge_efficiency, discharge_efficiency):
-    """s_{t+1} − s_t = Δ (ρ_c (u^b)^+ + (u^b)^- / ρ_d) (kWh) for battery power u^b (kW, > 0 charges): (sdyndis).
+    """The SoC change of one step, s_{t+1} − s_t = Δ (ρ_c (u^b)^+ + (u^b)^- / ρ_d).
 
-    ``ub_kw`` is a float or an array (the result has its shape).
+    Parameters
+    ----------
+    ub_kw : float or ndarray, kW
+    dt_h, charge_efficiency, discharge_efficiency : float
+        Δ (h), ρ_c and ρ_d.
+
+    Returns
+    -------
+    float or ndarray, kWh
     """
     return dt_h * (charge_efficiency * np.maximum(ub_kw, 0.0) + np.minimum(ub_kw, 0.0) / discharge_efficiency)
 
 
 @jit
 def power_for_soc_change_kw(soc_change, dt_h, charge_efficiency, discharge_efficiency):
-    """The inverse of :func:`soc_change_kwh` on one float: the power (kW) that moves the SoC by ``soc_change`` kWh."""
+    """The battery power that moves the SoC by ``soc_change`` in one step: :func:`soc_change_kwh` inverted.
+
+    Parameters
+    ----------
+    soc_change : float, kWh
+    dt_h, charge_efficiency, discharge_efficiency : float
+        Δ (h), ρ_c and ρ_d.
+
+    Returns
+    -------
+    float, kW
+    """
     if soc_change >= 0.0:
         return soc_change / (dt_h * charge_efficiency)
     return soc_change * discharge_efficiency / dt_h
@@ -90,10 +76,19 @@ def power_for_soc_change_kw(soc_change, dt_h, charge_efficiency, discharge_effic
 @jit
 def power_range_kw(soc_kwh, dt_h, charge_efficiency, discharge_efficiency, soc_min_kwh, soc_max_kwh,
                    power_min_kw, power_max_kw):
-    """(u_lo, u_hi) (kW): the powers within the power bounds that keep s_{t+1} in the SoC window, from s_t = ``soc_kwh``.
+    """The battery powers within their bounds that keep the next SoC in its window.
 
-    The range always contains 0 (idle is feasible from any state, even one a rounding
-    error outside the window), so ``u_lo ≤ 0 ≤ u_hi``.
+    Parameters
+    ----------
+    soc_kwh, dt_h, charge_efficiency, discharge_efficiency : float
+        s_t (kWh), Δ (h), ρ_c and ρ_d.
+    soc_min_kwh, soc_max_kwh, power_min_kw, power_max_kw : float
+        The SoC window (kWh) and the power bounds (kW).
+
+    Returns
+    -------
+    (u_lo, u_hi) : tuple of float, kW
+        u_lo ≤ 0 ≤ u_hi: idle is feasible from any state.
     """
     hi = min(power_max_kw, (soc_max_kwh - soc_kwh) / (charge_efficiency * dt_h))
     lo = max(power_min_kw, -(soc_kwh - soc_min_kwh) * discharge_efficiency / dt_h)
@@ -101,7 +96,18 @@ def power_range_kw(soc_kwh, dt_h, charge_efficiency, discharge_efficiency, soc_m
 
 
 def soc_next(station: Station, soc_kwh, ub_kw):
-    """f^s_t: next SoC (kWh) after applying battery power u^b (kW, >0 charges) for Δ."""
+    """The next state of charge f^s_t.
+
+    Parameters
+    ----------
+    station : Station
+    soc_kwh : float or ndarray, kWh
+    ub_kw : float or ndarray, kW (> 0 charges)
+
+    Returns
+    -------
+    float or ndarray, kWh
+    """
     b = station.battery
     ub = np.asarray(ub_kw, dtype=float)
     return soc_kwh + soc_change_kwh(float(ub) if ub.ndim == 0 else ub, station.dt_h, b.charge_efficiency,
@@ -109,7 +115,17 @@ def soc_next(station: Station, soc_kwh, ub_kw):
 
 
 def feasible_power_range(station: Station, soc_kwh: float) -> tuple[float, float]:
-    """[u_min, u_max] (kW) that keeps s_{t+1} inside the SoC window, within the power bounds (:func:`power_range_kw`)."""
+    """The battery powers that keep s_{t+1} in the SoC window (:func:`power_range_kw`).
+
+    Parameters
+    ----------
+    station : Station
+    soc_kwh : float, kWh
+
+    Returns
+    -------
+    (u_lo, u_hi) : tuple of float, kW
+    """
     b = station.battery
     return power_range_kw(float(soc_kwh), station.dt_h, b.charge_efficiency, b.discharge_efficiency, b.soc_min_kwh,
                           b.soc_max_kwh, b.power_min_kw, b.power_max_kw)
@@ -117,10 +133,16 @@ def feasible_power_range(station: Station, soc_kwh: float) -> tuple[float, float
 
 @lru_cache(maxsize=32)
 def pm10_coefficients(station: Station) -> tuple[np.ndarray, np.ndarray]:
-    """(A, B), each (T, 2): c_{t+1} = A[t, m] c_t + B[t, m], Euler on (Cidyn).
+    """The PM10 step c_{t+1} = A[t, m] c_t + B[t, m] of forward Euler, cached per station (read-only).
 
-    Computed once per station (stations are frozen and hashable) and returned
-    read-only, since every step function and every simulated day asks for them.
+    Parameters
+    ----------
+    station : Station
+
+    Returns
+    -------
+    A, B : ndarray, (T, 2)
+        Per step and ventilation mode; B in µg/m³.
     """
     inp, air, dt = station.inputs, station.air, station.dt_h
     n = inp.trains_per_h[1:, None]
@@ -135,7 +157,19 @@ def pm10_coefficients(station: Station) -> tuple[np.ndarray, np.ndarray]:
 
 
 def pm10_next(station: Station, t: int, pm10_ugm3, mode):
-    """f^c_t: next PM10 (µg/m³) from step t with ventilation mode index ``mode``."""
+    """The next PM10 concentration f^c_t.
+
+    Parameters
+    ----------
+    station : Station
+    t : int, the step 0..T−1
+    pm10_ugm3 : float or ndarray, µg/m³
+    mode : int or ndarray, 0 low or 1 high
+
+    Returns
+    -------
+    float or ndarray, µg/m³
+    """
     A, B = pm10_coefficients(station)
     m = np.asarray(mode, dtype=int)
     return A[t, m] * pm10_ugm3 + B[t, m]
@@ -143,13 +177,17 @@ def pm10_next(station: Station, t: int, pm10_ugm3, mode):
 
 @jit
 def pm10_reachable_steps(A, B, t0, pm10_lo_ugm3, pm10_hi_ugm3, lo_out, hi_out):
-    """The lowest and highest c_{t0+j} (j = 0..n, n + 1 = ``lo_out.size``) over every ventilation schedule.
+    """The lowest and highest PM10 reachable at steps t0..t0+n over every ventilation schedule.
 
-    From c_{t0} anywhere in ``[pm10_lo_ugm3, pm10_hi_ugm3]``, with (A, B) of
-    :func:`pm10_coefficients`. The map c → A c + B is increasing (A > 0), so the
-    lowest (highest) reachable value follows the mode that gives the lowest
-    (highest) next value from the lowest (highest) current one; both ends are
-    attained by some schedule. Writes into ``lo_out`` and ``hi_out``.
+    Parameters
+    ----------
+    A, B : ndarray, (T, 2)
+        The PM10 coefficients (:func:`pm10_coefficients`).
+    t0 : int
+    pm10_lo_ugm3, pm10_hi_ugm3 : float, µg/m³
+        The range of c_{t0}.
+    lo_out, hi_out : ndarray, (n + 1,), µg/m³
+        Written with the lowest and highest c_{t0+j}.
     """
     lo_out[0] = pm10_lo_ugm3
     hi_out[0] = pm10_hi_ugm3
@@ -165,20 +203,61 @@ def pm10_reachable_steps(A, B, t0, pm10_lo_ugm3, pm10_hi_ugm3, lo_out, hi_out):
 
 
 def grid_energy_kwh(station: Station, t: int, ub_kw, mode, braking_kwh_next):
-    """Signed E^r_{t+1} = Δ(d_{t+1} + u^v_t + u^b_t) − b_{t+1} (kWh): >0 drawn, <0 wasted braking."""
+    """The signed grid energy E^r_{t+1} = Δ (d_{t+1} + u^v_t + u^b_t) − b_{t+1}: > 0 drawn, < 0 wasted.
+
+    Parameters
+    ----------
+    station : Station
+    t : int, the step 0..T−1
+    ub_kw : float or ndarray, kW
+    mode : int or ndarray, 0 low or 1 high
+    braking_kwh_next : float or ndarray, kWh
+
+    Returns
+    -------
+    float or ndarray, kWh
+    """
     uv = np.asarray(station.ventilation.powers_kw)[np.asarray(mode, dtype=int)]
     return station.dt_h * (station.inputs.demand_kw[t + 1] + uv + ub_kw) - braking_kwh_next
 
 
 def stage_cost(station: Station, t: int, ub_kw, mode, braking_kwh_next, pm10_next_ugm3):
-    """L_t = p_{t+1} (E^r_{t+1})^+ + λ c_{t+1}; returns (money €, discomfort λc)."""
+    """The stage cost L_t of the paper, as its money part and its discomfort part.
+
+    Parameters
+    ----------
+    station : Station
+    t, ub_kw, mode, braking_kwh_next
+        As in :func:`grid_energy_kwh`.
+    pm10_next_ugm3 : float or ndarray, µg/m³
+
+    Returns
+    -------
+    money_eur : float or ndarray
+        p_{t+1} (E^r_{t+1})^+.
+    discomfort : float or ndarray
+        λ c_{t+1}, a price of discomfort, not money.
+    """
     er = grid_energy_kwh(station, t, ub_kw, mode, braking_kwh_next)
     money = station.inputs.price_eur_per_kwh[t + 1] * np.maximum(er, 0.0)
     return money, station.objective.pm10_price_eur_m3_per_ug * pm10_next_ugm3
 
 
 def operating_cost(station: Station, ub_kw, mode, prev_mode):
-    """K_sw [m ≠ m_prev] + κ |u^b| Δ (€): the switching and wear charges of one step (prev_mode None at t = 0)."""
+    """The switching and wear charges of one step, K_sw [m ≠ m_prev] + κ |u^b| Δ.
+
+    Parameters
+    ----------
+    station : Station
+    ub_kw : float or ndarray, kW
+    mode : int or ndarray
+    prev_mode : int, ndarray or None
+        The previous step's mode; None at t = 0 (no switch).
+
+    Returns
+    -------
+    float or ndarray, €
+    """
     wear = station.battery.wear_cost_eur_per_kwh * np.abs(np.asarray(ub_kw, dtype=float)) * station.dt_h
     if prev_mode is None:
         return wear + 0.0 * np.asarray(mode)
@@ -190,7 +269,7 @@ def operating_cost(station: Station, ub_kw, mode, prev_mode):
 
 @dataclass(frozen=True)
 class Trajectory:
-    """One or many simulated days. Leading axes are the scenarios', last is time."""
+    """One or many simulated days: leading axes are the scenarios', the last is time."""
 
     soc_kwh: np.ndarray  # (..., T+1) s_t
     pm10_ugm3: np.ndarray  # (..., T+1) c_t
@@ -210,7 +289,7 @@ class Trajectory:
 
     @property
     def cost_eur(self) -> np.ndarray:
-        """Daily money cost (€) of the energy bought, per scenario (the paper's money; no switching or wear)."""
+        """Daily money cost of the energy bought (€), per scenario: the paper's money, without switching or wear."""
         return self.money_eur.sum(axis=-1)
 
     @property
@@ -245,7 +324,7 @@ class Trajectory:
 
     @property
     def objective(self) -> np.ndarray:
-        """Daily criterion Σ L_t (money + λ c + switching and wear charges), per scenario."""
+        """Daily criterion Σ L_t (€): money, λ c, and the switching and wear charges, per scenario."""
         stage = self.money_eur + self.discomfort
         if self.switch_eur.any() or self.wear_eur.any():  # else the paper's sum, as it was, bit for bit
             stage = stage + self.switch_eur + self.wear_eur
@@ -253,11 +332,12 @@ class Trajectory:
 
     @property
     def mean_pm10_ugm3(self) -> np.ndarray:
-        """Daily mean PM10, T⁻¹ Σ_{t=1}^{T} c_t (the WHO indicator of paper §III-F)."""
+        """Daily mean PM10 T⁻¹ Σ_{t=1}^{T} c_t (µg/m³), the WHO indicator of paper §III-F."""
         return self.pm10_ugm3[..., 1:].mean(axis=-1)
 
     @property
     def max_pm10_ugm3(self) -> np.ndarray:
+        """Daily maximum PM10 (µg/m³), per scenario."""
         return self.pm10_ugm3.max(axis=-1)
 
     @property
@@ -267,6 +347,19 @@ class Trajectory:
 
 
 def check_controls(station: Station, ub_kw: np.ndarray, mode: np.ndarray) -> None:
+    """Check battery powers and modes against their bounds and the minimum dwell.
+
+    Parameters
+    ----------
+    station : Station
+    ub_kw : ndarray, (..., T), kW
+    mode : ndarray, (..., T)
+
+    Raises
+    ------
+    InfeasibleControl
+        A power not finite or out of bounds, a mode not 0 or 1, or a broken dwell.
+    """
     b = station.battery
     if np.any(~np.isfinite(ub_kw)):
         raise InfeasibleControl("battery power contains NaN or inf")
@@ -281,7 +374,16 @@ def check_controls(station: Station, ub_kw: np.ndarray, mode: np.ndarray) -> Non
 
 
 def mode_switches(mode: np.ndarray) -> np.ndarray:
-    """(..., T) bool: m_t ≠ m_{t−1}, False at t = 0 (the day's first mode is no switch)."""
+    """Where the ventilation mode changes: m_t ≠ m_{t−1}, False at t = 0.
+
+    Parameters
+    ----------
+    mode : ndarray, (..., T)
+
+    Returns
+    -------
+    ndarray of bool, (..., T)
+    """
     m = np.asarray(mode)
     out = np.zeros(m.shape, dtype=bool)
     out[..., 1:] = m[..., 1:] != m[..., :-1]
@@ -289,10 +391,17 @@ def mode_switches(mode: np.ndarray) -> np.ndarray:
 
 
 def check_dwell(station: Station, mode: np.ndarray) -> None:
-    """Raise :class:`InfeasibleControl` if a mode set at t ≥ 1 is left before step t + min_dwell_steps.
+    """Check that no mode set at a step t ≥ 1 is left before step t + ``min_dwell_steps``.
 
-    Two switches closer than d = ``ventilation.min_dwell_steps`` steps break the
-    dwell; the day's first mode may be left at any step.
+    Parameters
+    ----------
+    station : Station
+    mode : ndarray, (..., T)
+
+    Raises
+    ------
+    InfeasibleControl
+        Two switches closer than the dwell (the day's first mode may be left at once).
     """
     d = station.ventilation.min_dwell_steps
     if d <= 1:
@@ -322,47 +431,38 @@ def simulate(
 ) -> Trajectory:
     """Simulate open-loop controls on braking scenarios with the discrete dynamics.
 
-    ``battery_kw`` and ``mode`` have shape (..., T); ``braking_kwh`` has shape
-    (..., T+1) (entry 0 is w_0, observed before the first decision). Raises
-    :class:`InfeasibleControl` if a control leaves its bounds, the SoC leaves
-    ``[soc_min_kwh, soc_max_kwh]`` or a mode is left before its minimum dwell
-    (with ``check=True``): the simulator checks, it does not trust.
+    Parameters
+    ----------
+    station : Station
+    battery_kw : array_like, (..., T), kW (> 0 charges)
+    mode : array_like, (..., T), 0 low or 1 high
+    braking_kwh : array_like, (..., T+1), kWh per step
+        Entry 0 is w_0, seen before the first decision.
+    soc0_kwh, pm10_0_ugm3 : float, optional
+        The initial state (kWh, µg/m³); default the station's.
+    check : bool
+        Check every bound and the dwell: the simulator checks, it does not trust.
+
+    Returns
+    -------
+    Trajectory
+
+    Raises
+    ------
+    InfeasibleControl
+        With ``check``, a control, the SoC or the dwell out of bounds.
+    ValueError
+        Arrays of the wrong length, or braking energy negative or not finite.
     """
-    T = station.n_steps
-    ub = np.asarray(battery_kw, dtype=float)
-    m = np.asarray(mode).astype(np.int64)
-    w = np.asarray(braking_kwh, dtype=float)
-    if ub.shape[-1] != T or m.shape[-1] != T:
-        raise ValueError(f"controls must have T={T} steps on their last axis, got {ub.shape} and {m.shape}")
-    if w.shape[-1] != T + 1:
-        raise ValueError(f"braking scenarios must have T+1={T + 1} entries on their last axis, got {w.shape}")
-    if np.any(~np.isfinite(w)) or np.any(w < 0):
-        raise ValueError("braking energy must be finite and non-negative")
-    shape = np.broadcast_shapes(ub.shape, m.shape, w[..., 1:].shape)
-    ub, m = np.broadcast_to(ub, shape), np.broadcast_to(m, shape)
-    b_next = np.broadcast_to(w[..., 1:], shape)
+    ub, m, b_next = _simulation_inputs(station, battery_kw, mode, braking_kwh)
     if check:
         check_controls(station, ub, m)
-
     bat = station.battery
     s0 = bat.initial_soc_kwh if soc0_kwh is None else soc0_kwh
     c0 = station.air.initial_pm10_ugm3 if pm10_0_ugm3 is None else pm10_0_ugm3
     dt = station.dt_h
-    ds = soc_change_kwh(ub, dt, bat.charge_efficiency, bat.discharge_efficiency)
-    soc = np.concatenate([np.full(shape[:-1] + (1,), float(s0)), s0 + np.cumsum(ds, axis=-1)], axis=-1)
-    tol = SIMULATION_SOC_TOL_KWH
-    if check and (soc.min() < bat.soc_min_kwh - tol or soc.max() > bat.soc_max_kwh + tol):
-        raise InfeasibleControl(
-            f"SoC leaves [{bat.soc_min_kwh}, {bat.soc_max_kwh}] kWh: range seen [{soc.min():.9g}, {soc.max():.9g}]"
-        )
-
-    A, B = pm10_coefficients(station)
-    c = np.empty(shape[:-1] + (T + 1,))
-    c[..., 0] = c0
-    for t in range(T):
-        mt = m[..., t]
-        c[..., t + 1] = A[t][mt] * c[..., t] + B[t][mt]
-
+    soc = _soc_path(station, ub, s0, check)
+    c = _pm10_path(station, m, c0)
     uv = np.asarray(station.ventilation.powers_kw)[m]
     inp = station.inputs
     er = dt * (inp.demand_kw[1:] + uv + ub) - b_next
@@ -388,14 +488,74 @@ def simulate(
     )
 
 
+def _simulation_inputs(station: Station, battery_kw, mode, braking_kwh):
+    """The controls and b_{t+1} checked for length and broadcast to one shape."""
+    T = station.n_steps
+    ub = np.asarray(battery_kw, dtype=float)
+    m = np.asarray(mode).astype(np.int64)
+    w = np.asarray(braking_kwh, dtype=float)
+    if ub.shape[-1] != T or m.shape[-1] != T:
+        raise ValueError(f"controls must have T={T} steps on their last axis, got {ub.shape} and {m.shape}")
+    if w.shape[-1] != T + 1:
+        raise ValueError(f"braking scenarios must have T+1={T + 1} entries on their last axis, got {w.shape}")
+    if np.any(~np.isfinite(w)) or np.any(w < 0):
+        raise ValueError("braking energy must be finite and non-negative")
+    shape = np.broadcast_shapes(ub.shape, m.shape, w[..., 1:].shape)
+    ub, m = np.broadcast_to(ub, shape), np.broadcast_to(m, shape)
+    return ub, m, np.broadcast_to(w[..., 1:], shape)
+
+
+def _soc_path(station: Station, ub: np.ndarray, s0: float, check: bool) -> np.ndarray:
+    """s_t for t = 0..T, refused if it leaves the SoC window by more than :data:`SIMULATION_SOC_TOL_KWH`."""
+    bat = station.battery
+    ds = soc_change_kwh(ub, station.dt_h, bat.charge_efficiency, bat.discharge_efficiency)
+    soc = np.concatenate([np.full(ub.shape[:-1] + (1,), float(s0)), s0 + np.cumsum(ds, axis=-1)], axis=-1)
+    tol = SIMULATION_SOC_TOL_KWH
+    if check and (soc.min() < bat.soc_min_kwh - tol or soc.max() > bat.soc_max_kwh + tol):
+        raise InfeasibleControl(
+            f"SoC leaves [{bat.soc_min_kwh}, {bat.soc_max_kwh}] kWh: range seen [{soc.min():.9g}, {soc.max():.9g}]"
+        )
+    return soc
+
+
+def _pm10_path(station: Station, m: np.ndarray, c0: float) -> np.ndarray:
+    """c_t for t = 0..T under the modes ``m``."""
+    A, B = pm10_coefficients(station)
+    c = np.empty(m.shape[:-1] + (station.n_steps + 1,))
+    c[..., 0] = c0
+    for t in range(station.n_steps):
+        mt = m[..., t]
+        c[..., t + 1] = A[t][mt] * c[..., t] + B[t][mt]
+    return c
+
+
 def reference_case(station: Station) -> Trajectory:
-    """Paper §V-A: ventilation high all day, no battery, no braking recovered."""
+    """The paper's reference case (§V-A): high airflow all day, no battery, no braking recovered.
+
+    Parameters
+    ----------
+    station : Station
+
+    Returns
+    -------
+    Trajectory
+    """
     T = station.n_steps
     return simulate(station, np.zeros(T), np.ones(T, dtype=int), np.zeros(T + 1))
 
 
 def periodic_pm10(station: Station, mode) -> float:
-    """c_0 such that the day's PM10 map brings it back: c_T = c_0 (linear fixed point)."""
+    """The initial PM10 that one day brings back, c_T = c_0 (the fixed point of the day's affine map).
+
+    Parameters
+    ----------
+    station : Station
+    mode : int or array_like, (T,)
+
+    Returns
+    -------
+    float, µg/m³
+    """
     A, B = pm10_coefficients(station)
     m = np.broadcast_to(np.asarray(mode, dtype=int), (station.n_steps,))
     gain, offset = 1.0, 0.0
@@ -410,11 +570,24 @@ def periodic_pm10(station: Station, mode) -> float:
 def pm10_ode_reference(
     station: Station, mode, *, pm10_0_ugm3: float | None = None, method: str = "DOP853", rtol: float = 1e-10, atol: float = 1e-10
 ) -> np.ndarray:
-    """PM10 at t = 0..T from (Cidyn) integrated by an adaptive solver.
+    """PM10 at t = 0..T from the PM10 ODE, integrated by an adaptive solver restarted at every step.
 
-    Inputs are piecewise constant on each [tΔ, (t+1)Δ) (the values indexed t+1,
-    as in the discrete model); the solver restarts at each step so that no
-    step straddles a discontinuity.
+    Parameters
+    ----------
+    station : Station
+    mode : int or array_like, (T,)
+    pm10_0_ugm3 : float, optional, µg/m³
+    method : str, a ``scipy.integrate.solve_ivp`` method
+    rtol, atol : float
+
+    Returns
+    -------
+    ndarray, (T+1,), µg/m³
+
+    Raises
+    ------
+    RuntimeError
+        The solver failed on a step.
     """
     air, vent, inp, dt = station.air, station.ventilation, station.inputs, station.dt_h
     m = np.broadcast_to(np.asarray(mode, dtype=int), (station.n_steps,))
@@ -435,7 +608,18 @@ def pm10_ode_reference(
 
 
 def pm10_exact(station: Station, mode, *, pm10_0_ugm3: float | None = None) -> np.ndarray:
-    """Closed form of (Cidyn) with piecewise-constant inputs: c → c_∞ + (c − c_∞) e^{−kΔ}."""
+    """PM10 at t = 0..T from the closed form of the PM10 ODE, with inputs constant on each step.
+
+    Parameters
+    ----------
+    station : Station
+    mode : int or array_like, (T,)
+    pm10_0_ugm3 : float, optional, µg/m³
+
+    Returns
+    -------
+    ndarray, (T+1,), µg/m³
+    """
     air, vent, inp, dt = station.air, station.ventilation, station.inputs, station.dt_h
     m = np.broadcast_to(np.asarray(mode, dtype=int), (station.n_steps,))
     kv = vent.efficiency_m3_per_kwh / air.volume_m3
@@ -453,6 +637,7 @@ def pm10_exact(station: Station, mode, *, pm10_0_ugm3: float | None = None) -> n
 
 @dataclass(frozen=True)
 class EulerError:
+    """Relative error of forward Euler against an adaptive solver over t = 1..T (%)."""
     mean_relative_error_pct: float
     std_relative_error_pct: float
     max_relative_error_pct: float
@@ -460,7 +645,18 @@ class EulerError:
 
 
 def euler_error(station: Station, mode=1, *, method: str = "DOP853") -> EulerError:
-    """Relative error of forward Euler against the adaptive solver, over t = 1..T (paper §II-D)."""
+    """The relative error of forward Euler against the adaptive solver (paper §II-D).
+
+    Parameters
+    ----------
+    station : Station
+    mode : int or array_like, (T,)
+    method : str, the reference solver's method
+
+    Returns
+    -------
+    EulerError
+    """
     T = station.n_steps
     m = np.broadcast_to(np.asarray(mode, dtype=int), (T,))
     euler = simulate(station, np.zeros(T), m, np.zeros(T + 1)).pm10_ugm3

@@ -1,35 +1,8 @@
-"""The decision interface every strategy offers, and the two baselines.
+"""The decision interface every strategy offers, the tie rule, the two baselines, and :func:`run_day`.
 
-A strategy is a :class:`Policy`: at each step ``t`` it is told the state
-``(s_t, c_t)`` and the last observed braking energy ``w_t`` (kWh on
-``[(t-1)Δ, tΔ)``) and returns ``(u^b_t kW, ventilation mode)``. This is the
-paper's information structure (§III-D): ``U_t`` is measurable with respect to
-``W_0..W_t``. :func:`run_day` plays a policy against one braking scenario in
-closed loop and hands the controls to :func:`ems_core.dynamics.simulate`,
-which re-checks every bound: the runner does not trust the policy.
-
-The ventilation's own state, for a station that charges switches or imposes a
-minimum dwell (docs/station.md, "Operating costs"): before each ``decide``,
-:func:`run_day` calls ``policy.observe_mode(prev_mode, steps_in_mode)``, which
-by default stores them as ``policy.prev_mode`` and ``policy.steps_in_mode``:
-
-* ``prev_mode``: the mode of step t−1 (0 low, 1 high), ``None`` at t = 0;
-* ``steps_in_mode``: how many consecutive steps up to t−1 that mode has been
-  held, the day's first mode being credited ``min_dwell_steps − 1`` steps
-  before the day (it may be left at once). The mode may change at step t
-  exactly when ``prev_mode is None or steps_in_mode >= min_dwell_steps``
-  (:func:`locked_mode`); :func:`next_mode_state` is the update.
-
-Baselines:
-
-* :class:`ReferencePolicy`: paper §V-A, ventilation high, battery idle. With
-  ``recover_braking=False`` in :func:`run_day` it is the paper's reference
-  case (no braking recovered at all).
-* :class:`GreedyPolicy`: a simple rule, the baseline every optimizer must
-  beat. It forecasts the next step's braking by persistence (``ŵ = w_t``),
-  stores the forecast surplus over the load as far as power and room allow,
-  and otherwise discharges to cover the forecast shortfall; ventilation
-  stays high.
+A :class:`Policy` is told the state and the last braking at each step and returns its
+controls; :func:`run_day` plays it in closed loop. The information structure, the
+ventilation's own state and the baselines: docs/model.md.
 """
 
 from __future__ import annotations
@@ -47,14 +20,7 @@ from ems_core.station import Station
 
 @dataclass
 class DecisionStats:
-    """What a policy records over a day: decision times, and what went wrong.
-
-    A re-planning policy (MPC) solves once every N_mpc decisions, so its faults are
-    counted twice over: ``failures`` counts *solves* that failed or timed out without
-    a plan, ``fallback_decisions`` the *decisions* then taken by the safe rule until
-    the next solve. ``clips`` counts decisions whose planned battery power had to be
-    clipped into the feasible range.
-    """
+    """What a policy records over a day: its decision times, and its failed solves, fallbacks and clips."""
 
     decision_times_s: list[float] = field(default_factory=list)
     failures: int = 0  # solves that failed (no plan): the policy fell back to a safe control
@@ -62,32 +28,31 @@ class DecisionStats:
     clips: int = 0  # decisions whose planned battery power was clipped into the feasible range
 
     def reset(self) -> None:
+        """Forget the day's times and counts."""
         self.decision_times_s.clear()
         self.failures = self.fallback_decisions = self.clips = 0
 
 
-#: Ties between controls. A search over a finite set of controls (the SDP policies' online
-#: search, enum-dp's ventilation schedules, the clairvoyant bracket's forward pass) decides for
-#: the first control, in its own search order, whose value is within this relative tolerance
-#: of the minimum (:func:`first_within_tolerance`). Two controls whose
-#: values differ only by rounding then give the same decision on every machine, whatever
-#: SIMD path NumPy, OpenBLAS or Numba take there (``benchmarks/cross_cpu.py`` measures how
-#: far apart two builds' numbers are). 1e-9 is far above rounding (a day's criterion sums
-#: 720 stage costs, each a few float64 operations, so it carries errors of order 1e-13
-#: relative) and far below anything the models can resolve (the value functions are
-#: interpolated on grids of a few kWh and µg/m³). The greedy rule makes no choice among
-#: controls: its power is a continuous function of the state, the same in both branches
-#: where they meet (no braking surplus nor shortfall gives 0 kW), so it needs no tie rule.
+#: Ties between controls: a search over a finite set of controls decides for the first, in its own
+#: order, whose value is within this relative tolerance of the minimum (:func:`first_within_tolerance`),
+#: so that values apart by rounding only decide alike on every machine (docs/model.md, "Ties").
 DECISION_TIE_RTOL = 1e-9
 
 
 @jit
 def first_within_tolerance(values, rtol):
-    """Index of the first of ``values`` within ``rtol`` (relative) of their minimum; −1 if none is finite.
+    """The first of ``values`` within ``rtol`` of their minimum: the decision rule of every search.
 
-    The decision rule of every exhaustive search (:data:`DECISION_TIE_RTOL`):
-    values that differ by rounding only (another CPU's SIMD path, another summation order)
-    tie, and the tie goes to the first in the search's own order, which is the same everywhere.
+    Parameters
+    ----------
+    values : ndarray, (n,)
+    rtol : float
+        Relative tolerance (:data:`DECISION_TIE_RTOL`).
+
+    Returns
+    -------
+    int
+        The index, or −1 when no value is finite.
     """
     n = values.size
     vmin = np.inf
@@ -104,7 +69,7 @@ def first_within_tolerance(values, rtol):
 
 
 class Policy(ABC):
-    """A non-anticipative strategy: ``decide(t, s_t, c_t, w_t) -> (u^b_t kW, mode_t)``."""
+    """A non-anticipative strategy: ``decide(t, s_t, c_t, w_t) -> (u^b_t, mode_t)``."""
 
     name: str = "policy"
     #: offline computation time (s) spent building the policy, for the results table
@@ -113,38 +78,89 @@ class Policy(ABC):
     clairvoyant: bool = False
     #: the mode of the previous step (0 low, 1 high; None at t = 0), set by :meth:`observe_mode`
     prev_mode: int | None = None
-    #: steps the previous mode has been held (see the module doc), set by :meth:`observe_mode`
+    #: steps the previous mode has been held (docs/model.md), set by :meth:`observe_mode`
     steps_in_mode: int = 0
 
     def __init__(self) -> None:
         self.stats = DecisionStats()
 
     def observe_mode(self, prev_mode: int | None, steps_in_mode: int) -> None:
-        """Told by :func:`run_day` before each :meth:`decide`: the previous mode and how long it has been held."""
+        """Be told the previous step's mode and how long it has been held (before each :meth:`decide`).
+
+        Parameters
+        ----------
+        prev_mode : int or None
+            The mode of step t−1; None at t = 0.
+        steps_in_mode : int
+            Consecutive steps up to t−1 that mode has been held.
+        """
         self.prev_mode = prev_mode
         self.steps_in_mode = steps_in_mode
 
     def start_day(self, braking_kwh: np.ndarray | None = None) -> None:
-        """Called before step 0. Only clairvoyant policies may read ``braking_kwh``."""
+        """Prepare a day, before step 0.
+
+        Parameters
+        ----------
+        braking_kwh : ndarray, (T+1,), kWh, optional
+            The whole day's braking, given to clairvoyant policies only.
+        """
 
     def day_summary(self) -> dict[str, float]:
-        """Per-day figures of the policy's own, after a day (a bound, say); recorded by the assessment."""
+        """The policy's own figures of the day just played (a bound, say), recorded by the assessment."""
         return {}
 
     @abstractmethod
     def decide(self, t: int, soc_kwh: float, pm10_ugm3: float, last_braking_kwh: float) -> tuple[float, int]:
-        """Controls for step t: battery power (kW, > 0 charges) and ventilation mode (0 low, 1 high)."""
+        """The controls of step t.
+
+        Parameters
+        ----------
+        t : int, the step 0..T−1
+        soc_kwh : float, kWh
+        pm10_ugm3 : float, µg/m³
+        last_braking_kwh : float, kWh
+            w_t, the braking on [(t−1)Δ, tΔ).
+
+        Returns
+        -------
+        (ub_kw, mode) : tuple
+            Battery power (kW, > 0 charges) and ventilation mode (0 low, 1 high).
+        """
 
 
 def locked_mode(min_dwell_steps: int, prev_mode: int | None, steps_in_mode: int) -> int | None:
-    """The mode step t must keep under the minimum dwell, or None when it may choose (module doc)."""
+    """The mode that step t must keep under the minimum dwell, or None when it may choose.
+
+    Parameters
+    ----------
+    min_dwell_steps : int
+    prev_mode : int or None
+    steps_in_mode : int
+
+    Returns
+    -------
+    int or None
+    """
     if prev_mode is None or steps_in_mode >= min_dwell_steps:
         return None
     return prev_mode
 
 
 def next_mode_state(min_dwell_steps: int, prev_mode: int | None, steps_in_mode: int, mode: int) -> tuple[int, int]:
-    """(prev_mode, steps_in_mode) at step t+1 after ``mode`` at step t."""
+    """The ventilation state (prev_mode, steps_in_mode) of step t+1 after ``mode`` at step t.
+
+    Parameters
+    ----------
+    min_dwell_steps : int
+    prev_mode : int or None
+    steps_in_mode : int
+    mode : int
+
+    Returns
+    -------
+    tuple of int
+    """
     if prev_mode is None:  # the day's first mode, credited min_dwell_steps − 1 steps before the day
         return mode, min_dwell_steps
     if mode != prev_mode:
@@ -153,7 +169,7 @@ def next_mode_state(min_dwell_steps: int, prev_mode: int | None, steps_in_mode: 
 
 
 class ReferencePolicy(Policy):
-    """Ventilation at the high airflow all day, battery idle (paper §V-A)."""
+    """The paper's reference case (§V-A): high airflow all day, battery idle."""
 
     name = "reference"
 
@@ -162,7 +178,14 @@ class ReferencePolicy(Policy):
 
 
 class GreedyPolicy(Policy):
-    """Persistence-forecast rule: store the forecast braking surplus, discharge to cover the load."""
+    """The greedy baseline: store the braking surplus forecast by persistence, discharge to cover the load.
+
+    Parameters
+    ----------
+    station : Station
+    mode : int
+        The ventilation mode, kept all day.
+    """
 
     name = "greedy"
 
@@ -180,17 +203,40 @@ class GreedyPolicy(Policy):
 
 
 def build_reference_policy(station: Station, profile) -> Policy:
-    """The reference case's policy (the assessment runs it with no braking recovered)."""
+    """The reference case's policy (the assessment runs it with no braking recovered).
+
+    Parameters
+    ----------
+    station : Station
+    profile : Profile
+        Unused.
+
+    Returns
+    -------
+    ReferencePolicy
+    """
     return ReferencePolicy()
 
 
 def build_greedy_policy(station: Station, profile) -> Policy:
-    """The greedy baseline; it reads no profile setting."""
+    """The greedy baseline.
+
+    Parameters
+    ----------
+    station : Station
+    profile : Profile
+        Unused.
+
+    Returns
+    -------
+    GreedyPolicy
+    """
     return GreedyPolicy(station)
 
 
 @dataclass(frozen=True)
 class DayResult:
+    """One closed-loop day: its trajectory, decision times and fault counts, and the policy's own figures."""
     trajectory: dynamics.Trajectory
     decision_times_s: np.ndarray  # (T,) wall time of each decide call
     failures: int  # failed solves (see DecisionStats)
@@ -206,12 +252,25 @@ def run_day(
     *,
     recover_braking: bool = True,
 ) -> DayResult:
-    """Play ``policy`` in closed loop on one braking scenario (T+1 values, kWh per step).
+    """Play ``policy`` in closed loop on one braking scenario.
 
-    ``recover_braking=False`` sets the braking to zero (the paper's reference case).
-    Before each decision the policy is told the previous mode and how long it has
-    been held (:meth:`Policy.observe_mode`). The controls are re-simulated by
-    :func:`dynamics.simulate`, which raises if any bound or the minimum dwell is violated.
+    Parameters
+    ----------
+    station : Station
+    policy : Policy
+    braking_kwh : ndarray, (T+1,), kWh per step
+    recover_braking : bool
+        False sets the braking to zero (the paper's reference case).
+
+    Returns
+    -------
+    DayResult
+        Its controls re-simulated by :func:`ems_core.dynamics.simulate`.
+
+    Raises
+    ------
+    ems_core.dynamics.InfeasibleControl
+        The policy broke a bound or the minimum dwell.
     """
     T = station.n_steps
     w = np.asarray(braking_kwh, dtype=float)
@@ -221,6 +280,15 @@ def run_day(
         w = np.zeros_like(w)
     policy.stats.reset()
     policy.start_day(w if policy.clairvoyant else None)
+    ub, mode, times = _closed_loop(station, policy, w)
+    traj = dynamics.simulate(station, ub, mode, w)
+    st = policy.stats
+    return DayResult(traj, times, st.failures, st.fallback_decisions, st.clips, dict(policy.day_summary()))
+
+
+def _closed_loop(station: Station, policy: Policy, w: np.ndarray):
+    """The day's decisions, each told the state the previous ones led to: (ub_kw, mode, times_s), each (T,)."""
+    T = station.n_steps
     A, B = (x.tolist() for x in dynamics.pm10_coefficients(station))
     b = station.battery
     dt, rho_c, rho_d = station.dt_h, b.charge_efficiency, b.discharge_efficiency
@@ -239,9 +307,7 @@ def run_day(
         u, m = policy.decide(t, s, c, w_list[t])
         times[t] = clock() - t0
         ub[t], mode[t] = u, m
-        s += dynamics.soc_change_kwh(float(u), dt, rho_c, rho_d)  # f^s_t, re-checked by simulate below
+        s += dynamics.soc_change_kwh(float(u), dt, rho_c, rho_d)  # f^s_t, re-checked by simulate
         c = A[t][m] * c + B[t][m]
         prev, held = next_mode_state(dwell, prev, held, int(m))
-    traj = dynamics.simulate(station, ub, mode, w)
-    st = policy.stats
-    return DayResult(traj, times, st.failures, st.fallback_decisions, st.clips, dict(policy.day_summary()))
+    return ub, mode, times

@@ -1,28 +1,8 @@
-"""The station: every parameter with its unit, its comment and its provenance.
+"""The station: every parameter of the paper (§II) with its unit in its name and its provenance.
 
-A :class:`Station` is an immutable, validated bundle of the paper's
-parameters (§II), grouped by the part of the system they describe. Units are
-in the field names (``capacity_kwh``, ``airflow_high_m3s``); the paper's SoC in
-"%" is a fraction of ``capacity_kwh`` and every SoC here is in kWh.
-
-Every value carries its provenance (``seen`` in a public source, ``proposed``
-from inference, ``calibrated`` by :mod:`ems_core.calibration`, or a modelling
-``choice``), keyed by its dotted name; ``docs/station.md`` tells the sources
-value by value.
-
-A station file (TOML, see ``ems_core/data/default_station.toml``) is either
-complete, giving every value and its provenance, or starts with
-``extends = "default"`` and gives only what it changes from the shipped
-default station; a value it changes is marked as coming from that file
-unless the file gives its provenance. Nothing is filled in silently: an
-incomplete file is refused with one error that lists every missing entry,
-and every :class:`StationError` names the file and the dotted field.
-
-Time convention (paper §III-A): step ``t`` covers ``[tΔ, (t+1)Δ)``; the
-transition ``t → t+1`` uses the exogenous values indexed ``t+1``. Daily input
-arrays therefore have ``T + 1`` entries: entry ``k ≥ 1`` is the value on
-``[(k-1)Δ, kΔ)`` (taken at its midpoint), entry ``0`` the last interval of
-the previous (identical) day.
+A :class:`Station` is frozen and validated; a station file (TOML) is complete or extends
+the shipped default. docs/station.md describes every value, the provenance, the file
+format and the checks; docs/model.md the time convention of the daily arrays.
 """
 
 from __future__ import annotations
@@ -48,8 +28,11 @@ _STATUSES = ("seen", "proposed", "calibrated", "choice")
 class StationError(ValueError):
     """A station parameter is missing, of the wrong kind or out of range.
 
-    ``problems`` holds every :class:`StationProblem` that :func:`validate`
-    found (empty for an error found while reading a file).
+    Parameters
+    ----------
+    message : str
+    problems : sequence of StationProblem
+        Every problem :func:`validate` found (empty for an error found while reading a file).
     """
 
     def __init__(self, message: str, problems: tuple | list = ()):
@@ -59,18 +42,20 @@ class StationError(ValueError):
 
 @dataclass(frozen=True)
 class Provenance:
+    """Where a value comes from: its status (seen, proposed, calibrated, choice) and a source in words."""
     status: Status  # seen | proposed | calibrated | choice
     source: str  # where the value comes from, in words a reader can follow
 
 
 @dataclass(frozen=True)
 class TimeGrid:
+    """The decision step Δ and the day's length T0 (paper §III-A)."""
     timestep_min: float = 2.0  # Δ, decision step (paper §III-A)
     horizon_h: float = 24.0  # T0, one day
 
     @property
     def dt_h(self) -> float:
-        """Δ in hours."""
+        """Δ (h)."""
         return self.timestep_min / 60.0
 
     @property
@@ -79,13 +64,19 @@ class TimeGrid:
         return int(round(self.horizon_h / self.dt_h))
 
     def interval_midpoints_h(self) -> np.ndarray:
-        """Midpoint (h, in [0, T0)) of the interval that entry k of a daily array covers."""
+        """The midpoint of the interval that each entry of a daily array covers.
+
+        Returns
+        -------
+        ndarray, (T+1,), h in [0, T0)
+        """
         k = np.arange(self.n_steps + 1)
         return np.mod((k - 0.5) * self.dt_h, self.horizon_h)
 
 
 @dataclass(frozen=True)
 class Battery:
+    """The battery: its SoC window, efficiencies, power bounds, initial SoC and wear cost."""
     capacity_kwh: float = 80.0  # nominal energy capacity
     soc_min_kwh: float = 24.0  # lower SoC bound s_min (30 % of capacity)
     soc_max_kwh: float = 72.0  # upper SoC bound s_max (90 % of capacity)
@@ -98,12 +89,13 @@ class Battery:
 
     @property
     def window_kwh(self) -> float:
-        """Usable SoC window s_max − s_min (kWh): one equivalent full cycle moves twice this."""
+        """The usable SoC window s_max − s_min (kWh): one equivalent full cycle moves twice this."""
         return self.soc_max_kwh - self.soc_min_kwh
 
 
 @dataclass(frozen=True)
 class Ventilation:
+    """The two ventilation modes, their electricity, and the cost and dwell of a switch."""
     airflow_low_m3s: float = 30.0  # low mode airflow
     airflow_high_m3s: float = 60.0  # high ("comfort") mode airflow, the reference case
     efficiency_m3_per_kwh: float = 9600.0  # ρ_v, air moved per kWh of fan electricity
@@ -117,16 +109,18 @@ class Ventilation:
 
     @property
     def airflows_m3s(self) -> tuple[float, float]:
+        """The airflow of each mode (m³/s), low then high."""
         return (self.airflow_low_m3s, self.airflow_high_m3s)
 
     @property
     def powers_kw(self) -> tuple[float, float]:
-        """u^v of each mode (kW): airflow (m³/h) / ρ_v (m³/kWh)."""
+        """The electric power u^v of each mode (kW): the airflow (m³/h) over ρ_v (m³/kWh)."""
         return tuple(q * 3600.0 / self.efficiency_m3_per_kwh for q in self.airflows_m3s)
 
 
 @dataclass(frozen=True)
 class AirQuality:
+    """The station's air as one zone: volume, deposition, the trains' particles and piston effect, c_0."""
     volume_m3: float = 20_000.0  # v, station volume as a single zone
     deposition_per_h: float = 1.0  # δ, apparent deposition rate
     generation_ug_h_per_m3: float = 0.7494  # α, particle generation by braking trains (× n²)
@@ -136,7 +130,7 @@ class AirQuality:
 
 @dataclass(frozen=True)
 class Timetable:
-    """Deterministic daily inputs: trains, demand, prices, outdoor PM10."""
+    """The deterministic daily inputs: trains, demand, prices, outdoor PM10."""
 
     trains_breaks_h: tuple[float, ...] = (0.0, 1.25, 5.5, 7.0, 9.5, 16.5, 19.5, 21.0, 24.0)  # hours where n_t changes, 0 to T0
     trains_per_h: tuple[float, ...] = (24.0, 0.0, 36.0, 64.0, 52.0, 64.0, 44.0, 32.0)  # n_t, both directions
@@ -158,7 +152,7 @@ class Timetable:
 
 @dataclass(frozen=True)
 class Braking:
-    """Parameters of the braking-energy scenario generator (ems_core.scenarios)."""
+    """The parameters of the braking-energy scenario generator (:mod:`ems_core.scenarios`)."""
 
     event_median_kwh: float = 1.5  # median energy of one braking event
     event_sigma_log: float = 0.35  # σ of log event energy
@@ -168,12 +162,13 @@ class Braking:
 
 @dataclass(frozen=True)
 class Objective:
+    """λ, the price of PM10 discomfort in the stage cost."""
     pm10_price_eur_m3_per_ug: float = 5e-4  # λ, price of PM10 discomfort per step (not money)
 
 
 @dataclass(frozen=True)
 class DailyInputs:
-    """The deterministic exogenous arrays, each of length T + 1 (see module doc)."""
+    """The deterministic exogenous arrays of one day, each of length T + 1."""
 
     trains_per_h: np.ndarray  # n_t (h⁻¹)
     demand_kw: np.ndarray  # d_t (kW)
@@ -232,6 +227,7 @@ DEFAULT_PROVENANCE: dict[str, Provenance] = {
 
 @dataclass(frozen=True)
 class Station:
+    """A frozen, validated station: its name, its seven sections, the provenance of every value, its calibration record."""
     name: str = "Paris-like default station"
     time: TimeGrid = field(default_factory=TimeGrid)
     battery: Battery = field(default_factory=Battery)
@@ -249,23 +245,36 @@ class Station:
     # -- derived quantities -------------------------------------------------
     @property
     def dt_h(self) -> float:
+        """Δ (h)."""
         return self.time.dt_h
 
     @property
     def n_steps(self) -> int:
+        """T, the steps of a day."""
         return self.time.n_steps
 
     @cached_property
     def inputs(self) -> DailyInputs:
+        """The daily input arrays (:func:`daily_inputs`), computed once."""
         return daily_inputs(self)
 
     def replace(self, **changes: Any) -> "Station":
-        """A copy with some fields changed: ``s.replace(battery__capacity_kwh=100)``.
+        """A copy with some values changed, their provenance becoming "choice: set by the user".
 
-        Keys with a double underscore reach into a section; a whole section
-        may also be given (``battery=Battery(...)``). The provenance of every
-        value that changes becomes ``choice: set by the user``, unless
-        ``provenance=`` is given too.
+        Parameters
+        ----------
+        **changes
+            ``section__field=value`` (``battery__capacity_kwh=100``), or a whole section
+            (``battery=Battery(...)``), ``name``, ``provenance`` or ``calibration``.
+
+        Returns
+        -------
+        Station
+
+        Raises
+        ------
+        StationError
+            An unknown keyword or field, a section given whole and field by field, or an invalid result.
         """
         sections: dict[str, dict[str, Any]] = {}
         top: dict[str, Any] = {}
@@ -294,12 +303,12 @@ class Station:
         return dataclasses.replace(self, **top)
 
     def parameter_names(self) -> list[str]:
+        """Every parameter's dotted name, in file order (:func:`parameter_names`)."""
         return parameter_names()
 
     @property
     def operating_costs(self) -> dict[str, Any]:
-        """The operating-cost values that differ from the paper's model (no switching cost, a one-step
-        dwell, no wear cost), by dotted field name: empty for the paper's stage cost."""
+        """The operating-cost values that differ from the paper's model, by dotted name: empty for the paper's stage cost."""
         v, b = self.ventilation, self.battery
         return {name: value for name, value, off in (
             ("ventilation.switch_cost_eur", v.switch_cost_eur, 0.0),
@@ -308,9 +317,7 @@ class Station:
 
     @cached_property
     def run_tag(self) -> str | None:
-        """Name of this station's output folder: ``None`` for the shipped station, else
-        ``"<name>-<hash>"``, the hash being of every value (not of the provenance notes), so
-        that two files with the same numbers share their outputs and any changed value forks them."""
+        """The name of this station's output folder: None for the shipped station, else ``<name>-<hash of every value>``."""
         values = {k: v for k, v in self.to_dict().items() if k not in ("provenance", "calibration")}
         if values == _default_values():
             return None
@@ -321,6 +328,7 @@ class Station:
 
     # -- TOML ------------------------------------------------------------------
     def to_dict(self) -> dict[str, Any]:
+        """The contents of a complete station file: every value, the provenance, the calibration record."""
         out: dict[str, Any] = {"name": self.name}
         for sec in _SECTIONS:
             out[sec] = {k: _to_toml_value(v) for k, v in dataclasses.asdict(getattr(self, sec)).items()}
@@ -330,8 +338,16 @@ class Station:
         return out
 
     def to_toml(self, path: str | Path) -> Path:
-        """Write a complete station file (every value and its provenance), whole or not at all
-        (:func:`ems_core.outputs.write_text`: a failed write leaves the old file as it was)."""
+        """Write a complete station file, whole or not at all (:func:`ems_core.outputs.write_text`).
+
+        Parameters
+        ----------
+        path : str or Path
+
+        Returns
+        -------
+        Path
+        """
         import tomli_w
 
         from ems_core import outputs
@@ -441,9 +457,21 @@ def _to_toml_value(v):
 def from_dict(d: Mapping[str, Any], *, source: str | Path | None = None) -> Station:
     """A station from the contents of a station file (or :meth:`Station.to_dict`).
 
-    Complete unless ``d["extends"] == "default"``: every value and every
-    provenance entry must be given, and all that are missing are listed in one
-    :class:`StationError`. ``source`` (the file) prefixes every error message.
+    Parameters
+    ----------
+    d : mapping
+        Complete, unless ``d["extends"] == "default"``.
+    source : str or Path, optional
+        The file, named in every error.
+
+    Returns
+    -------
+    Station
+
+    Raises
+    ------
+    StationError
+        Every missing value and provenance entry at once, or the first entry of the wrong shape.
     """
     try:
         return _from_dict(d, source)
@@ -459,13 +487,24 @@ def _from_dict(d: Mapping[str, Any], source: str | Path | None) -> Station:
     unknown = [k for k in d if k not in (*_TOP_LEVEL, "extends")]
     if unknown:
         raise StationError(f"unknown top-level key(s) {unknown}; expected some of {['extends', *_TOP_LEVEL]}")
-
     base: Station | None = None
     if "extends" in d:
         if d["extends"] not in _EXTENDS:
             raise StationError(f"extends must be one of {list(_EXTENDS)} (the shipped default station), got {_short_repr(d['extends'])}")
         base = default_station()
+    values = _section_values(d)
+    given = [f"{sec}.{k}" for sec in _SECTIONS for k in values[sec]]
+    prov = _provenance_table(d)
+    calibration = d.get("calibration", {})
+    if not isinstance(calibration, Mapping):
+        raise StationError(f"[calibration] must be a table, got {_short_repr(calibration)}")
+    if base is None:
+        return _complete_station(d, values, given, prov, calibration)
+    return _extended_station(d, base, values, given, prov, calibration, source)
 
+
+def _section_values(d: Mapping[str, Any]) -> dict[str, dict[str, Any]]:
+    """Each section's values as given, in the fields' Python types."""
     values: dict[str, dict[str, Any]] = {}
     for sec in _SECTIONS:
         table = d.get(sec, {})
@@ -477,8 +516,11 @@ def _from_dict(d: Mapping[str, Any], source: str | Path | None) -> Station:
             hint = "; extends belongs at the top of the file, before any [section]" if "extends" in bad else ""
             raise StationError(f"unknown field(s) in [{sec}]: {sorted(bad)}; expected some of {sorted(allowed)}{hint}")
         values[sec] = {k: _coerce(v, _HINTS[sec][k]) for k, v in table.items()}
-    given = [f"{sec}.{k}" for sec in _SECTIONS for k in values[sec]]
+    return values
 
+
+def _provenance_table(d: Mapping[str, Any]) -> dict[str, Provenance]:
+    """The ``[provenance]`` entries as given, by dotted name."""
     prov_table = d.get("provenance", {})
     if not isinstance(prov_table, Mapping):
         raise StationError(f"[provenance] must be a table keyed by dotted field names, got {_short_repr(prov_table)}")
@@ -486,29 +528,30 @@ def _from_dict(d: Mapping[str, Any], source: str | Path | None) -> Station:
     unknown = [k for k in prov_table if k not in names]
     if unknown:
         raise StationError(f"provenance for unknown field(s) {unknown}: keys are dotted field names such as 'air.volume_m3'")
-    prov = {key: _provenance_entry(key, entry) for key, entry in prov_table.items()}
+    return {key: _provenance_entry(key, entry) for key, entry in prov_table.items()}
 
-    calibration = d.get("calibration", {})
-    if not isinstance(calibration, Mapping):
-        raise StationError(f"[calibration] must be a table, got {_short_repr(calibration)}")
 
-    if base is None:
-        missing_values = (["name"] if "name" not in d else []) + [k for k in names if k not in given]
-        missing_prov = [k for k in names if k not in prov]
-        if missing_values or missing_prov:
-            parts = []
-            if missing_values:
-                parts.append(f"{len(missing_values)} missing value(s): {', '.join(missing_values)}")
-            if missing_prov:
-                parts.append(f"{len(missing_prov)} missing provenance entr(y/ies): {', '.join(missing_prov)}")
-            raise StationError(
-                "incomplete station: " + "; ".join(parts) + ". A station file gives every value and its provenance, "
-                'or starts with extends = "default" to change only some values of the shipped default station'
-            )
-        kwargs: dict[str, Any] = {sec: _build_section(sec, values[sec]) for sec in _SECTIONS}
-        return Station(name=d["name"], provenance=prov, calibration=dict(calibration), **kwargs)
+def _complete_station(d, values, given, prov, calibration) -> Station:
+    """A file without ``extends``: every value and every provenance entry, or one error listing the missing."""
+    names = parameter_names()
+    missing_values = (["name"] if "name" not in d else []) + [k for k in names if k not in given]
+    missing_prov = [k for k in names if k not in prov]
+    if missing_values or missing_prov:
+        parts = []
+        if missing_values:
+            parts.append(f"{len(missing_values)} missing value(s): {', '.join(missing_values)}")
+        if missing_prov:
+            parts.append(f"{len(missing_prov)} missing provenance entr(y/ies): {', '.join(missing_prov)}")
+        raise StationError(
+            "incomplete station: " + "; ".join(parts) + ". A station file gives every value and its provenance, "
+            'or starts with extends = "default" to change only some values of the shipped default station'
+        )
+    kwargs: dict[str, Any] = {sec: _build_section(sec, values[sec]) for sec in _SECTIONS}
+    return Station(name=d["name"], provenance=prov, calibration=dict(calibration), **kwargs)
 
-    # extends = "default": the base's values, the file's changes, each change's provenance from the file
+
+def _extended_station(d, base, values, given, prov, calibration, source) -> Station:
+    """``extends = "default"``: the base's values, the file's changes, each change's provenance from the file."""
     not_set = [k for k in prov if k not in given]
     if not_set:
         raise StationError(f"provenance for value(s) this file does not set: {not_set}; the default's provenance stands for those")
@@ -545,7 +588,22 @@ def _provenance_entry(key: str, entry: Any) -> Provenance:
 
 
 def load_station(path: str | Path) -> Station:
-    """Read a station TOML file (see ``ems_core/data/default_station.toml`` and ``docs/station.md``)."""
+    """Read a station file.
+
+    Parameters
+    ----------
+    path : str or Path
+
+    Returns
+    -------
+    Station
+
+    Raises
+    ------
+    FileNotFoundError
+    StationError
+        Not UTF-8, not TOML, or not a valid station.
+    """
     path = Path(path)
     if not path.is_file():
         raise FileNotFoundError(f"station file not found: {path}")
@@ -572,8 +630,17 @@ def _default_values() -> dict[str, Any]:
 
 
 def station_from(station: "str | Path | Station | None") -> Station:
-    """The station a notebook or a command was given: a :class:`Station`, a TOML file path,
-    or ``None`` (or ``""``) for the shipped station."""
+    """The station a notebook or a command was given.
+
+    Parameters
+    ----------
+    station : Station, str, Path or None
+        A station, a station file, or None (or "") for the shipped station.
+
+    Returns
+    -------
+    Station
+    """
     if station is None or (isinstance(station, str) and not station.strip()):
         return default_station()
     if isinstance(station, Station):
@@ -597,7 +664,16 @@ class StationProblem:
 
 
 def format_problems(problems: list[StationProblem]) -> str:
-    """One problem's message as it is; several as ``"N problems:"`` and one indented line each."""
+    """Problems as one message: a single one as it is, several as ``N problems:`` and one line each.
+
+    Parameters
+    ----------
+    problems : list of StationProblem
+
+    Returns
+    -------
+    str
+    """
     if len(problems) == 1:
         return problems[0].message
     return f"{len(problems)} problems:\n" + "\n".join(f"  - {p.message}" for p in problems)
@@ -859,19 +935,20 @@ def _check_optimizer_needs(s: Station, p: _Problems) -> None:
 def problems(s: Station, *, optimizers: bool = False) -> list[StationProblem]:
     """Every problem of ``s``, each naming its dotted field(s) and saying why, in a fixed order.
 
-    Types first (a field of the wrong type is reported once and no range
-    check reads it), then provenance (one entry per field, no other), then
-    ranges section by section, then the checks across fields that need the
-    others right: the SoC window against one step of full power, the daily
-    profiles (outdoor PM10 never negative, every piece of the trains profile
-    at least one step long). Nothing is clipped; an empty list means the
-    station is valid.
+    Types first, then provenance, then ranges section by section, then the checks across
+    fields (docs/station.md, "Checks"). Nothing is clipped.
 
-    ``optimizers=True`` adds what the optimizers need beyond a valid station
-    (``python -m ems_core station check`` asks for it): a PM10 step
-    ``c' = A c + B`` with ``A > 0`` at every step, which the SDP requires. It
-    is not part of :func:`validate`, because the calibration's least squares
-    walks through such stations on its way.
+    Parameters
+    ----------
+    s : Station
+    optimizers : bool
+        Add what the optimizers need beyond a valid station: a PM10 step ``c' = A c + B`` with
+        A > 0 at every step.
+
+    Returns
+    -------
+    list of StationProblem
+        Empty for a valid station.
     """
     p = _Problems()
     _check_types(s, p)
@@ -888,12 +965,16 @@ def problems(s: Station, *, optimizers: bool = False) -> list[StationProblem]:
 
 
 def validate(s: Station) -> None:
-    """Raise one :class:`StationError` listing every problem of ``s`` (:func:`problems`).
+    """Refuse a station that has a problem of its own.
 
-    Only the problems of the station itself refuse it; once it is refused,
-    the error lists the optimizers' problems too, and its ``problems``
-    attribute holds them all as :class:`StationProblem` objects, so that a
-    file check reports everything in one pass.
+    Parameters
+    ----------
+    s : Station
+
+    Raises
+    ------
+    StationError
+        Listing every problem, the optimizers' ones too (:func:`problems`).
     """
     found = problems(s, optimizers=True)
     if any(not q.optimizers_only for q in found):
@@ -901,21 +982,24 @@ def validate(s: Station) -> None:
 
 
 def wear_cost_from_pack(pack_price_eur_per_kwh: float, cycle_life: float, depth_of_discharge: float) -> float:
-    """Battery wear cost (€ per kWh of throughput) from a pack price and a rated cycle life.
+    """The battery wear cost per kWh of throughput from a pack price and a rated cycle life.
 
-    A pack of capacity C kWh bought at ``pack_price_eur_per_kwh`` (€ per kWh of
-    capacity) is rated for ``cycle_life`` full cycles at ``depth_of_discharge``
-    (a fraction in (0, 1]): each cycle charges and then discharges
-    ``depth_of_discharge · C`` kWh, so that the pack's lifetime throughput, charge
-    and discharge counted alike as the station's ``|u^b| Δ`` is, is
-    ``2 · cycle_life · depth_of_discharge · C`` kWh. Spreading the pack's price
-    over it gives::
+    ``pack_price / (2 · cycle_life · depth_of_discharge)``; docs/station.md, "Operating costs".
 
-        wear_cost_eur_per_kwh = pack_price / (2 · cycle_life · depth_of_discharge)
+    Parameters
+    ----------
+    pack_price_eur_per_kwh : float, € per kWh of capacity
+    cycle_life : float, full cycles
+    depth_of_discharge : float, in (0, 1]
 
-    C cancels. This charges wear linearly in throughput, which ignores calendar
-    ageing and the effect of the depth of each cycle; docs/station.md gives the
-    derivation and sources for example values.
+    Returns
+    -------
+    float, € per kWh of throughput
+
+    Raises
+    ------
+    ValueError
+        A value that is not a finite number or out of range.
     """
     for name, x in (("pack_price_eur_per_kwh", pack_price_eur_per_kwh), ("cycle_life", cycle_life),
                     ("depth_of_discharge", depth_of_discharge)):
@@ -931,7 +1015,17 @@ def wear_cost_from_pack(pack_price_eur_per_kwh: float, cycle_life: float, depth_
 
 
 def daily_inputs(s: Station) -> DailyInputs:
-    """The exogenous arrays of length T + 1 (entry k: interval [(k-1)Δ, kΔ))."""
+    """The exogenous arrays of one day (entry k: the interval [(k−1)Δ, kΔ)).
+
+    Parameters
+    ----------
+    s : Station
+
+    Returns
+    -------
+    DailyInputs
+        Read-only arrays of length T + 1.
+    """
     tt = s.timetable
     mid = s.time.interval_midpoints_h()
     idx = np.searchsorted(np.asarray(tt.trains_breaks_h), mid, side="right") - 1

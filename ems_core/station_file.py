@@ -1,18 +1,6 @@
-"""Station files for users: a commented template to edit, and a check that lists every problem.
+"""Station files for users: a commented template to edit (``station new``), a check that lists every problem (``station check``).
 
-``python -m ems_core station new FILE.toml`` calls :func:`write_template`:
-a file that starts with ``extends = "default"`` and lists every value of the
-shipped default station, commented out, each under a comment giving its
-meaning and unit (from the field comments of :mod:`ems_core.station` and the
-unit in its name) and its provenance. Uncommenting a line and editing it
-changes that value, and only that one; whatever stays commented keeps the
-default's value and source. ``--complete`` writes every value live, with
-its provenance, for a station described from scratch.
-
-``python -m ems_core station check FILE.toml`` calls :func:`check_file`:
-every problem at once (:func:`ems_core.station.problems`), each naming its
-dotted field and why; a file that cannot be read as a station (not TOML, an
-unknown field, missing values) is one problem that says so.
+docs/station.md, "Checks", describes both.
 """
 
 from __future__ import annotations
@@ -54,7 +42,18 @@ DIMENSIONLESS = "–"
 
 
 def unit_of(dotted: str) -> str:
-    """The unit of a station field, read from its name (``battery.capacity_kwh`` -> ``kWh``)."""
+    """The unit of a station field, read from the end of its name.
+
+    Parameters
+    ----------
+    dotted : str
+        ``section.field`` (``battery.capacity_kwh`` gives ``kWh``).
+
+    Returns
+    -------
+    str
+        The unit, or "–" for a dimensionless field.
+    """
     if dotted in _UNIT_SPECIAL:
         return _UNIT_SPECIAL[dotted]
     name = dotted.partition(".")[2]
@@ -65,10 +64,13 @@ def unit_of(dotted: str) -> str:
 
 
 def field_comments() -> dict[str, str]:
-    """Dotted name -> the comment written beside the field in ``ems_core/station.py``.
+    """The comment written beside each field in ``ems_core/station.py``.
 
-    The comment on the field's own line, else a whole-line comment just above
-    it; ``""`` when there is none (a test requires one for every field).
+    Returns
+    -------
+    dict of str to str
+        Dotted name to the comment on the field's line, else the whole-line comment above
+        it, else "".
     """
     source = Path(station_mod.__file__).read_text(encoding="utf-8")
     lines = source.splitlines()
@@ -144,7 +146,21 @@ _HEADER_COMPLETE = """\
 
 
 def template_text(path_name: str, *, complete: bool = False, base: Station | None = None) -> str:
-    """The text :func:`write_template` writes (``path_name`` is quoted in the comments)."""
+    """The text :func:`write_template` writes.
+
+    Parameters
+    ----------
+    path_name : str
+        The file's name, quoted in its comments.
+    complete : bool
+        Every value live with its provenance, instead of ``extends = "default"`` and every value commented out.
+    base : Station, optional
+        The station listed; default the shipped one.
+
+    Returns
+    -------
+    str
+    """
     base = default_station() if base is None else base
     comments = field_comments()
     d = base.to_dict()
@@ -172,7 +188,27 @@ def template_text(path_name: str, *, complete: bool = False, base: Station | Non
 
 
 def write_template(path: str | Path, *, force: bool = False, complete: bool = False) -> Path:
-    """Write the commented default station to ``path`` (refused if it exists, unless ``force``)."""
+    """Write the commented default station to ``path``, whole or not at all.
+
+    Parameters
+    ----------
+    path : str or Path
+    force : bool
+        Overwrite an existing file.
+    complete : bool
+        As in :func:`template_text`.
+
+    Returns
+    -------
+    Path
+
+    Raises
+    ------
+    FileExistsError
+        ``path`` exists and not ``force``.
+    FileNotFoundError
+        Its folder does not exist.
+    """
     path = Path(path)
     if path.exists() and not force:
         raise FileExistsError(f"{path} exists; pass --force to overwrite it")
@@ -191,6 +227,7 @@ class CheckResult:
 
     @property
     def ok(self) -> bool:
+        """True when no problem was found."""
         return not self.problems
 
     def summary(self) -> str:
@@ -208,11 +245,16 @@ class CheckResult:
 
 
 def check_file(path: str | Path) -> CheckResult:
-    """Every problem of a station file, including what the optimizers need (``problems(optimizers=True)``).
+    """Every problem of a station file, the optimizers' needs included.
 
-    A file that is missing, not TOML, or not shaped as a station (unknown
-    or missing entries) gives one problem, the reader's error, with the
-    field ``"file"``; a file that reads gives every value problem at once.
+    Parameters
+    ----------
+    path : str or Path
+
+    Returns
+    -------
+    CheckResult
+        A file that cannot be read as a station is one problem of the field "file".
     """
     path = Path(path)
     try:
