@@ -1,34 +1,7 @@
-"""Calibrating the braking generator on what the paper publishes about SDPO.
+"""Calibrating the braking generator on what the paper publishes about SDPO (Table I).
 
-The paper gives its generator's rule only as "calibrated on realistic data"
-(§V-A2); its data page is gone. What it does publish is the outcome: what SDPO,
-the simplest stochastic strategy, saves in money and in energy a day against
-the reference case (Table I, mean ± standard deviation over the assessment
-scenarios: ``ems_core.paper.TABLE_I["sdpo"]``). We calibrate our generator as
-we calibrated the station on the reference case: choose its free parameters so
-that SDPO, run through the whole pipeline of a profile, reproduces those four
-numbers. Everything else in Table I (MPC, SDPA, PM10) and the three win counts are then held-out
-checks, never targets.
-
-* Free parameters (:data:`FREE`): the event median (kWh), which scales the
-  braking energy, and the receptivity standard deviation, which sets the
-  day-to-day spread. The event σ_log and the receptivity AR coefficient keep
-  their values (two targets of spread would not identify both).
-* For each trial the generator draws the profile's optimization set (the laws
-  and SDPO's value functions are fitted on it, as in every run) and an
-  evaluation set from a third, independent stream of the profile's seed
-  (``SeedSequence(seed, spawn_key=(2,))``): neither the optimization nor the
-  sealed assessment scenarios are used to score a trial. The same seeds are
-  used at every trial (common random numbers): the median is then an exact
-  scale of the draws and the receptivity a smooth one, so the residuals are
-  smooth enough for a least-squares solver with finite differences.
-* λ is the one the tuning rule chooses for the station before calibration
-  (:func:`ems_core.tuning.tuned_station`).
-* The solver is :func:`scipy.optimize.least_squares` (trust region
-  reflective, bounded) on the four residuals, each divided by its target's
-  magnitude, from the fixed :data:`START`, with finite-difference steps of
-  :data:`DIFF_STEP` relative, stopping at :data:`X_TOL` or after
-  ``max_trials`` solver iterations (each costs three SDPO runs).
+The event median and the receptivity spread are chosen so that SDPO, run through a
+profile's whole pipeline, reproduces the paper's four SDPO figures; docs/braking.md.
 """
 
 from __future__ import annotations
@@ -74,6 +47,7 @@ def targets() -> dict[str, float]:
 
 @dataclass
 class BrakingCalibration:
+    """The calibrated station, its parameters, SDPO's figures at the solution, and every trial."""
     station: Station  # the calibrated station (λ as it came in)
     parameters: dict[str, float]
     achieved: dict[str, float]  # SDPO's four figures at the solution
@@ -85,13 +59,25 @@ class BrakingCalibration:
     seconds: float = 0.0
 
     def as_dict(self) -> dict:
+        """The record stored in the station file (without the station)."""
         d = dataclasses.asdict(self)
         d.pop("station")
         return d
 
 
 def evaluation_braking(station: Station, profile: Profile, n: int) -> np.ndarray:
-    """The calibration's evaluation scenarios: a stream independent of both sealed sets."""
+    """The calibration's evaluation scenarios, from a stream independent of both sealed sets.
+
+    Parameters
+    ----------
+    station : Station
+    profile : Profile
+    n : int
+
+    Returns
+    -------
+    ndarray, (n, T+1), kWh per step
+    """
     from ems_core.scenarios import generate_braking
 
     seq = np.random.SeedSequence(profile.scenarios.seed, spawn_key=EVALUATION_SPAWN_KEY)
@@ -100,7 +86,21 @@ def evaluation_braking(station: Station, profile: Profile, n: int) -> np.ndarray
 
 def sdpo_figures(station: Station, profile: Profile, n_evaluation: int, *, executor: str = "process",
                  cache_root: Path | None = None) -> dict[str, float]:
-    """SDPO's money and energy savings (mean, std) on the evaluation scenarios of ``station``."""
+    """SDPO's money and energy savings against the reference on the evaluation scenarios.
+
+    Parameters
+    ----------
+    station : Station
+    profile : Profile
+    n_evaluation : int
+    executor : str
+    cache_root : Path, optional
+
+    Returns
+    -------
+    dict of str to float
+        Mean and standard deviation of the money (€) and energy (kWh) savings.
+    """
     w = evaluation_braking(station, profile, n_evaluation)
     res = assess.assess(station, profile, w, ["reference", "sdpo"], executor=executor, progress=False,
                         cache_root=cache_root)
@@ -111,6 +111,20 @@ def sdpo_figures(station: Station, profile: Profile, n_evaluation: int, *, execu
 
 
 def with_braking(station: Station, parameters: dict[str, float], source: str | None = None) -> Station:
+    """The station with some generator parameters set.
+
+    Parameters
+    ----------
+    station : Station
+    parameters : dict of str to float
+        ``braking`` fields and their values.
+    source : str, optional
+        Marks them "calibrated" from this source.
+
+    Returns
+    -------
+    Station
+    """
     st = station.replace(**{f"braking__{k}": float(v) for k, v in parameters.items()})
     if source is None:
         return st
@@ -122,7 +136,22 @@ def with_braking(station: Station, parameters: dict[str, float], source: str | N
 
 def calibrate_braking(station: Station, profile: Profile, *, n_evaluation: int | None = None,
                       executor: str = "process", max_trials: int = 12) -> BrakingCalibration:
-    """Least squares on SDPO's four Table I figures; see the module docstring."""
+    """Least squares of the generator's free parameters on SDPO's four Table I figures.
+
+    Parameters
+    ----------
+    station : Station
+    profile : Profile
+    n_evaluation : int, optional
+        Evaluation scenarios per trial; default :data:`N_EVALUATION` of the profile.
+    executor : str
+    max_trials : int
+        Solver iterations at most.
+
+    Returns
+    -------
+    BrakingCalibration
+    """
     t0 = time.perf_counter()
     n_eval = n_evaluation or N_EVALUATION.get(profile.name, 100)
     tuned, choice = tuning.tuned_station(profile, station, executor=executor)

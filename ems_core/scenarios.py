@@ -1,32 +1,7 @@
-"""Braking-energy scenarios and the two sealed sets (paper §V-A).
+"""Braking-energy scenarios and the two sealed sets, optimization and assessment (paper §V-A, §V-D).
 
-The generator (docs/station.md, braking; parameters in
-``station.braking``): on each interval ``k`` of the day,
-
-* the number of braking events is Poisson with mean ``n_k·Δ`` (``n_k`` trains
-  per hour, ``station.inputs.trains_per_h[k]``; ``Δ = station.dt_h``);
-* each event's energy is lognormal, median ``event_median_kwh``, σ of its log
-  ``event_sigma_log``;
-* the step total is scaled by ``exp(X_k)``, a slowly varying line receptivity,
-  ``X_{k+1} = receptivity_ar·X_k + receptivity_sd·ε_k``, ε standard normal,
-  started from its stationary law ``N(0, sd²/(1 − ar²))``.
-
-Array convention (the same as ``station.inputs``): a scenario is an array of
-``T + 1`` braking energies in kWh per step; entry ``k`` is the energy braked
-on ``[(k-1)Δ, kΔ)``, entry 0 the last interval of the previous day. The
-optimizers' noise ``W_t`` is entry ``t``.
-
-Sealing (paper §V-D): :func:`make_sets` draws the optimization and assessment
-sets from two independent children of one ``SeedSequence``. Every fitting
-function of :mod:`ems_core.laws` calls :func:`require_optimization`, which
-raises :class:`SealedSetError` on an assessment set: the laws cannot be fitted
-on the assessment scenarios by accident.
-
-Draw order inside :func:`generate_braking` (what "same seed, same bytes" rests
-on): for each block of ``_BLOCK`` scenarios in turn, the Poisson counts
-(block × (T+1)), then the lognormal event energies (one per event, in
-row-major order of the counts), then the receptivity innovations
-(block × (T+1)).
+A scenario is an array of T + 1 braking energies in kWh per step (entry k on
+[(k−1)Δ, kΔ)). The generator, its draw order and the seal: docs/braking.md.
 """
 
 from __future__ import annotations
@@ -68,7 +43,16 @@ class ScenarioFileError(ValueError):
 
 
 def generator_parameters(station: Station) -> dict[str, Any]:
-    """Everything :func:`generate_braking` reads from the station, as plain JSON values."""
+    """Everything :func:`generate_braking` reads from the station, as plain JSON values.
+
+    Parameters
+    ----------
+    station : Station
+
+    Returns
+    -------
+    dict
+    """
     br = station.braking
     return {
         "rule": "Poisson(n_k·Δ) events × lognormal energy × exp(AR(1) receptivity)",
@@ -84,11 +68,17 @@ def generator_parameters(station: Station) -> dict[str, Any]:
 
 
 def generate_braking(station: Station, n_scenarios: int, rng: np.random.Generator) -> np.ndarray:
-    """Braking energy (kWh per step), shape ``(n_scenarios, T+1)``, float64.
+    """Draw braking scenarios from the station's generator (docs/braking.md, "The rule").
 
-    Entry ``[i, k]`` is the energy braked on ``[(k-1)Δ, kΔ)`` in scenario ``i``
-    (see the module docstring for the rule and the draw order). Vectorised
-    NumPy; no Numba generator.
+    Parameters
+    ----------
+    station : Station
+    n_scenarios : int
+    rng : numpy.random.Generator
+
+    Returns
+    -------
+    ndarray, (n_scenarios, T+1), kWh per step
     """
     if not isinstance(rng, np.random.Generator):
         raise TypeError(f"rng must be a numpy.random.Generator, got {type(rng).__name__}")
@@ -119,7 +109,22 @@ def generate_braking(station: Station, n_scenarios: int, rng: np.random.Generato
 
 
 def check_braking_array(braking_kwh: np.ndarray, n_steps: int | None = None) -> np.ndarray:
-    """Validate a braking array: 2-D float, finite, non-negative, T+1 columns if ``n_steps`` is given."""
+    """Check a braking array: 2-D, real, finite, non-negative, and T+1 columns if ``n_steps`` is given.
+
+    Parameters
+    ----------
+    braking_kwh : array_like, (n, T+1), kWh per step
+    n_steps : int, optional
+
+    Returns
+    -------
+    ndarray of float64
+
+    Raises
+    ------
+    ValueError
+        Naming the first bad value.
+    """
     w = np.asarray(braking_kwh)
     if w.ndim != 2:
         raise ValueError(f"braking scenarios must be a 2-D array (n_scenarios, T+1), got shape {w.shape}")
@@ -184,26 +189,44 @@ class ScenarioSet:
 
     @classmethod
     def from_array(cls, braking_kwh, role: Role = "optimization", *, description: str = "user array") -> "ScenarioSet":
-        """Wrap an array (synthetic series, tests) as a set.
+        """Wrap an array (a synthetic series, a test's) as a set.
 
-        The role defaults to "optimization": wrapping an array is a deliberate
-        act, and the seal protects sets, not arrays. Pass the sets that
-        :func:`make_sets` returns wherever possible.
+        Parameters
+        ----------
+        braking_kwh : array_like, (n, T+1), kWh per step
+        role : {"optimization", "assessment"}
+            Default "optimization": wrapping an array is a deliberate act, and the seal protects sets.
+        description : str
+            Recorded as the generator's rule.
+
+        Returns
+        -------
+        ScenarioSet
         """
         return cls(np.asarray(braking_kwh), role, None, (), {"rule": description}, "")
 
     def subset(self, rows) -> "ScenarioSet":
-        """The scenarios ``rows`` of this set, same role and provenance (for a hold-out split, say)."""
+        """Some scenarios of this set, with its role and provenance (for a hold-out split).
+
+        Parameters
+        ----------
+        rows : slice or array_like
+            Which scenarios.
+
+        Returns
+        -------
+        ScenarioSet
+        """
         idx = np.arange(self.n)[rows]
         gen = dict(self.generator, subset_of_n=self.n, subset_rows=f"{idx[:1].tolist()}..{idx[-1:].tolist()} ({idx.size})")
         return ScenarioSet(self.braking_kwh[idx], self.role, self.seed_entropy, self.spawn_key, gen, self.station_name, "")
 
     def daily_kwh(self) -> np.ndarray:
-        """Braking energy of each scenario's day, Σ_{k=1}^{T} W_k (kWh)."""
+        """The braking energy of each scenario's day, Σ_{k=1}^{T} W_k (kWh)."""
         return self.braking_kwh[:, 1:].sum(axis=1)
 
     def describe(self) -> dict[str, Any]:
-        """Metadata stored beside the array (and in every generated file that uses the set)."""
+        """The metadata stored beside the array (and in every generated file that uses the set)."""
         return {
             "format": _FORMAT,
             "role": self.role,
@@ -218,10 +241,15 @@ class ScenarioSet:
         }
 
     def save(self, path: str | Path) -> Path:
-        """Write a compressed ``.npz`` (no pickle): the array and a JSON metadata string.
+        """Write a compressed ``.npz`` without pickle, whole or not at all: the array and a JSON record.
 
-        Written through :func:`ems_core.outputs.atomic_file`, so a crash or a full disk
-        never leaves a half-written file under ``path``.
+        Parameters
+        ----------
+        path : str or Path
+
+        Returns
+        -------
+        Path
         """
         path = Path(path)
         path.parent.mkdir(parents=True, exist_ok=True)
@@ -231,11 +259,24 @@ class ScenarioSet:
 
     @classmethod
     def load(cls, path: str | Path, *, role: Role | None = None, key: str | None = None) -> "ScenarioSet":
-        """Read a set written by :meth:`save`; checks format, shape, checksum, and ``role``/``key`` if given.
+        """Read a set written by :meth:`save`, checking its format, shape and checksum.
 
-        Raises :class:`ScenarioFileError` (a ``ValueError``) naming the file and
-        what is wrong: missing, truncated or corrupted, another format, a
-        checksum mismatch, or not the role/key expected.
+        Parameters
+        ----------
+        path : str or Path
+        role : {"optimization", "assessment"}, optional
+            The role expected.
+        key : str, optional
+            The key expected.
+
+        Returns
+        -------
+        ScenarioSet
+
+        Raises
+        ------
+        ScenarioFileError
+            Missing, truncated or corrupted, another format, a checksum mismatch, or not the role or key expected.
         """
         path = Path(path)
         if not path.is_file():
@@ -267,14 +308,17 @@ class ScenarioSet:
 
 
 def check_one_split(optimization: ScenarioSet, assessment: ScenarioSet, where: str | Path) -> None:
-    """Raise :class:`ScenarioFileError` unless the two sets are the two sides of one split.
+    """Check that two sets are the two sides of one split: the same key, and no day in both.
 
-    Both must record the same key, the id of the split that made them: for sets of
-    ``scenarios import``, the digest of the trace file, Δ, T, the split's seed and share
-    (:func:`ems_core.traces.import_traces`); for generated sets, of the generator's inputs
-    (:func:`sets_key`). Sets that list their days (imported ones) must share none. An
-    optimization set of one split beside the assessment set of another would assess strategies
-    on days their laws were fitted on.
+    Parameters
+    ----------
+    optimization, assessment : ScenarioSet
+    where : str or Path
+        Named in the error.
+
+    Raises
+    ------
+    ScenarioFileError
     """
     if not optimization.key or optimization.key != assessment.key:
         raise ScenarioFileError(
@@ -289,7 +333,23 @@ def check_one_split(optimization: ScenarioSet, assessment: ScenarioSet, where: s
 
 
 def require_optimization(sset: ScenarioSet) -> ScenarioSet:
-    """Return ``sset`` if it is an optimization set; raise :class:`SealedSetError` otherwise."""
+    """The set itself if it is an optimization set: every fitting function's seal.
+
+    Parameters
+    ----------
+    sset : ScenarioSet
+
+    Returns
+    -------
+    ScenarioSet
+
+    Raises
+    ------
+    SealedSetError
+        ``sset`` is the assessment set.
+    TypeError
+        ``sset`` is not a ScenarioSet.
+    """
     if not isinstance(sset, ScenarioSet):
         raise TypeError(f"expected a ScenarioSet (wrap arrays with ScenarioSet.from_array), got {type(sset).__name__}")
     if sset.role != "optimization":
@@ -300,11 +360,18 @@ def require_optimization(sset: ScenarioSet) -> ScenarioSet:
 
 
 def make_sets(station: Station, sizes, *, key: str = "") -> tuple[ScenarioSet, ScenarioSet]:
-    """(optimization, assessment) sets from ``SeedSequence(sizes.seed).spawn(2)``.
+    """The optimization and assessment sets, drawn from two independent children of one ``SeedSequence``.
 
-    ``sizes`` is an :class:`ems_core.profiles.ScenarioSizes`. The two children
-    are independent streams, so the sets share no scenario (checked by a
-    test) and neither count changes the other set.
+    Parameters
+    ----------
+    station : Station
+    sizes : ems_core.profiles.ScenarioSizes
+    key : str
+        Recorded in both sets.
+
+    Returns
+    -------
+    (optimization, assessment) : tuple of ScenarioSet
     """
     root = np.random.SeedSequence(sizes.seed)
     children = root.spawn(2)
@@ -317,7 +384,17 @@ def make_sets(station: Station, sizes, *, key: str = "") -> tuple[ScenarioSet, S
 
 
 def sets_key(station: Station, sizes) -> str:
-    """Hash of everything the sets depend on: generator parameters, sizes, seed, the generator's code."""
+    """A hash of everything the sets depend on: the generator's parameters and code, the sizes, the seed.
+
+    Parameters
+    ----------
+    station : Station
+    sizes : ems_core.profiles.ScenarioSizes
+
+    Returns
+    -------
+    str
+    """
     from ems_core.fingerprint import code_digest
 
     payload = {"generator": generator_parameters(station), "n_optimization": sizes.n_optimization,
@@ -326,11 +403,16 @@ def sets_key(station: Station, sizes) -> str:
 
 
 def load_or_make_sets(station: Station, profile) -> tuple[ScenarioSet, ScenarioSet]:
-    """The profile's two sets, from ``paths.cache_dir(profile.name, "scenarios")`` or freshly made.
+    """The profile's two sets, from the cache or freshly made (a damaged file is made again).
 
-    Files are named ``{role}_{key}.npz`` where ``key`` hashes the generating
-    inputs (:func:`sets_key`); a file that fails to load (truncated,
-    corrupted, another key) is regenerated and overwritten, with a note naming it.
+    Parameters
+    ----------
+    station : Station
+    profile : Profile
+
+    Returns
+    -------
+    (optimization, assessment) : tuple of ScenarioSet
     """
     sizes = profile.scenarios
     if sizes.imported_dir:
@@ -368,7 +450,18 @@ def _load_imported(station: Station, sizes) -> tuple[ScenarioSet, ScenarioSet]:
 
 
 def summary(sset: ScenarioSet, trains_per_h: np.ndarray | None = None) -> dict[str, Any]:
-    """Daily braking mean ± std (kWh), and the share of zero steps (of service steps if trains are given)."""
+    """The daily braking's mean and standard deviation, and the share of steps without braking.
+
+    Parameters
+    ----------
+    sset : ScenarioSet
+    trains_per_h : ndarray, (T+1,), optional
+        Also gives the share among service steps.
+
+    Returns
+    -------
+    dict
+    """
     w = sset.braking_kwh[:, 1:]
     daily = w.sum(axis=1)
     out: dict[str, Any] = {"n": sset.n, "role": sset.role, "daily_kwh_mean": float(daily.mean()),

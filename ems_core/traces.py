@@ -1,39 +1,7 @@
 """Measured braking energy as sealed scenario sets (``python -m ems_core scenarios import``).
 
-A trace file is a CSV of braking energy in kWh, in one of two layouts
-(``docs/traces.md`` describes both, with examples):
-
-* **wide**: a header ``day,w_0,w_1,...,w_T`` and one row per day, its label
-  (unique, e.g. the date) then the day's ``T + 1`` values in the project's
-  array convention (:mod:`ems_core.scenarios`): ``w_k`` for ``k >= 1`` is the
-  energy braked on ``[(k-1)Δ, kΔ)``, ``w_0`` the last step of the previous
-  day. Nothing is resampled.
-* **long**: a header ``timestamp,energy_kwh`` and one row per record (a
-  braking event, or a meter's reading), its ISO 8601 local time without a
-  UTC offset and the energy it braked. Resampling rule: a day is a calendar
-  day with at least one row; step ``k = 0..T-1`` of a day holds the sum of
-  the energy whose timestamp falls in ``[kΔ, (k+1)Δ)`` after midnight (a
-  step with no row braked nothing), and becomes entry ``k + 1``; entry 0 is
-  the previous calendar day's last step. A day whose previous day has no
-  row has no entry 0: it is a *lead-in* day, used for that value only and
-  listed in the import's summary, never a scenario. Needs ``horizon_h = 24``.
-
-Lines that start with ``#`` are comments. Every value is checked, and an
-error names the line, the column and the day: a value that is not a
-number, empty, NaN or infinite, a negative energy, a row with the wrong
-number of values, a repeated day or timestamp, fewer days than the laws
-need. Nothing is dropped or filled in silently.
-
-The split (:func:`split_days`): the days, in file order, are permuted by
-``numpy.random.default_rng(numpy.random.SeedSequence(seed)).permutation(n)``;
-the first ``round(assessment_share · n)`` of the permutation (halves rounded
-up) are the assessment set, the rest the optimization set, each kept in
-file order. No day is in both. The optimization set must hold at least
-``K`` days, ``K`` the atoms per step of the k-means law μ_of (each atom is
-the mean of a non-empty cluster of that step's values, so a step needs at
-least ``K`` samples), and the assessment set at least one.
-
-This module imports :mod:`ems_core.scenarios`, never the reverse.
+A trace file is a CSV, wide (one row a day) or long (one row a record); docs/traces.md
+gives both layouts, the resampling rule, the split and the errors.
 """
 
 from __future__ import annotations
@@ -89,6 +57,7 @@ class Traces:
 
     @property
     def n_days(self) -> int:
+        """The number of days (rows of ``braking_kwh``)."""
         return self.braking_kwh.shape[0]
 
 
@@ -151,7 +120,23 @@ def _rows(path: Path):
 
 
 def read_traces(path: str | Path, station: Station) -> Traces:
-    """Read and check a trace file (wide or long, told apart by the header) for ``station``'s Δ and T."""
+    """Read and check a trace file, wide or long (told apart by its header).
+
+    Parameters
+    ----------
+    path : str or Path
+    station : Station
+        Its Δ and T.
+
+    Returns
+    -------
+    Traces
+
+    Raises
+    ------
+    TraceError
+        Naming the line, the column and the day of up to :data:`MAX_REPORTED` bad values.
+    """
     path = Path(path)
     if not path.is_file():
         raise TraceError(f"trace file not found: {path}")
@@ -283,7 +268,17 @@ def _read_long(path: Path, rows, station: Station) -> Traces:
 
 
 def n_assessment_days(n_days: int, assessment_share: float) -> int:
-    """floor(share · n + 1/2): the nearest whole number of days, halves rounded up."""
+    """The assessment days of a split: floor(share · n + 1/2), halves rounded up.
+
+    Parameters
+    ----------
+    n_days : int
+    assessment_share : float
+
+    Returns
+    -------
+    int
+    """
     return int(math.floor(assessment_share * n_days + 0.5))
 
 
@@ -294,11 +289,18 @@ MAX_DAYS = 2**53
 def minimum_days(n_atoms: int, assessment_share: float) -> int:
     """The fewest days that leave ``n_atoms`` optimization days and one assessment day.
 
-    For a share in (0, 1), one more day adds one day to exactly one of the two sets, so both
-    counts only grow with the number of days ``n``: each condition holds from a first ``n`` on,
-    found by bisection on the exact rule (:func:`n_assessment_days`), at most 54 steps whatever
-    the share (a day at a time, a share of 1e-12 took 5·10^11 steps). The answer is the larger
-    of the two; ``MAX_DAYS + 1`` when even ``MAX_DAYS`` days are too few (a share of 1e-300).
+    Found by bisection on the exact rule (:func:`n_assessment_days`), at most 54 steps.
+
+    Parameters
+    ----------
+    n_atoms : int
+        K, the atoms per step of the k-means law.
+    assessment_share : float, in (0, 1)
+
+    Returns
+    -------
+    int
+        ``MAX_DAYS + 1`` when even :data:`MAX_DAYS` days are too few.
     """
     if not (0.0 < assessment_share < 1.0):
         raise ValueError(f"assessment_share must lie in (0, 1), got {assessment_share}")
@@ -326,7 +328,18 @@ def _share_text(x: float, ok) -> str:
 
 
 def split_days(n_days: int, seed: int, assessment_share: float) -> tuple[np.ndarray, np.ndarray]:
-    """(optimization rows, assessment rows), each ascending, by the documented rule (module docstring)."""
+    """The optimization rows and the assessment rows of a split, each ascending (docs/traces.md, "The split").
+
+    Parameters
+    ----------
+    n_days : int
+    seed : int, non-negative
+    assessment_share : float, in (0, 1)
+
+    Returns
+    -------
+    (optimization, assessment) : tuple of ndarray of int
+    """
     if not (0.0 < assessment_share < 1.0):
         raise ValueError(f"assessment_share must lie in (0, 1), got {assessment_share}")
     if isinstance(seed, bool) or int(seed) != seed or seed < 0:
@@ -338,6 +351,7 @@ def split_days(n_days: int, seed: int, assessment_share: float) -> tuple[np.ndar
 
 @dataclass(frozen=True, eq=False)
 class ImportedSets:
+    """The two sealed sets of one import, the traces they come from, and the split's seed and share."""
     optimization: ScenarioSet
     assessment: ScenarioSet
     traces: Traces
@@ -366,10 +380,24 @@ class ImportedSets:
 def import_traces(path: str | Path, station: Station, *, n_atoms: int, seed: int, assessment_share: float = 0.5) -> ImportedSets:
     """Read a trace file and split its days into a sealed optimization set and a sealed assessment set.
 
-    ``n_atoms`` is K of the k-means law the sets will be fitted with (the
-    profile's ``scenarios.n_atoms``): fewer than K optimization days is an
-    error that states the minimum. Each set records where it came from
-    (file name and sha256, format, rule, seed, its days) in its ``generator``.
+    Parameters
+    ----------
+    path : str or Path
+    station : Station
+    n_atoms : int
+        K of the k-means law the sets will be fitted with (the profile's ``scenarios.n_atoms``).
+    seed : int
+    assessment_share : float, in (0, 1)
+
+    Returns
+    -------
+    ImportedSets
+        Each set records its file, sha256, format, rule, seed and days in its ``generator``.
+
+    Raises
+    ------
+    TraceError
+        A bad file, or fewer days than the split needs (the message states the minimum).
     """
     if not (0.0 < assessment_share < 1.0):
         raise TraceError(f"--assessment-share must lie in (0, 1), got {assessment_share}")
@@ -406,13 +434,33 @@ def import_traces(path: str | Path, station: Station, *, n_atoms: int, seed: int
 
 
 def default_out_dir(result: ImportedSets) -> Path:
-    """``build/traces/<file stem>_<first 8 hex digits of its sha256>``: one folder per input file."""
+    """The folder an import writes by default, one per input file.
+
+    Parameters
+    ----------
+    result : ImportedSets
+
+    Returns
+    -------
+    Path
+        ``build/traces/<file stem>_<first 8 hex digits of its sha256>``.
+    """
     t = result.traces
     return paths.BUILD_DIR / "traces" / f"{t.path.stem}_{t.sha256[:8]}"
 
 
 def report(result: ImportedSets, files: dict[str, Path]) -> str:
-    """What ``scenarios import`` prints: the days of each set, the lead-in days, the files written."""
+    """What ``scenarios import`` prints: the days of each set, the lead-in days, the files written.
+
+    Parameters
+    ----------
+    result : ImportedSets
+    files : dict of str to Path
+
+    Returns
+    -------
+    str
+    """
     t = result.traces
     lines = [f"imported {t.n_days} days from {t.path} ({t.format} format, sha256 {t.sha256[:12]}...): "
              f"{result.optimization.n} optimization days, {result.assessment.n} assessment days "
@@ -426,10 +474,23 @@ def report(result: ImportedSets, files: dict[str, Path]) -> str:
 
 
 def save_imported(result: ImportedSets, out_dir: str | Path, *, force: bool = False) -> dict[str, Path]:
-    """Write ``optimization.npz``, ``assessment.npz`` (:meth:`ScenarioSet.save`) and ``import.json`` into ``out_dir``.
+    """Write ``optimization.npz``, ``assessment.npz`` and ``import.json`` into ``out_dir``, as one set.
 
-    The three files are one set (:func:`ems_core.outputs.staged`): a write that fails (a full
-    disk) leaves the sets already in ``out_dir``, if any, as they were.
+    Parameters
+    ----------
+    result : ImportedSets
+    out_dir : str or Path
+    force : bool
+        Overwrite existing sets.
+
+    Returns
+    -------
+    dict of str to Path
+
+    Raises
+    ------
+    FileExistsError
+        Sets exist there and not ``force``.
     """
     out_dir = Path(out_dir)
     files = {"optimization": out_dir / "optimization.npz", "assessment": out_dir / "assessment.npz",
@@ -451,14 +512,19 @@ def write_traces(scenario_set: ScenarioSet, path: str | Path, format: Format = "
                  start: dt.date = dt.date(2001, 1, 1)) -> Path:
     """Write a scenario set as a trace file that :func:`read_traces` reads back bit for bit.
 
-    Wide: day labels ``start``, ``start + 1 day``, ...; values as ``repr``
-    (the shortest text that reads back to the same float). Long: generated
-    days are independent, so each scenario i takes three calendar days from
-    ``start + 3i``: a lead-in day with one record, entry 0, in its last
-    step; the scenario's day, with entry 1 and every positive entry, one
-    record at the middle of its step; and a day with no record, so that the
-    next lead-in day has no previous day. ``dt_h`` (long only) defaults to
-    the set's ``generator["dt_h"]``.
+    Parameters
+    ----------
+    scenario_set : ScenarioSet
+    path : str or Path
+    format : {"wide", "long"}
+    dt_h : float, optional
+        Δ (h), for the long layout; default the set's ``generator["dt_h"]``.
+    start : datetime.date
+        The first day's date.
+
+    Returns
+    -------
+    Path
     """
     path = Path(path)
     w = scenario_set.braking_kwh
