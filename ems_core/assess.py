@@ -1,25 +1,7 @@
-"""Out-of-sample assessment: every strategy on every sealed assessment scenario.
+"""Out-of-sample assessment: every strategy on every sealed assessment scenario (paper §V-D).
 
-Paper §V-D. Each strategy is named in :data:`STRATEGIES` by a builder
-``(station, profile) -> Policy``; the builders fit what they need on the
-*optimization* set only (the assessment scenarios reach a policy one
-observation at a time, through :func:`ems_core.policies.run_day`).
-
-The runner cuts the assessment set into chunks; a chunk is one task
-(strategy × scenario range) that any executor can run: ``"serial"`` (this
-process), ``"process"`` (a local process pool, the default) or ``"dask"``
-(``dask.distributed``, on a :class:`~distributed.LocalCluster` or a scheduler
-address). Finished chunks are written to the cache as ``.npz`` files keyed by
-every input; a rerun skips them, so an interrupted run resumes where it
-stopped. Policies are deterministic given a scenario, so the numbers do not
-depend on the executor or on the chunking.
-
-Per scenario we keep the money cost (€), the grid energy (kWh), the criterion
-Σ L_t, mean and max PM10, braking recovered and wasted, ventilation energy,
-the ventilation switches, the battery throughput and equivalent full cycles,
-the switching and wear charges, decision times, solver failures, the
-three-way split of the savings (see :func:`savings_split`) and the controls
-themselves.
+The runner cuts the scenarios into cached chunks that any executor runs (serial, a
+process pool, dask); a rerun resumes from the cache. docs/assessment.md.
 """
 
 from __future__ import annotations
@@ -86,6 +68,18 @@ _PROFILE_SECTIONS = ("scenarios", "sdp", "mpc", "assess")
 
 
 def builder_of(strategy: str) -> Callable[[Station, Profile], Policy]:
+    """The builder of a strategy, imported from its dotted path.
+
+    Parameters
+    ----------
+    strategy : str
+        A key of :data:`STRATEGIES`.
+
+    Returns
+    -------
+    callable
+        ``(station, profile) -> Policy``.
+    """
     b = STRATEGIES[strategy]
     if callable(b):
         return b
@@ -94,12 +88,16 @@ def builder_of(strategy: str) -> Callable[[Station, Profile], Policy]:
 
 
 def strategy_code(strategy: str) -> str:
-    """The code a strategy's chunks can run: every module its builder's and the runner's imports
-    reach (:func:`ems_core.fingerprint.code_digest`); a builder from outside the package, its own source.
+    """A digest of the code a strategy's chunks can run: its builder's and the runner's import closures.
 
-    Part of every chunk key, and of the λ choice's key (:func:`ems_core.tuning.choice_key`), whose
-    sweep runs a strategy through the runner: neither sees a builder's imports otherwise, since
-    :data:`STRATEGIES` names them by dotted path.
+    Parameters
+    ----------
+    strategy : str
+
+    Returns
+    -------
+    str
+        A builder from outside the package contributes its own source.
     """
     b = STRATEGIES[strategy]
     module = b.partition(":")[0] if isinstance(b, str) else getattr(b, "__module__", "")
@@ -113,16 +111,34 @@ def strategy_code(strategy: str) -> str:
 
 
 def profile_for(strategy: str, profile: Profile) -> Profile:
-    """``profile`` with only the sections ``strategy`` reads (the others None)."""
+    """The profile with only the sections ``strategy`` reads, the others None.
+
+    Parameters
+    ----------
+    strategy : str
+    profile : Profile
+
+    Returns
+    -------
+    Profile
+    """
     keep = STRATEGY_SECTIONS.get(strategy, _PROFILE_SECTIONS)
     return dataclasses.replace(profile, **{sec: None for sec in _PROFILE_SECTIONS if sec not in keep})
 
 
 def chunk_key(strategy: str, station_dict: dict, profile: Profile) -> str:
-    """Everything a chunk's numbers depend on, but the scenarios themselves.
+    """Everything a chunk's numbers depend on but the scenarios: station, settings read, code.
 
-    The station, the profile's name and the settings the strategy reads, and the code
-    of every module its builder and the runner can execute.
+    Parameters
+    ----------
+    strategy : str
+    station_dict : dict
+        :meth:`Station.to_dict`.
+    profile : Profile
+
+    Returns
+    -------
+    str, 64 hex digits
     """
     view = profile_for(strategy, profile)
     settings = {sec: getattr(view, sec) for sec in _PROFILE_SECTIONS if getattr(view, sec) is not None}
@@ -163,16 +179,17 @@ CHUNK_FORMAT = 4
 
 
 def savings_split(station: Station, tr: dynamics.Trajectory) -> dict[str, np.ndarray]:
-    """Split the money saved against the reference case into three exact parts.
+    """The money saved against the reference case, split into three exact parts (docs/assessment.md).
 
-    With E^r = Δ(d + u^v + u^b) − b and w = (E^r)^- the wasted braking,
-    p (E^r)^+ = pΔd + pΔu^v + pΔu^b − p(b − w). Against the reference cost
-    Σ pΔ(d + u^v_high), the saving is therefore exactly
+    Parameters
+    ----------
+    station : Station
+    tr : Trajectory
 
-    * braking recovered: Σ p (b − w), the braking used, valued at its step's price;
-    * ventilation: Σ pΔ(u^v_high − u^v);
-    * battery shift: −Σ pΔu^b, what moving energy in time earned (off-peak/peak
-      arbitrage) net of the round-trip losses.
+    Returns
+    -------
+    dict of str to ndarray, €
+        ``saving_braking_eur``, ``saving_ventilation_eur``, ``saving_battery_shift_eur``, per scenario.
     """
     p = station.inputs.price_eur_per_kwh[1:]
     dt = station.dt_h
@@ -185,6 +202,17 @@ def savings_split(station: Station, tr: dynamics.Trajectory) -> dict[str, np.nda
 
 
 def metrics_of(station: Station, tr: dynamics.Trajectory) -> dict[str, np.ndarray]:
+    """The per-scenario metrics of simulated days (:data:`METRICS` less the decision times and counts).
+
+    Parameters
+    ----------
+    station : Station
+    tr : Trajectory
+
+    Returns
+    -------
+    dict of str to ndarray
+    """
     out = {
         "cost_eur": tr.cost_eur,
         "energy_kwh": tr.energy_kwh,
@@ -216,8 +244,7 @@ class ChunkError(RuntimeError):
 
 
 class ChunkWriteError(OSError):
-    """A chunk the worker could not write (a full disk): ``ChunkWriteError(errno, strerror, path)``,
-    plain enough to cross a process pool; the runner turns it into one line with the counts."""
+    """A chunk the worker could not write (a full disk), plain enough to cross a process pool."""
 
 
 @dataclass(frozen=True)
@@ -232,12 +259,14 @@ class ChunkSpec:
     path: Path
 
     def header(self) -> dict:
+        """The fields a chunk file records and :func:`read_chunk` checks."""
         return {"format": CHUNK_FORMAT, "strategy": self.strategy, "key": self.key, "start": self.start,
                 "stop": self.stop, "scenarios_digest": self.scenarios_digest}
 
 
 @dataclass(frozen=True)
 class ChunkTask:
+    """One chunk's work: its spec, the station as a dict, the profile view and the scenarios."""
     spec: ChunkSpec
     station: dict  # Station.to_dict(), so the task pickles small and plain
     profile: Profile  # only the sections the strategy reads (profile_for); the worker uses exactly this
@@ -262,7 +291,22 @@ def _arrays_checksum(arrays: dict[str, np.ndarray]) -> str:
 
 
 def run_chunk(task: ChunkTask) -> str:
-    """Run one strategy on a range of scenarios; write its results to ``task.spec.path``."""
+    """Run one strategy on a range of scenarios and write the chunk file.
+
+    Parameters
+    ----------
+    task : ChunkTask
+
+    Returns
+    -------
+    str
+        The chunk's path.
+
+    Raises
+    ------
+    ChunkWriteError
+        The file could not be written.
+    """
     spec = task.spec
     t_start = time.perf_counter()
     station = from_dict(task.station)
@@ -296,8 +340,14 @@ def run_chunk(task: ChunkTask) -> str:
 
 
 def write_chunk(path: Path, header: dict, arrays: dict) -> None:
-    """Write atomically (per-process temporary, then rename: :func:`ems_core.outputs.atomic_file`):
-    a chunk is complete or absent, and the temporaries of dead workers are removed."""
+    """Write a chunk file whole or not at all (:func:`ems_core.outputs.atomic_file`).
+
+    Parameters
+    ----------
+    path : Path
+    header : dict
+    arrays : dict of str to ndarray
+    """
     with outputs.atomic_file(path, "wb") as f:
         np.savez_compressed(f, header=np.array(json.dumps(header, sort_keys=True)), **arrays)
 
@@ -305,9 +355,19 @@ def write_chunk(path: Path, header: dict, arrays: dict) -> None:
 def read_chunk(spec: ChunkSpec) -> dict[str, np.ndarray]:
     """The arrays of a chunk file, after checking that it is the chunk ``spec`` asks for.
 
-    Refused with :class:`ChunkError`: an unreadable file, another format, key,
-    strategy, range or scenario digest, arrays of the wrong length, or arrays that
-    do not match the checksum written with them.
+    Parameters
+    ----------
+    spec : ChunkSpec
+
+    Returns
+    -------
+    dict of str to ndarray
+
+    Raises
+    ------
+    ChunkError
+        Unreadable; another format, key, strategy, range or scenario digest; arrays of the
+        wrong length, or that do not match their checksum.
     """
     try:
         arrays = fingerprint.read_npz(spec.path)
@@ -346,7 +406,12 @@ def _watch_parent(parent_pid: int, period_s: float = 1.0) -> None:
 
 
 def worker_init(parent_pid: int) -> None:
-    """In each pool worker: Ctrl-C is the parent's to handle, and the worker dies with its parent."""
+    """Set up a pool worker: Ctrl-C is the parent's to handle, and the worker dies with its parent.
+
+    Parameters
+    ----------
+    parent_pid : int
+    """
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     threading.Thread(target=_watch_parent, args=(parent_pid,), daemon=True).start()
 
@@ -383,9 +448,11 @@ def _run_serial(tasks):
 
 
 def stop_pool(pool: ProcessPoolExecutor) -> None:
-    """Cancel what is queued and end the workers now: never wait on them.
+    """Cancel what is queued and end the workers now, never waiting on them; a second Ctrl-C is ignored meanwhile.
 
-    A second Ctrl-C while this runs is ignored (it would abandon live workers).
+    Parameters
+    ----------
+    pool : concurrent.futures.ProcessPoolExecutor
     """
     try:
         previous = signal.signal(signal.SIGINT, signal.SIG_IGN)
@@ -426,7 +493,26 @@ def _run_processes(tasks, n_workers):
 
 
 def connect_dask(scheduler: str | None, n_workers: int, timeout_s: float = 10.0):
-    """A dask client: to ``scheduler`` (checked within ``timeout_s``), or to a new LocalCluster."""
+    """A dask client, to a scheduler or to a new LocalCluster.
+
+    Parameters
+    ----------
+    scheduler : str or None
+        An address, or None for a LocalCluster.
+    n_workers : int
+    timeout_s : float
+        How long the scheduler has to answer.
+
+    Returns
+    -------
+    (client, cluster) : tuple
+        ``cluster`` is None for a scheduler's client.
+
+    Raises
+    ------
+    ConnectionError
+        No scheduler answers in time.
+    """
     from distributed import Client, LocalCluster
 
     if scheduler is None:
@@ -469,6 +555,17 @@ class AssessmentInterrupted(KeyboardInterrupt):
 
 
 def validate_executor(executor: str, n_workers: int | None) -> None:
+    """Refuse an unknown executor or a worker count below one.
+
+    Parameters
+    ----------
+    executor : str
+    n_workers : int or None
+
+    Raises
+    ------
+    ValueError
+    """
     if executor not in ("serial", "process", "dask"):
         raise ValueError(f"executor must be 'serial', 'process' or 'dask', got {executor!r}")
     if n_workers is not None and (isinstance(n_workers, bool) or not isinstance(n_workers, int) or n_workers < 1):
@@ -476,6 +573,20 @@ def validate_executor(executor: str, n_workers: int | None) -> None:
 
 
 def validate_strategies(strategies: Iterable[str]) -> list[str]:
+    """The strategies asked for, if they are known and not none.
+
+    Parameters
+    ----------
+    strategies : iterable of str
+
+    Returns
+    -------
+    list of str
+
+    Raises
+    ------
+    ValueError
+    """
     strategies = list(strategies)
     unknown = [s for s in strategies if s not in STRATEGIES]
     if unknown:
@@ -490,11 +601,15 @@ BASELINE = "reference"
 
 
 def with_reference(strategies: Iterable[str]) -> tuple[list[str], bool]:
-    """(``strategies`` with the reference first if it is missing, whether it was added).
+    """The strategies with the reference first if it is missing: every saving is measured against it.
 
-    Savings are against the reference case on the same scenarios, so a subset without it
-    (``assess --strategies greedy``) could only fail at the report, after every chunk.
-    The reference costs one simulation a scenario, and its chunks are cached like the others.
+    Parameters
+    ----------
+    strategies : iterable of str
+
+    Returns
+    -------
+    (strategies, added) : tuple of (list of str, bool)
     """
     strategies = list(strategies)
     if BASELINE in strategies:
@@ -508,7 +623,18 @@ PAPER_MODEL_ONLY = ("perfect_foresight", "foresight_milp")
 
 
 def applicable_strategies(station: Station, strategies: Iterable[str] = tuple(STRATEGIES)) -> tuple[list[str], str]:
-    """(the strategies of ``strategies`` that can run on ``station``, why the others cannot: "" if none left out)."""
+    """The strategies that can run on ``station``, and why the others cannot.
+
+    Parameters
+    ----------
+    station : Station
+    strategies : iterable of str
+
+    Returns
+    -------
+    (strategies, why) : tuple of (list of str, str)
+        ``why`` is "" when none is left out.
+    """
     strategies = list(strategies)
     extra = station.operating_costs
     dropped = [s for s in strategies if s in PAPER_MODEL_ONLY]
@@ -535,13 +661,40 @@ class AssessmentResult:
     n_chunks: dict[str, int] = dataclasses.field(default_factory=dict)
 
     def n_scenarios(self, strategy: str) -> int:
+        """The scenarios ``strategy`` ran on.
+
+        Parameters
+        ----------
+        strategy : str
+
+        Returns
+        -------
+        int
+        """
         return len(self.metrics[strategy]["cost_eur"])
 
 
 def plan_chunks(station: Station, profile: Profile, braking_kwh: np.ndarray, strategies: list[str], *,
                 chunk_size: int, n_scenarios: dict[str, int] | None = None, cache_root: Path | None = None,
                 ) -> dict[str, list[ChunkSpec]]:
-    """The chunks of each strategy: fixed boundaries (multiples of ``chunk_size``), whatever the executor."""
+    """The chunks of each strategy, at fixed boundaries (multiples of ``chunk_size``), whatever the executor.
+
+    Parameters
+    ----------
+    station : Station
+    profile : Profile
+    braking_kwh : ndarray, (n, T+1), kWh per step
+    strategies : list of str
+    chunk_size : int
+    n_scenarios : dict of str to int, optional
+        A cap on the scenarios of some strategies.
+    cache_root : Path, optional
+        Default ``paths.cache_dir(profile.name, "assess")``.
+
+    Returns
+    -------
+    dict of str to list of ChunkSpec
+    """
     w = braking_kwh
     sdict = station.to_dict()
     root = Path(cache_root) if cache_root else paths.cache_dir(profile.name, "assess")
@@ -575,14 +728,42 @@ def assess(
     max_chunks: int | None = None,
     progress: bool = True,
 ) -> AssessmentResult:
-    """Run ``strategies`` on the assessment scenarios ``braking_kwh`` (n, T+1).
+    """Run ``strategies`` on the assessment scenarios, reusing the chunks already in the cache.
 
-    Chunks already in the cache are checked (:func:`read_chunk`) and reused; a
-    chunk file that is not what its name says is recomputed, with a warning.
-    ``n_scenarios`` caps the count for a strategy. ``max_chunks`` stops after
-    that many new chunks (an interruption, for tests); a rerun resumes from the
-    cache. Ctrl-C cancels the queued chunks, stops the workers and raises
-    :class:`AssessmentInterrupted`.
+    A cached chunk that is not what its name says is recomputed, with a warning.
+
+    Parameters
+    ----------
+    station : Station
+    profile : Profile
+    braking_kwh : ndarray, (n, T+1), kWh per step
+    strategies : iterable of str
+    executor : {"serial", "process", "dask"}
+    n_workers : int, optional
+    scheduler : str, optional
+        A dask scheduler's address.
+    chunk_size : int, optional
+        Default the profile's.
+    n_scenarios : dict of str to int, optional
+        A cap on the scenarios of some strategies.
+    cache_root : Path, optional
+    max_chunks : int, optional
+        Stop after that many new chunks (an interruption, for tests).
+    progress : bool
+        Show a progress bar.
+
+    Returns
+    -------
+    AssessmentResult
+
+    Raises
+    ------
+    AssessmentInterrupted
+        Ctrl-C: the queued chunks are cancelled and the workers stopped.
+    ems_core.outputs.OutputError
+        A chunk could not be written; those written are kept.
+    InterruptedError
+        Stopped by ``max_chunks``.
     """
     strategies = validate_strategies(strategies)
     validate_executor(executor, n_workers)
@@ -593,6 +774,22 @@ def assess(
     n_workers = n_workers or min(2, os.cpu_count() or 1)
     specs = plan_chunks(station, profile, w, strategies, chunk_size=chunk_size, n_scenarios=n_scenarios,
                         cache_root=cache_root)
+    tasks = _pending_tasks(station, profile, w, strategies, specs)
+    if max_chunks is not None:
+        tasks = tasks[:max_chunks]
+    t0 = time.perf_counter()
+    if tasks:
+        _run_tasks(tasks, specs, strategies, executor, n_workers, scheduler, progress)
+    wall = time.perf_counter() - t0
+    if max_chunks is not None and any(not sp.path.is_file() for v in specs.values() for sp in v):
+        run_dir = next(iter(specs.values()))[0].path.parent
+        raise InterruptedError(f"stopped after {max_chunks} new chunk(s); rerun to resume from {run_dir}")
+    return load_result(profile.name, strategies, specs, w, wall)
+
+
+def _pending_tasks(station: Station, profile: Profile, w: np.ndarray, strategies: list[str],
+                   specs: dict[str, list[ChunkSpec]]) -> list[ChunkTask]:
+    """The chunks to compute: those not in the cache, or whose cached file fails :func:`read_chunk`."""
     sdict = station.to_dict()
     tasks = []
     for s in strategies:
@@ -606,50 +803,64 @@ def assess(
                     log.warning("recomputing: %s", e)
                     progress_mod.note(f"recomputing {spec.path.name}: {e.reason}")
             tasks.append(ChunkTask(spec, sdict, view, w[spec.start:spec.stop]))
-    if max_chunks is not None:
-        tasks = tasks[:max_chunks]
+    return tasks
 
-    t0 = time.perf_counter()
+
+def _run_tasks(tasks: list[ChunkTask], specs: dict[str, list[ChunkSpec]], strategies: list[str], executor: str,
+               n_workers: int, scheduler: str | None, progress: bool) -> None:
+    """Run the chunks on the executor with a progress bar; Ctrl-C and a failed write end in one message."""
     n_total = sum(len(v) for v in specs.values())
-    if tasks:
-        runner = {
-            "serial": lambda: _run_serial(tasks),
-            "process": lambda: _run_processes(tasks, n_workers),
-            "dask": lambda: _run_dask(tasks, scheduler, n_workers),
-        }[executor]()
-        per = {s: [0, sum(t.spec.strategy == s for t in tasks)] for s in strategies}
-        by_path = {str(t.spec.path): t.spec.strategy for t in tasks}
-        bar = progress_mod.bar(total=len(tasks), desc=f"assessment ({executor})", unit="chunk", disable=not progress)
-        with _one_interrupt():
-            try:
-                for path in runner:
-                    s = by_path[path]
-                    per[s][0] += 1
-                    bar.set_description_str(f"assessment: {s} chunk {per[s][0]}/{per[s][1]}")
-                    bar.update()
-            except KeyboardInterrupt:
-                runner.close()  # the pool's cleanup runs now, under the one-interrupt guard
-                done = sum(sp.path.is_file() for v in specs.values() for sp in v)
-                raise AssessmentInterrupted(done, n_total, next(iter(specs.values()))[0].path.parent) from None
-            except ChunkWriteError as e:  # the pool is stopped (its generator's cleanup ran); the chunks written stay
-                runner.close()
-                done = sum(sp.path.is_file() for v in specs.values() for sp in v)
-                raise outputs.OutputError(
-                    e.errno, f"cannot write {e.filename} ({e.strerror}); the {done} of {n_total} chunks already "
-                             f"written are kept in {Path(e.filename).parent}: free space (or make the folder "
-                             "writable) and rerun the same command to resume from them") from None
-            finally:
-                bar.close()
-    wall = time.perf_counter() - t0
-    if max_chunks is not None and any(not sp.path.is_file() for v in specs.values() for sp in v):
-        run_dir = next(iter(specs.values()))[0].path.parent
-        raise InterruptedError(f"stopped after {max_chunks} new chunk(s); rerun to resume from {run_dir}")
-    return load_result(profile.name, strategies, specs, w, wall)
+    runner = {
+        "serial": lambda: _run_serial(tasks),
+        "process": lambda: _run_processes(tasks, n_workers),
+        "dask": lambda: _run_dask(tasks, scheduler, n_workers),
+    }[executor]()
+    per = {s: [0, sum(t.spec.strategy == s for t in tasks)] for s in strategies}
+    by_path = {str(t.spec.path): t.spec.strategy for t in tasks}
+    bar = progress_mod.bar(total=len(tasks), desc=f"assessment ({executor})", unit="chunk", disable=not progress)
+    with _one_interrupt():
+        try:
+            for path in runner:
+                s = by_path[path]
+                per[s][0] += 1
+                bar.set_description_str(f"assessment: {s} chunk {per[s][0]}/{per[s][1]}")
+                bar.update()
+        except KeyboardInterrupt:
+            runner.close()  # the pool's cleanup runs now, under the one-interrupt guard
+            done = sum(sp.path.is_file() for v in specs.values() for sp in v)
+            raise AssessmentInterrupted(done, n_total, next(iter(specs.values()))[0].path.parent) from None
+        except ChunkWriteError as e:  # the pool is stopped (its generator's cleanup ran); the chunks written stay
+            runner.close()
+            done = sum(sp.path.is_file() for v in specs.values() for sp in v)
+            raise outputs.OutputError(
+                e.errno, f"cannot write {e.filename} ({e.strerror}); the {done} of {n_total} chunks already "
+                         f"written are kept in {Path(e.filename).parent}: free space (or make the folder "
+                         "writable) and rerun the same command to resume from them") from None
+        finally:
+            bar.close()
 
 
 def load_result(profile: str, strategies: list[str], specs: dict[str, list[ChunkSpec]], w: np.ndarray,
                 wall: float = 0.0) -> AssessmentResult:
-    """Read and check every chunk (:func:`read_chunk`); a chunk that fails the check is refused."""
+    """Read and check every chunk of a run (:func:`read_chunk`).
+
+    Parameters
+    ----------
+    profile : str
+    strategies : list of str
+    specs : dict of str to list of ChunkSpec
+    w : ndarray, (n, T+1)
+        The assessment scenarios.
+    wall : float, s
+
+    Returns
+    -------
+    AssessmentResult
+
+    Raises
+    ------
+    ChunkError
+    """
     metrics, controls, offline, compute = {}, {}, {}, {}
     idx = None
     for s in strategies:
