@@ -1,17 +1,7 @@
-"""The paper's experiment, end to end: λ, the sealed sets, the assessment, the report.
+"""The paper's experiment end to end: λ, the sealed sets, the assessment, the report.
 
-Notebook 05 and ``python -m ems_core assess`` both call :func:`run`, so the
-command line and the notebook produce the same files. The λ rule is in
-:mod:`ems_core.tuning`.
-
-Where the report goes (:func:`output_dirs`): only the canonical run (the
-shipped station, the profile's own settings, every strategy) writes the
-profile's figures folder (``figures/`` for the paper profile). Any other run,
-on a subset of strategies, with overridden settings or on another station,
-writes a folder of its own under ``build/<profile>/runs/``, so that it can
-never replace the committed figures with a partial or different table. The
-files of one report are written as one set (:func:`ems_core.outputs.staged`):
-all of them, or none.
+Notebook 05 and ``python -m ems_core assess`` both call :func:`run`. Where a report goes,
+and why only the canonical run writes ``figures/``: docs/assessment.md.
 """
 
 from __future__ import annotations
@@ -33,7 +23,18 @@ from ems_core.tuning import (  # noqa: F401  (re-exported: the λ rule's public 
 
 
 def is_canonical(profile: Profile, station: Station | None, strategies) -> bool:
-    """True for the run whose report is the profile's published one."""
+    """True for the run whose report is the profile's published one.
+
+    Parameters
+    ----------
+    profile : Profile
+    station : Station or None
+    strategies : iterable of str
+
+    Returns
+    -------
+    bool
+    """
     from ems_core.profiles import PROFILES
 
     return (PROFILES.get(profile.name) == profile and list(strategies) == list(assess.STRATEGIES)
@@ -41,11 +42,17 @@ def is_canonical(profile: Profile, station: Station | None, strategies) -> bool:
 
 
 def output_dirs(profile: Profile, station: Station | None, strategies) -> tuple[Path, Path]:
-    """(figures folder, exports folder) of a run; see the module docstring.
+    """The figures and exports folders of a run: the profile's own for a whole run, else a folder of its own.
 
-    A run of the profile's own settings and every strategy on another station writes
-    that station's folder, :func:`ems_core.paths.figures_dir` ``(profile, station.run_tag)``,
-    the folder its notebooks write too; any other partial run gets a folder of its own.
+    Parameters
+    ----------
+    profile : Profile
+    station : Station or None
+    strategies : iterable of str
+
+    Returns
+    -------
+    (figures, exports) : tuple of Path
     """
     from ems_core.profiles import PROFILES
 
@@ -68,12 +75,22 @@ CACHE_KINDS = ("scenarios", "tuning", "sdp", "assess")
 
 
 def check_output_folders(profile: Profile, station: Station | None, strategies) -> tuple[Path, Path]:
-    """Every folder the run writes, checked writable before any work; returns (figures, exports).
+    """Check every folder the run writes, before any work: the caches of :data:`CACHE_KINDS`, then the report's.
 
-    The cache folders of :data:`CACHE_KINDS` and the run folders already in them (a rerun writes
-    into its own), then the report's two folders. An :class:`ems_core.outputs.OutputError` names
-    the first that cannot be written (a read-only build folder used to do all the cached work and
-    fail at the report).
+    Parameters
+    ----------
+    profile : Profile
+    station : Station or None
+    strategies : iterable of str
+
+    Returns
+    -------
+    (figures, exports) : tuple of Path
+
+    Raises
+    ------
+    ems_core.outputs.OutputError
+        Naming the first folder that cannot be written.
     """
     cache = paths.BUILD_DIR / "cache" / profile.name
     kinds = [cache / k for k in CACHE_KINDS]
@@ -99,22 +116,74 @@ def run(
     scheduler: str | None = None,
     station: Station | None = None,
 ) -> tuple[Station, assess.AssessmentResult, dict]:
-    """Tune λ, run every strategy on the sealed assessment set, write the report.
+    """Tune λ, run every strategy on the sealed assessment set, and write the report as one set of files.
 
-    Every argument is checked before any computation starts (an unknown
-    strategy, a worker count below one, a dask scheduler that does not answer,
-    a setting out of range, a folder to write that cannot be written).
-    The reference is added to ``strategies`` if it is not among them: every saving
-    is measured against it (the report says so).
+    Every argument is checked before any work; the reference is added if it is missing.
+
+    Parameters
+    ----------
+    profile : str or Profile
+    strategies : iterable of str
+    executor : {"serial", "process", "dask"}
+    n_workers : int, optional
+    scheduler : str, optional
+        A dask scheduler's address (implies ``executor="dask"``).
+    station : Station, optional
+        Default the shipped station.
+
+    Returns
+    -------
+    (station, result, data) : tuple
+        The tuned station, the :class:`~ems_core.assess.AssessmentResult` and the contents of results.json.
+
+    Raises
+    ------
+    ValueError
+        An unknown strategy or setting, or no strategy left for this station.
+    ConnectionError
+        The dask scheduler does not answer.
+    ems_core.outputs.OutputError
+        A folder to write cannot be written.
     """
+    profile = validate_profile(get_profile(profile) if isinstance(profile, str) else profile)
+    if scheduler is not None:
+        executor = "dask"
+    strategies, reference_added = _checked_strategies(station, strategies, executor, n_workers, scheduler)
+    figures, exports = check_output_folders(profile, station, strategies)
+    user_station = station
+    station, choice = tuned_station(profile, station, executor=executor, n_workers=n_workers, scheduler=scheduler)
+    opt, sealed, res, caps = _assess_sealed(station, profile, strategies, executor, n_workers, scheduler)
+    meta = {"profile": profile.name, "n_assessment": sealed.n, "n_optimization": opt.n, "seed": profile.scenarios.seed,
+            "pm10_price": choice.pm10_price, "caps": caps, "profile_settings": profile.describe(),
+            "canonical": is_canonical(profile, user_station, strategies),
+            **({"reference_added": True} if reference_added else {})}
+    data = _write_report(station, res, choice, meta, figures, exports)
+    return station, res, data
+
+
+def _assess_sealed(station: Station, profile: Profile, strategies: list[str], executor: str, n_workers: int | None,
+                   scheduler: str | None):
+    """Every strategy on every sealed scenario (the exact MILP check on a subsample): (opt, sealed, result, caps)."""
+    from ems_core.mpc import foresight_settings
     from ems_core.scenarios import load_or_make_sets
 
-    profile = validate_profile(get_profile(profile) if isinstance(profile, str) else profile)
+    opt, sealed = load_or_make_sets(station, profile)
+    caps = {"foresight_milp": foresight_settings(profile).milp_check_scenarios}
+    progress.note(f"assessing {', '.join(strategies)} on {sealed.n:,} sealed scenarios ({executor})")
+    res = assess.assess(
+        station, profile, sealed.braking_kwh, strategies, executor=executor, n_workers=n_workers,
+        scheduler=scheduler, n_scenarios=caps,
+    )
+    return opt, sealed, res, caps
+
+
+def _checked_strategies(station: Station | None, strategies, executor: str, n_workers: int | None,
+                        scheduler: str | None) -> tuple[list[str], bool]:
+    """The strategies to assess (the reference added, those the station cannot run left out), and whether
+    the reference was added; the executor and the scheduler checked, before any work."""
     strategies, reference_added = assess.with_reference(assess.validate_strategies(strategies))
     if reference_added:
         progress.note("adding the reference to the strategies: every saving is measured against it")
-    if scheduler is not None:
-        executor = "dask"
     assess.validate_executor(executor, n_workers)
     if scheduler is not None:  # fail in seconds, before the λ sweep, if nobody answers
         client, _ = assess.connect_dask(scheduler, n_workers or 1)
@@ -124,36 +193,18 @@ def run(
         progress.note(f"assessing {why}")
     if not strategies:
         raise ValueError(f"no strategy left to assess on this station ({why})")
-    figures, exports = check_output_folders(profile, station, strategies)
-    user_station = station
-    station, choice = tuned_station(profile, station, executor=executor, n_workers=n_workers, scheduler=scheduler)
-    opt, sealed = load_or_make_sets(station, profile)
-    from ems_core.mpc import foresight_settings
+    return strategies, reference_added
 
-    # every strategy on every sealed scenario; only the exact MILP check runs on a subsample
-    caps = {"foresight_milp": foresight_settings(profile).milp_check_scenarios}
-    progress.note(f"assessing {', '.join(strategies)} on {sealed.n:,} sealed scenarios ({executor})")
-    res = assess.assess(
-        station, profile, sealed.braking_kwh, strategies, executor=executor, n_workers=n_workers,
-        scheduler=scheduler, n_scenarios=caps,
-    )
-    meta = {
-        "profile": profile.name,
-        "n_assessment": sealed.n,
-        "n_optimization": opt.n,
-        "seed": profile.scenarios.seed,
-        "pm10_price": choice.pm10_price,
-        "caps": caps,
-        "profile_settings": profile.describe(),
-        "canonical": is_canonical(profile, user_station, strategies),
-        **({"reference_added": True} if reference_added else {}),
-    }
+
+def _write_report(station: Station, res: assess.AssessmentResult, choice: LambdaChoice, meta: dict, figures: Path,
+                  exports: Path) -> dict:
+    """The λ sweep and the report, written into ``figures`` and ``exports`` as one set of files."""
     with outputs.staged(figures, exports) as (out, export_dir):
         outputs.write_table(out / "pm10_price_sweep", choice.sweep)
-        outputs.write_json(out / "pm10_price_choice.json", choice.__dict__, profile=profile.name)
+        outputs.write_json(out / "pm10_price_choice.json", choice.__dict__, profile=meta["profile"])
         data = report.write_all(station, res, out, meta, export_dir=export_dir,
                                 controls_label=paths.relative_to_project(exports / "controls.npz"))
     progress.note(f"report written to {paths.relative_to_project(figures)}")
     for w in data["fault_warnings"]:
         progress.note(f"WARNING, solver faults: {w}")
-    return station, res, data
+    return data

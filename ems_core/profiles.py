@@ -1,9 +1,7 @@
-"""The two scales of every run: ``quick`` (tests, CI) and ``paper`` (figures/).
+"""The two scales of every run: ``quick`` (tests, CI) and ``paper`` (``figures/``).
 
-A profile fixes scenario counts, grids and solver settings. The paper profile
-is what ``figures/`` and the README's numbers come from; the quick profile
-keeps ``make test`` inside minutes and writes to ``build/quick/`` only.
-Every generated file records the profile that made it (``Profile.describe``).
+A profile fixes scenario counts, grids and solver settings; every generated file records
+it (:meth:`Profile.describe`). docs/assessment.md, "Profiles".
 """
 
 from __future__ import annotations
@@ -20,6 +18,7 @@ MPC_SOLVERS = ("enum-dp", "highs-enum", "highs", "pulp-highs", "cbc")
 
 @dataclass(frozen=True)
 class ScenarioSizes:
+    """The scenario counts, the atoms of the k-means law, the seed, and the imported sets if any."""
     n_optimization: int  # scenarios the optimizers may see (paper: 5,000)
     n_assessment: int  # sealed scenarios for the out-of-sample assessment (paper: 10,000)
     n_atoms: int  # K, k-means atoms per step of μ_of
@@ -33,6 +32,7 @@ class ScenarioSizes:
 
 @dataclass(frozen=True)
 class SdpGrid:
+    """The SDP's grids: SoC, PM10, last braking, and the battery powers offline and online."""
     n_soc: int  # SoC grid points within [soc_min, soc_max]
     n_pm10: int  # PM10 grid points
     n_w: int  # grid of the last braking value w (SDPA)
@@ -42,6 +42,7 @@ class SdpGrid:
 
 @dataclass(frozen=True)
 class MpcSettings:
+    """The MPC's horizon, re-planning period, solver, limits and ventilation blocks."""
     horizon_steps: int  # h: MILP horizon (steps of Δ)
     replan_steps: int  # N_mpc: re-solve every N_mpc steps
     # "enum-dp" (every ventilation schedule of the blocks, the battery by exact DP, no MILP
@@ -56,11 +57,13 @@ class MpcSettings:
 
 @dataclass(frozen=True)
 class AssessSettings:
+    """How the assessment cuts the scenarios into cached chunks."""
     chunk_size: int  # scenarios per cached chunk (chunk boundaries are multiples of it)
 
 
 @dataclass(frozen=True)
 class Profile:
+    """A scale of the whole pipeline: its scenario counts, SDP grids, MPC settings and assessment chunks."""
     name: str
     scenarios: ScenarioSizes
     sdp: SdpGrid
@@ -95,6 +98,21 @@ PROFILES = {p.name: p for p in (QUICK, PAPER)}
 
 
 def get_profile(name: str) -> Profile:
+    """The profile of a name.
+
+    Parameters
+    ----------
+    name : {"quick", "paper"}
+
+    Returns
+    -------
+    Profile
+
+    Raises
+    ------
+    ValueError
+        An unknown name.
+    """
     try:
         return PROFILES[name]
     except KeyError:
@@ -102,12 +120,23 @@ def get_profile(name: str) -> Profile:
 
 
 def with_imported_sets(profile: Profile, folder: str | Path) -> Profile:
-    """``profile`` whose two scenario sets are the ones ``scenarios import`` wrote into ``folder``.
+    """The profile whose two scenario sets are those that ``scenarios import`` wrote into ``folder``.
 
-    The counts become the imported ones and the section records the folder and the
-    checksums of both sets; :func:`ems_core.scenarios.load_or_make_sets` then reads them
-    (and refuses them if they changed since). Two sets that are not the two sides of one split
-    (:func:`ems_core.scenarios.check_one_split`) are refused. Raises ``ValueError`` naming what is wrong.
+    The counts become the imported ones; the section records the folder and both sets' checksums.
+
+    Parameters
+    ----------
+    profile : Profile
+    folder : str or Path
+
+    Returns
+    -------
+    Profile
+
+    Raises
+    ------
+    ValueError
+        Not a folder, unreadable sets, or sets that are not the two sides of one split.
     """
     from ems_core.scenarios import ROLES, ScenarioFileError, ScenarioSet, check_one_split
 
@@ -154,8 +183,17 @@ NOT_SET_HERE = {"scenarios.imported_dir": "--scenarios DIR", "scenarios.imported
 
 
 def profile_problems(profile: Profile) -> list[str]:
-    """Every setting of ``profile`` outside what it may be, one sentence each naming the setting,
-    its value and what is allowed (empty for a valid profile)."""
+    """Every setting of ``profile`` outside what it may be (:data:`RULES`, and the settings that bound one another).
+
+    Parameters
+    ----------
+    profile : Profile
+
+    Returns
+    -------
+    list of str
+        One sentence per setting, naming its value and what is allowed; empty for a valid profile.
+    """
     out = []
     for name, (ok, allowed) in RULES.items():
         section, fname = name.split(".")
@@ -173,7 +211,21 @@ def profile_problems(profile: Profile) -> list[str]:
 
 
 def validate_profile(profile: Profile) -> Profile:
-    """``profile`` if every setting is allowed, else a one-line ``ValueError`` naming each that is not."""
+    """The profile itself if every setting is allowed.
+
+    Parameters
+    ----------
+    profile : Profile
+
+    Returns
+    -------
+    Profile
+
+    Raises
+    ------
+    ValueError
+        One line naming every setting that is not.
+    """
     problems = profile_problems(profile)
     if problems:
         raise ValueError(f"profile {profile.name!r}: " + "; ".join(problems))
@@ -181,11 +233,21 @@ def validate_profile(profile: Profile) -> Profile:
 
 
 def with_overrides(profile: Profile, overrides: list[str] | tuple[str, ...] = ()) -> Profile:
-    """``profile`` with settings changed by ``"section.field=value"`` strings (the CLI's ``--set``).
+    """The profile with settings changed by ``"section.field=value"`` strings (the command line's ``--set``).
 
-    Values are converted to the field's type; an unknown section or field, a value of the
-    wrong kind, or a value outside what the setting allows (:data:`RULES`, checked on the
-    result, before any work) is a one-line ``ValueError`` that names it.
+    Parameters
+    ----------
+    profile : Profile
+    overrides : sequence of str
+
+    Returns
+    -------
+    Profile
+
+    Raises
+    ------
+    ValueError
+        An unknown section or field, a value of the wrong kind, or one outside what the setting allows.
     """
     given = {}
     for item in overrides:

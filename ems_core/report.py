@@ -1,16 +1,7 @@
 """Tables, win counts, claims and exports from an assessment (paper §V-E, Table I).
 
-Everything is written into the folder :func:`write_all` is given; the README and the
-notebooks quote these files, never typed numbers. The figures of an assessment are
-drawn by :mod:`ems_core.plots.assessment`.
-
-Conventions, as in the paper's Table I: *savings* are a strategy's daily money
-cost (or grid energy) minus the reference case's on the same scenario, so a
-negative number is money saved; ± is the standard deviation over scenarios.
-Paired comparisons (win counts, confidence intervals) use the scenarios that
-both strategies ran on; the interval of a mean paired difference is the
-Student t interval at 95 % (n is in the hundreds to thousands, differences
-are bounded, so the t approximation is sound).
+Everything goes into the folder :func:`write_all` is given; the README and the notebooks
+quote these files. The conventions: docs/assessment.md; the files: docs/exports.md.
 """
 
 from __future__ import annotations
@@ -42,7 +33,18 @@ BRACKET_TOL_EUR = 1e-6
 
 
 def paired(res: AssessmentResult, a: str, b: str, metric: str = "cost_eur") -> tuple[np.ndarray, np.ndarray]:
-    """``metric`` of ``a`` and of ``b`` on the scenarios both ran (the first n of each)."""
+    """A metric of two strategies on the scenarios both ran (the first n of each).
+
+    Parameters
+    ----------
+    res : AssessmentResult
+    a, b : str
+    metric : str
+
+    Returns
+    -------
+    (xa, xb) : tuple of ndarray
+    """
     n = min(res.n_scenarios(a), res.n_scenarios(b))
     return res.metrics[a][metric][:n], res.metrics[b][metric][:n]
 
@@ -56,76 +58,103 @@ def _fmt_duration(s: float) -> str:
 
 
 def results_rows(res: AssessmentResult) -> list[dict]:
-    """One row per strategy: the paper's Table I, with our counts."""
-    rows = []
-    for s in res.strategies:
-        if s in CHECKS:
-            continue
-        m = res.metrics[s]
-        ref_cost, cost = paired(res, "reference", s, "cost_eur")
-        ref_e, e = paired(res, "reference", s, "energy_kwh")
-        money, energy = cost - ref_cost, e - ref_e
-        rows.append(
-            {
-                "strategy": LABELS.get(s, s),
-                "scenarios": len(cost),
-                "offline_time": _fmt_duration(res.offline_time_s[s]),
-                "offline_time_s": res.offline_time_s[s],
-                "online_time_ms": float(m["decision_mean_s"].mean() * 1e3),
-                "online_time_max_ms": float(m["decision_max_s"].max() * 1e3),
-                "money_cost_eur": float(cost.mean()),
-                "criterion_eur": float(m["objective"][: len(cost)].mean()),
-                "money_savings_eur": float(money.mean()),
-                "money_savings_std_eur": float(money.std(ddof=1)) if len(money) > 1 else 0.0,
-                "pm10_mean_ugm3": float(m["mean_pm10_ugm3"].mean()),
-                "pm10_std_ugm3": float(m["mean_pm10_ugm3"].std(ddof=1)) if len(cost) > 1 else 0.0,
-                "energy_savings_kwh": float(energy.mean()),
-                "energy_savings_std_kwh": float(energy.std(ddof=1)) if len(energy) > 1 else 0.0,
-                "saving_braking_eur": float(m["saving_braking_eur"].mean()),
-                "saving_ventilation_eur": float(m["saving_ventilation_eur"].mean()),
-                "saving_battery_shift_eur": float(m["saving_battery_shift_eur"].mean()),
-                "switches_per_day_mean": float(m["switches"].mean()),
-                "switches_per_day_max": int(m["switches"].max()),
-                "throughput_kwh_per_day": float(m["throughput_kwh"].mean()),
-                "cycles_per_day": float(m["cycles"].mean()),
-                "switch_cost_eur": float(m["switch_cost_eur"].mean()),
-                "wear_cost_eur": float(m["wear_cost_eur"].mean()),
-                "failed_solves": int(m["failures"].sum()),
-                "fallback_decisions": int(m["fallback_decisions"].sum()),
-                "clipped_decisions": int(m["clips"].sum()),
-                "scenarios_with_faults": int(((m["failures"] + m["fallback_decisions"] + m["clips"]) > 0).sum()),
-            }
-        )
-    return rows
+    """One row per strategy: the paper's Table I with our counts, faults and operating figures.
+
+    Parameters
+    ----------
+    res : AssessmentResult
+
+    Returns
+    -------
+    list of dict
+        The columns of docs/exports.md; savings in € and kWh against the reference.
+    """
+    return [_results_row(res, s) for s in res.strategies if s not in CHECKS]
+
+
+def _results_row(res: AssessmentResult, s: str) -> dict:
+    """The results row of strategy ``s``."""
+    m = res.metrics[s]
+    ref_cost, cost = paired(res, "reference", s, "cost_eur")
+    ref_e, e = paired(res, "reference", s, "energy_kwh")
+    money, energy = cost - ref_cost, e - ref_e
+    return {
+        "strategy": LABELS.get(s, s),
+        "scenarios": len(cost),
+        "offline_time": _fmt_duration(res.offline_time_s[s]),
+        "offline_time_s": res.offline_time_s[s],
+        "online_time_ms": float(m["decision_mean_s"].mean() * 1e3),
+        "online_time_max_ms": float(m["decision_max_s"].max() * 1e3),
+        "money_cost_eur": float(cost.mean()),
+        "criterion_eur": float(m["objective"][: len(cost)].mean()),
+        "money_savings_eur": float(money.mean()),
+        "money_savings_std_eur": float(money.std(ddof=1)) if len(money) > 1 else 0.0,
+        "pm10_mean_ugm3": float(m["mean_pm10_ugm3"].mean()),
+        "pm10_std_ugm3": float(m["mean_pm10_ugm3"].std(ddof=1)) if len(cost) > 1 else 0.0,
+        "energy_savings_kwh": float(energy.mean()),
+        "energy_savings_std_kwh": float(energy.std(ddof=1)) if len(energy) > 1 else 0.0,
+        "saving_braking_eur": float(m["saving_braking_eur"].mean()),
+        "saving_ventilation_eur": float(m["saving_ventilation_eur"].mean()),
+        "saving_battery_shift_eur": float(m["saving_battery_shift_eur"].mean()),
+        "switches_per_day_mean": float(m["switches"].mean()),
+        "switches_per_day_max": int(m["switches"].max()),
+        "throughput_kwh_per_day": float(m["throughput_kwh"].mean()),
+        "cycles_per_day": float(m["cycles"].mean()),
+        "switch_cost_eur": float(m["switch_cost_eur"].mean()),
+        "wear_cost_eur": float(m["wear_cost_eur"].mean()),
+        "failed_solves": int(m["failures"].sum()),
+        "fallback_decisions": int(m["fallback_decisions"].sum()),
+        "clipped_decisions": int(m["clips"].sum()),
+        "scenarios_with_faults": int(((m["failures"] + m["fallback_decisions"] + m["clips"]) > 0).sum()),
+    }
 
 
 def table_markdown(rows: list[dict], meta: dict) -> str:
-    """The paper-style table: ± std, with the paper's figures beside ours where it has them."""
+    """The paper-style table, ± one standard deviation, the paper's figures beside ours where it has them.
+
+    Parameters
+    ----------
+    rows : list of dict
+        :func:`results_rows`.
+    meta : dict
+        The run's profile, counts, seed and λ.
+
+    Returns
+    -------
+    str, Markdown
+    """
     inv = {v: k for k, v in LABELS.items()}
-    cells = []
-    for r in rows:
-        key = inv.get(r["strategy"], r["strategy"])
-        p = PAPER_TABLE.get(key)
-        offline, online = r["offline_time"], f"{r['online_time_ms']:.3g}"
-        if key == "perfect_foresight":  # not a policy: a clairvoyant plan per scenario, its cost an upper bound
-            offline, online = "a clairvoyant plan per scenario (upper bound; figures/foresight_bracket.md)", "–"
-        elif key == "reference":
-            offline, online = "–", "–"
-        cells.append({
-            "strategy": r["strategy"],
-            "scenarios": f"{r['scenarios']:,}",
-            "offline": offline,
-            "online (ms)": online,
-            "money savings (€)": f"{r['money_savings_eur']:.1f} ± {r['money_savings_std_eur']:.2f}",
-            "PM10 (µg/m³)": f"{r['pm10_mean_ugm3']:.1f} ± {r['pm10_std_ugm3']:.2f}",
-            "energy savings (kWh)": f"{r['energy_savings_kwh']:.0f} ± {r['energy_savings_std_kwh']:.1f}",
-            "switches/day (mean / max)": f"{r['switches_per_day_mean']:.1f} / {r['switches_per_day_max']:,}",
-            "battery kWh/day (cycles)": f"{r['throughput_kwh_per_day']:.0f} ({r['cycles_per_day']:.2f})",
-            "failed solves / fallback decisions / clips":
-                f"{r['failed_solves']:,} / {r['fallback_decisions']:,} / {r['clipped_decisions']:,}",
-            "paper: money / PM10 / energy":
-                f"{p['money'][0]} ± {p['money'][1]} / {p['pm10'][0]} / {p['energy'][0]} ± {p['energy'][1]}" if p else "",
-        })
+    cells = [_table_cell(r, inv.get(r["strategy"], r["strategy"])) for r in rows]
+    return outputs.markdown_table(cells) + _table_note(rows, meta)
+
+
+def _table_cell(r: dict, key: str) -> dict:
+    """The table's row of one results row (strategy ``key``), formatted for people."""
+    p = PAPER_TABLE.get(key)
+    offline, online = r["offline_time"], f"{r['online_time_ms']:.3g}"
+    if key == "perfect_foresight":  # not a policy: a clairvoyant plan per scenario, its cost an upper bound
+        offline, online = "a clairvoyant plan per scenario (upper bound; figures/foresight_bracket.md)", "–"
+    elif key == "reference":
+        offline, online = "–", "–"
+    return {
+        "strategy": r["strategy"],
+        "scenarios": f"{r['scenarios']:,}",
+        "offline": offline,
+        "online (ms)": online,
+        "money savings (€)": f"{r['money_savings_eur']:.1f} ± {r['money_savings_std_eur']:.2f}",
+        "PM10 (µg/m³)": f"{r['pm10_mean_ugm3']:.1f} ± {r['pm10_std_ugm3']:.2f}",
+        "energy savings (kWh)": f"{r['energy_savings_kwh']:.0f} ± {r['energy_savings_std_kwh']:.1f}",
+        "switches/day (mean / max)": f"{r['switches_per_day_mean']:.1f} / {r['switches_per_day_max']:,}",
+        "battery kWh/day (cycles)": f"{r['throughput_kwh_per_day']:.0f} ({r['cycles_per_day']:.2f})",
+        "failed solves / fallback decisions / clips":
+            f"{r['failed_solves']:,} / {r['fallback_decisions']:,} / {r['clipped_decisions']:,}",
+        "paper: money / PM10 / energy":
+            f"{p['money'][0]} ± {p['money'][1]} / {p['pm10'][0]} / {p['energy'][0]} ± {p['energy'][1]}" if p else "",
+    }
+
+
+def _table_note(rows: list[dict], meta: dict) -> str:
+    """The paragraphs under the table: the run, the conventions, and the charges of a station that has them."""
     note = (
         f"\nProfile `{meta['profile']}`: {meta['n_assessment']:,} assessment scenarios "
         f"(seed {meta['seed']}), λ = {meta['pm10_price']:.3g} €·m³/µg per step. Savings are against the "
@@ -146,15 +175,22 @@ def table_markdown(rows: list[dict], meta: dict) -> str:
                  "per day on average: " + "; ".join(
                      f"{r['strategy']} {r['switch_cost_eur']:.2f} € switching, {r['wear_cost_eur']:.2f} € wear"
                      for r in charged) + ".\n")
-    return outputs.markdown_table(cells) + note
+    return note
 
 
 def win_counts(res: AssessmentResult, metrics: tuple[str, ...] = ("objective", "cost_eur")) -> list[dict]:
-    """Pairwise: on how many scenarios each strategy costs strictly less; paired 95 % t interval.
+    """Pairwise: on how many scenarios each strategy costs strictly less, with the paired 95 % interval.
 
-    ``objective`` (money + λ·c, the criterion every strategy minimizes) is the fair
-    comparison when strategies end at different PM10; ``cost_eur`` (money alone) is
-    the paper's economic comparison.
+    Parameters
+    ----------
+    res : AssessmentResult
+    metrics : tuple of str
+        ``objective`` (money + λ c, what every strategy minimizes) and ``cost_eur`` (money,
+        the paper's comparison).
+
+    Returns
+    -------
+    list of dict
     """
     names = [s for s in res.strategies if s != "reference" and s not in CHECKS]
     rows = []
@@ -189,7 +225,16 @@ def _win_counts(res: AssessmentResult, names: list[str], metric: str) -> list[di
 
 
 def paired_t_interval(d: np.ndarray) -> tuple[float, float, float]:
-    """Mean of paired differences and its Student 95 % interval."""
+    """The mean of paired differences and its Student 95 % interval.
+
+    Parameters
+    ----------
+    d : ndarray
+
+    Returns
+    -------
+    (mean, low, high) : tuple of float
+    """
     n = len(d)
     half = stats.t.ppf(0.975, n - 1) * d.std(ddof=1) / np.sqrt(n) if n > 1 else np.nan
     return float(d.mean()), float(d.mean() - half), float(d.mean() + half)
@@ -202,8 +247,14 @@ def _paper_money(s: str) -> float:
 def claims_rows(res: AssessmentResult) -> list[dict]:
     """Each claim of :data:`ems_core.paper.CLAIMS`: the paper's figure, ours, and whether it holds.
 
-    A claim about strategies absent from the run is left out. Money comparisons are
-    paired on the scenarios both strategies ran; their interval is Student's at 95 %.
+    Parameters
+    ----------
+    res : AssessmentResult
+
+    Returns
+    -------
+    list of dict
+        A claim about strategies absent from the run is left out.
     """
     rows = []
     have = set(res.strategies)
@@ -211,43 +262,13 @@ def claims_rows(res: AssessmentResult) -> list[dict]:
     for c in paper.CLAIMS:
         row = {"claim": c.text, "paper": "", "ours": "", "interval_95": "", "holds": ""}
         if c.kind == "share" and "reference" in have and opt:
-            shares = {}
-            for s in opt:
-                ref, cost = paired(res, "reference", s)
-                shares[s] = float((ref - cost).mean() / ref.mean())
-            row["paper"] = ", ".join(f"{LABELS[s]} {-100 * _paper_money(s) / paper.REFERENCE_CASE['cost_eur']:.0f} %"
-                                     for s in opt)
-            row["ours"] = ", ".join(f"{LABELS[s]} {100 * v:.0f} %" for s, v in shares.items())
-            row["holds"] = all(c.low <= v <= c.high for v in shares.values())
+            _share_claim(res, c, opt, row)
         elif c.kind in ("better", "wins") and {c.a, c.b} <= have:
-            xa, xb = paired(res, c.a, c.b)
-            mean, lo, hi = paired_t_interval(xa - xb)
-            row["interval_95"] = f"{LABELS[c.a]} − {LABELS[c.b]}: {mean:+.3f} € [{lo:+.3f}, {hi:+.3f}]"
-            if c.kind == "better":
-                row["paper"] = f"{_paper_money(c.a) - _paper_money(c.b):+.1f} €"
-                row["ours"] = f"{mean:+.3f} €"
-                row["holds"] = bool(hi < 0)
-            else:
-                wins, n = int((xa < xb).sum()), len(xa)
-                row["paper"] = f"{paper.WINS[(c.a, c.b)]:,} of {paper.N_ASSESSMENT:,}"
-                row["ours"] = f"{wins:,} of {n:,}"
-                row["holds"] = bool(c.low <= wins / n <= c.high)
+            _paired_claim(res, c, row)
         elif c.kind == "pm10" and "reference" in have and opt:
-            ref = float(res.metrics["reference"]["mean_pm10_ugm3"].mean())
-            pm = {s: float(res.metrics[s]["mean_pm10_ugm3"].mean()) for s in opt}
-            row["paper"] = " / ".join(f"{LABELS[s]} {paper.TABLE_I[s]['pm10'][0]}" for s in opt) + \
-                f" against {paper.REFERENCE_CASE['mean_pm10_ugm3']:.0f}"
-            row["ours"] = " / ".join(f"{LABELS[s]} {v:.1f}" for s, v in pm.items()) + f" against {ref:.1f}"
-            row["holds"] = all(abs(v - ref) <= c.high for v in pm.values())
+            _pm10_claim(res, c, opt, row)
         elif c.kind == "spread" and "reference" in have and len(opt) > 1:
-            sav = {s: np.subtract(*paired(res, s, "reference")) for s in opt}  # cost − reference cost
-            means = {s: float(v.mean()) for s, v in sav.items()}
-            stds = {s: float(v.std(ddof=1)) for s, v in sav.items()}
-            gap = max(means.values()) - min(means.values())
-            row["paper"] = (f"gap {max(map(_paper_money, opt)) - min(map(_paper_money, opt)):.1f} € against std "
-                            f"{min(paper.TABLE_I[s]['money'][1] for s in opt):.2f}-{max(paper.TABLE_I[s]['money'][1] for s in opt):.2f} €")
-            row["ours"] = f"gap {gap:.2f} € against std {min(stds.values()):.2f}-{max(stds.values()):.2f} €"
-            row["holds"] = bool(gap < min(stds.values()))
+            _spread_claim(res, opt, row)
         else:
             continue
         row["holds"] = "yes" if row["holds"] else "no"
@@ -255,14 +276,67 @@ def claims_rows(res: AssessmentResult) -> list[dict]:
     return rows
 
 
-def foresight_share(res: AssessmentResult) -> list[dict]:
-    """Share of the clairvoyant savings each strategy captures, on the daily criterion Σ L_t.
+def _share_claim(res: AssessmentResult, c: paper.Claim, opt: list[str], row: dict) -> None:
+    """Savings as a share of the reference bill, against the claim's range."""
+    shares = {}
+    for s in opt:
+        ref, cost = paired(res, "reference", s)
+        shares[s] = float((ref - cost).mean() / ref.mean())
+    row["paper"] = ", ".join(f"{LABELS[s]} {-100 * _paper_money(s) / paper.REFERENCE_CASE['cost_eur']:.0f} %"
+                             for s in opt)
+    row["ours"] = ", ".join(f"{LABELS[s]} {100 * v:.0f} %" for s, v in shares.items())
+    row["holds"] = all(c.low <= v <= c.high for v in shares.values())
 
-    The clairvoyant optimum J* is bracketed on every scenario (lower ≤ J* ≤ upper,
-    :func:`ems_core.mpc.foresight_bounds.foresight_bracket`). With R the reference's
-    mean criterion and S a strategy's, the share (R − S) / (R − J*) lies between
-    ``share_vs_lower`` = (R − S) / (R − lower) and ``share_vs_plan`` = (R − S) / (R − upper):
-    both are given, each naming its side.
+
+def _paired_claim(res: AssessmentResult, c: paper.Claim, row: dict) -> None:
+    """"a saves more than b" (its paired interval below zero), or "a wins on most scenarios"."""
+    xa, xb = paired(res, c.a, c.b)
+    mean, lo, hi = paired_t_interval(xa - xb)
+    row["interval_95"] = f"{LABELS[c.a]} − {LABELS[c.b]}: {mean:+.3f} € [{lo:+.3f}, {hi:+.3f}]"
+    if c.kind == "better":
+        row["paper"] = f"{_paper_money(c.a) - _paper_money(c.b):+.1f} €"
+        row["ours"] = f"{mean:+.3f} €"
+        row["holds"] = bool(hi < 0)
+    else:
+        wins, n = int((xa < xb).sum()), len(xa)
+        row["paper"] = f"{paper.WINS[(c.a, c.b)]:,} of {paper.N_ASSESSMENT:,}"
+        row["ours"] = f"{wins:,} of {n:,}"
+        row["holds"] = bool(c.low <= wins / n <= c.high)
+
+
+def _pm10_claim(res: AssessmentResult, c: paper.Claim, opt: list[str], row: dict) -> None:
+    """Mean PM10 of each optimizer within the claim's distance of the reference's."""
+    ref = float(res.metrics["reference"]["mean_pm10_ugm3"].mean())
+    pm = {s: float(res.metrics[s]["mean_pm10_ugm3"].mean()) for s in opt}
+    row["paper"] = " / ".join(f"{LABELS[s]} {paper.TABLE_I[s]['pm10'][0]}" for s in opt) + \
+        f" against {paper.REFERENCE_CASE['mean_pm10_ugm3']:.0f}"
+    row["ours"] = " / ".join(f"{LABELS[s]} {v:.1f}" for s, v in pm.items()) + f" against {ref:.1f}"
+    row["holds"] = all(abs(v - ref) <= c.high for v in pm.values())
+
+
+def _spread_claim(res: AssessmentResult, opt: list[str], row: dict) -> None:
+    """The gap between the optimizers' mean savings smaller than the smallest standard deviation."""
+    sav = {s: np.subtract(*paired(res, s, "reference")) for s in opt}  # cost − reference cost
+    means = {s: float(v.mean()) for s, v in sav.items()}
+    stds = {s: float(v.std(ddof=1)) for s, v in sav.items()}
+    gap = max(means.values()) - min(means.values())
+    row["paper"] = (f"gap {max(map(_paper_money, opt)) - min(map(_paper_money, opt)):.1f} € against std "
+                    f"{min(paper.TABLE_I[s]['money'][1] for s in opt):.2f}-{max(paper.TABLE_I[s]['money'][1] for s in opt):.2f} €")
+    row["ours"] = f"gap {gap:.2f} € against std {min(stds.values()):.2f}-{max(stds.values()):.2f} €"
+    row["holds"] = bool(gap < min(stds.values()))
+
+
+def foresight_share(res: AssessmentResult) -> list[dict]:
+    """The share of the clairvoyant savings each strategy captures on the daily criterion, bounded on both sides.
+
+    Parameters
+    ----------
+    res : AssessmentResult
+
+    Returns
+    -------
+    list of dict
+        ``share_vs_lower`` and ``share_vs_plan`` per strategy; empty without the bracket.
     """
     pf = res.metrics.get("perfect_foresight")
     if pf is None or "lower_eur" not in pf or "reference" not in res.strategies:
@@ -281,7 +355,16 @@ def foresight_share(res: AssessmentResult) -> list[dict]:
 
 
 def foresight_bracket_rows(res: AssessmentResult) -> list[dict]:
-    """The clairvoyant bracket over every scenario, and the exact MILP beside it on its subsample."""
+    """The clairvoyant bracket over every scenario, and the exact MILP beside it on its subsample.
+
+    Parameters
+    ----------
+    res : AssessmentResult
+
+    Returns
+    -------
+    list of dict, €
+    """
     pf = res.metrics.get("perfect_foresight")
     if pf is None or "lower_eur" not in pf:
         return []
@@ -312,7 +395,16 @@ def foresight_bracket_rows(res: AssessmentResult) -> list[dict]:
 
 
 def assessment_times(res: AssessmentResult) -> list[dict]:
-    """Per strategy: chunks, scenarios, and the compute time of its chunks when they were computed."""
+    """Per strategy: its chunks, scenarios, and the compute time of its chunks when they were computed.
+
+    Parameters
+    ----------
+    res : AssessmentResult
+
+    Returns
+    -------
+    list of dict
+    """
     return [
         {"strategy": LABELS.get(s, s), "chunks": res.n_chunks.get(s, 0), "scenarios": res.n_scenarios(s),
          "compute_s": res.compute_time_s.get(s, float("nan")),
@@ -322,7 +414,17 @@ def assessment_times(res: AssessmentResult) -> list[dict]:
 
 
 def fault_warnings(rows: list[dict]) -> list[str]:
-    """One sentence per strategy whose run had solver faults (empty when none had)."""
+    """One sentence per strategy whose run had solver faults.
+
+    Parameters
+    ----------
+    rows : list of dict
+        :func:`results_rows`.
+
+    Returns
+    -------
+    list of str
+    """
     return [
         f"{r['strategy']}: {r['failed_solves']:,} failed solves, {r['fallback_decisions']:,} fallback decisions "
         f"and {r['clipped_decisions']:,} clipped decisions, on {r['scenarios_with_faults']:,} of {r['scenarios']:,} scenarios"
@@ -333,15 +435,51 @@ def fault_warnings(rows: list[dict]) -> list[str]:
 
 def write_all(station: Station, res: AssessmentResult, out_dir: Path, meta: dict, export_dir: Path | None = None,
               controls_label: str | None = None) -> dict:
-    """Write results.json, results.{csv,md}, win counts, per-scenario CSV, controls, station TOML.
+    """Write the report: results, win counts, claims, the clairvoyant share, per-scenario metrics, controls, the station.
 
-    ``controls_label`` is how results.json names the controls file (default: its
-    path relative to the project), for a report written to a staging folder first.
+    Parameters
+    ----------
+    station : Station
+    res : AssessmentResult
+    out_dir : Path
+    meta : dict
+        Recorded in every JSON file.
+    export_dir : Path, optional
+        Where ``controls.npz`` goes; default ``out_dir``.
+    controls_label : str, optional
+        How results.json names the controls file; default its path relative to the project.
+
+    Returns
+    -------
+    dict
+        The contents of results.json.
     """
     out_dir = Path(out_dir)
     rows = results_rows(res)
     wins = win_counts(res)
     share = foresight_share(res)
+    bracket, claims = _write_tables(res, out_dir, meta, rows, wins, share)
+    station.to_toml(out_dir / "station_used.toml")
+    export_dir = Path(export_dir or out_dir)
+    _write_controls(res, export_dir)
+    data = {
+        "strategies": {r["strategy"]: r for r in rows},
+        "win_counts": wins,
+        "claims": claims,
+        "foresight_share": share,
+        "foresight_bracket": bracket,
+        "paper": {"table": PAPER_TABLE, "wins": {f"{a}>{b}": v for (a, b), v in PAPER_WINS.items()}},
+        "wall_time_s": res.wall_time_s,
+        "controls_file": controls_label or paths.relative_to_project(export_dir / "controls.npz"),
+        "fault_warnings": fault_warnings(rows),
+    }
+    outputs.write_json(out_dir / "results.json", data, **meta)
+    return data
+
+
+def _write_tables(res: AssessmentResult, out_dir: Path, meta: dict, rows: list[dict], wins: list[dict],
+                  share: list[dict]) -> tuple[list[dict], list[dict]]:
+    """The report's tables and the per-scenario metrics; returns the bracket's and the claims' rows."""
     outputs.write_table(out_dir / "results_table", rows)
     outputs.write_text(out_dir / "results.md", table_markdown(rows, meta))
     outputs.write_table(out_dir / "assessment_times", assessment_times(res))
@@ -358,8 +496,11 @@ def write_all(station: Station, res: AssessmentResult, out_dir: Path, meta: dict
     # per-scenario metrics, long format, gzipped; 9 significant digits (cents of a € and
     # µs of a decision are far inside that; exact costs are in controls.npz)
     outputs.write_csv(out_dir / "per_scenario_metrics.csv.gz", _per_scenario_rows(res), ["strategy", "scenario", *METRICS])
-    station.to_toml(out_dir / "station_used.toml")
-    export_dir = Path(export_dir or out_dir)
+    return bracket, claims
+
+
+def _write_controls(res: AssessmentResult, export_dir: Path) -> None:
+    """``controls.npz``: the scenarios, and each strategy's controls and daily cost."""
     export_dir.mkdir(parents=True, exist_ok=True)
     arrays = {"braking_kwh": res.braking_kwh}
     for s in res.strategies:
@@ -367,19 +508,6 @@ def write_all(station: Station, res: AssessmentResult, out_dir: Path, meta: dict
         arrays[f"{s}__cost_eur"] = res.metrics[s]["cost_eur"]
     with outputs.atomic_file(export_dir / "controls.npz", "wb") as f:
         np.savez_compressed(f, **arrays)
-    data = {
-        "strategies": {r["strategy"]: r for r in rows},
-        "win_counts": wins,
-        "claims": claims,
-        "foresight_share": share,
-        "foresight_bracket": bracket,
-        "paper": {"table": PAPER_TABLE, "wins": {f"{a}>{b}": v for (a, b), v in PAPER_WINS.items()}},
-        "wall_time_s": res.wall_time_s,
-        "controls_file": controls_label or paths.relative_to_project(export_dir / "controls.npz"),
-        "fault_warnings": fault_warnings(rows),
-    }
-    outputs.write_json(out_dir / "results.json", data, **meta)
-    return data
 
 
 def _per_scenario_rows(res: AssessmentResult):
@@ -390,8 +518,6 @@ def _per_scenario_rows(res: AssessmentResult):
             yield [s, i, *(c[i] for c in cols)]
 
 
-
-
 def _paper_share_range(strategies) -> str:
     """The paper's savings of ``strategies`` as a share of its reference bill, as a range "44–46 %"."""
     shares = [-100 * _paper_money(k.lower()) / paper.REFERENCE_CASE["cost_eur"] for k in strategies]
@@ -400,7 +526,17 @@ def _paper_share_range(strategies) -> str:
 
 
 def conclusions(results: dict) -> str:
-    """Sentences comparing our results with the paper's, generated from results.json."""
+    """Sentences comparing our results with the paper's.
+
+    Parameters
+    ----------
+    results : dict
+        The contents of results.json.
+
+    Returns
+    -------
+    str, a Markdown list
+    """
     S = results["strategies"]
     lines = []
     opt = [k for k in ("SDPA", "SDPO", "MPC") if k in S]
@@ -414,23 +550,8 @@ def conclusions(results: dict) -> str:
             + ", ".join(f"{k} {100 * v:.0f} %" for k, v in shares.items())
             + f" (paper: {_paper_share_range(opt)}, 'of the order of one third' in its abstract)."
         )
-    paper_rank = sorted(opt, key=lambda k: table[k]["money"][0])  # most saved first
-    for key, what in (("money_savings_eur", "mean money savings"), ("criterion_eur", "mean criterion (money + λ·PM10, what each minimizes)")):
-        if opt:
-            ranked = sorted(opt, key=lambda k: S[k][key])
-            agree = ranked == paper_rank
-            lines.append(
-                f"Ranking by {what}: " + " > ".join(ranked)
-                + (" — the paper's ranking." if agree else f" — the paper found {' > '.join(paper_rank)}; ours differs.")
-            )
-    for w in results.get("win_counts", []):
-        if {w["a"], w["b"]} <= {"SDPA", "SDPO", "MPC"}:
-            what = "money" if w["metric"] == "cost_eur" else "criterion (money + λ·PM10)"
-            lines.append(
-                f"On the daily {what}, {w['a']} costs less than {w['b']} on {w['a_wins']:,} of {w['scenarios']:,} scenarios "
-                f"(paired mean difference {w['mean_a_minus_b_eur']:.2f} €, 95 % CI [{w['ci95_low_eur']:.2f}, {w['ci95_high_eur']:.2f}])"
-                + (f"; paper: {w['paper_a_wins_of_10000']:,} of {paper.N_ASSESSMENT:,}." if w["paper_a_wins_of_10000"] != "" else ".")
-            )
+    lines += _ranking_lines(S, opt, table)
+    lines += _win_lines(results.get("win_counts", []))
     if "Greedy" in S and opt:
         best = min(opt, key=lambda k: S[k]["money_savings_eur"])
         d = S["Greedy"]["money_savings_eur"] - S[best]["money_savings_eur"]
@@ -447,3 +568,32 @@ def conclusions(results: dict) -> str:
     for w in results.get("fault_warnings", []):
         lines.append(f"Solver faults, {w}.")
     return "\n".join(f"- {x}" for x in lines) + "\n"
+
+
+def _ranking_lines(S: dict, opt: list[str], table: dict) -> list[str]:
+    """Our ranking of the optimizers by mean money saved and by mean criterion, beside the paper's."""
+    lines = []
+    paper_rank = sorted(opt, key=lambda k: table[k]["money"][0])  # most saved first
+    for key, what in (("money_savings_eur", "mean money savings"), ("criterion_eur", "mean criterion (money + λ·PM10, what each minimizes)")):
+        if opt:
+            ranked = sorted(opt, key=lambda k: S[k][key])
+            agree = ranked == paper_rank
+            lines.append(
+                f"Ranking by {what}: " + " > ".join(ranked)
+                + (" — the paper's ranking." if agree else f" — the paper found {' > '.join(paper_rank)}; ours differs.")
+            )
+    return lines
+
+
+def _win_lines(win_counts: list[dict]) -> list[str]:
+    """One sentence per win count between two of the paper's optimizers."""
+    lines = []
+    for w in win_counts:
+        if {w["a"], w["b"]} <= {"SDPA", "SDPO", "MPC"}:
+            what = "money" if w["metric"] == "cost_eur" else "criterion (money + λ·PM10)"
+            lines.append(
+                f"On the daily {what}, {w['a']} costs less than {w['b']} on {w['a_wins']:,} of {w['scenarios']:,} scenarios "
+                f"(paired mean difference {w['mean_a_minus_b_eur']:.2f} €, 95 % CI [{w['ci95_low_eur']:.2f}, {w['ci95_high_eur']:.2f}])"
+                + (f"; paper: {w['paper_a_wins_of_10000']:,} of {paper.N_ASSESSMENT:,}." if w["paper_a_wins_of_10000"] != "" else ".")
+            )
+    return lines

@@ -1,26 +1,8 @@
 """Choosing λ, the price of PM10 discomfort (€·m³/µg per step), by a stated rule.
 
-The paper fixed λ "by trial and error" and ended with optimized strategies whose
-mean PM10 is close to the reference's (Table I and §V-A, in :mod:`ems_core.paper`):
-comparable air quality. In our model PM10 does not depend on the battery or on
-braking recovery (the paper's footnote: generation is not reduced by recovery), and
-more airflow never raises it, so no strategy can end below the reference's
-mean: a low-airflow step costs air quality, little when c is near c^o (at
-night), much at rush hour. We therefore make the paper's choice explicit: λ is
-the smallest value on a grid for which SDPO's mean PM10 over optimization
-scenarios stays within ``PM10_TOLERANCE_UGM3`` of the reference case's (the
-same tolerance as our reproduction of the paper's reference mean). The sweep
-(money against mean PM10 for each λ) is kept beside the choice. Only
-optimization scenarios are used.
-
-The choice is cached as JSON, keyed on the station, the profile's scenario and
-grid settings, the rule's constants and the code it runs: this module's and the
-swept strategy's, its solver, laws, online policy and the runner
-(:func:`ems_core.assess.strategy_code`, as the assessment's chunks are keyed).
-It is written atomically, with the λ grid it was chosen on and a checksum of its
-content; on read, a file that cannot be read, whose checksum does not match
-(an edit), or whose λ is not a number of the grid it records, is recomputed, with
-a note naming it: a cached λ is one the rule chose, or none.
+λ is the smallest value of :data:`LAMBDA_GRID` for which SDPO's mean PM10 on optimization
+scenarios stays within :data:`PM10_TOLERANCE_UGM3` of the reference's; the choice is
+cached. The rule and why: docs/assessment.md, "λ".
 """
 
 from __future__ import annotations
@@ -53,6 +35,7 @@ CHOICE_FORMAT = "ems-subway/lambda-choice/1"
 
 @dataclass(frozen=True)
 class LambdaChoice:
+    """The λ chosen, the PM10 target it meets, and the sweep it was chosen on."""
     pm10_price: float
     reference_mean_pm10_ugm3: float
     target_mean_pm10_ugm3: float
@@ -62,7 +45,17 @@ class LambdaChoice:
 
 
 def with_pm10_price(station: Station, lam: float) -> Station:
-    """The station with λ set, its provenance saying how it was chosen."""
+    """The station with λ set, its provenance saying how it was chosen.
+
+    Parameters
+    ----------
+    station : Station
+    lam : float, €·m³/µg per step
+
+    Returns
+    -------
+    Station
+    """
     s = station.replace(objective__pm10_price_eur_m3_per_ug=float(lam))
     prov = dict(s.provenance)
     prov["objective.pm10_price_eur_m3_per_ug"] = Provenance(
@@ -84,7 +77,29 @@ def choose_pm10_price(
     scheduler: str | None = None,
     cache_root: Path | None = None,
 ) -> LambdaChoice:
-    """Sweep λ on optimization scenarios; keep the smallest that meets the PM10 target."""
+    """Bisect :data:`LAMBDA_GRID` for the smallest λ that meets the PM10 target, on optimization scenarios.
+
+    Parameters
+    ----------
+    station : Station
+    profile : Profile
+    optimization_braking : ndarray, (n, T+1), kWh per step
+        The first :data:`N_TUNING` of the profile are swept.
+    strategy : str
+    executor : str
+    n_workers : int, optional
+    scheduler : str, optional
+    cache_root : Path, optional
+
+    Returns
+    -------
+    LambdaChoice
+
+    Raises
+    ------
+    RuntimeError
+        No λ of the grid meets the target.
+    """
     n = min(N_TUNING.get(profile.name, 100), len(optimization_braking))
     w = optimization_braking[:n]
     ref = float(dynamics.reference_case(station).mean_pm10_ugm3)
@@ -94,47 +109,64 @@ def choose_pm10_price(
 
     def evaluate(i: int) -> dict:
         if i not in rows:
-            lam = LAMBDA_GRID[i]
-            progress.note(f"λ sweep: {strategy} at λ = {lam:g} on {n} optimization scenarios "
+            progress.note(f"λ sweep: {strategy} at λ = {LAMBDA_GRID[i]:g} on {n} optimization scenarios "
                           f"(evaluation {len(rows) + 1} of at most {max_evals})")
-            s = station.replace(objective__pm10_price_eur_m3_per_ug=float(lam))
-            res = assess.assess(
-                s, profile, w, [strategy], executor=executor, n_workers=n_workers, scheduler=scheduler,
-                progress=False, cache_root=cache_root or paths.cache_dir(profile.name, "tuning"),
-            )
-            m = res.metrics[strategy]
-            rows[i] = {
-                "pm10_price": lam,
-                "money_eur": float(m["cost_eur"].mean()),
-                "mean_pm10_ugm3": float(m["mean_pm10_ugm3"].mean()),
-                "low_airflow_share": float((res.controls[strategy][1] == 0).mean()),
-            }
+            rows[i] = _sweep_row(station, profile, w, LAMBDA_GRID[i], strategy, cache_root=cache_root,
+                                 executor=executor, n_workers=n_workers, scheduler=scheduler)
         return rows[i]
 
-    # Mean PM10 decreases with λ (a dearer PM10 never buys less airflow), so bisect the
-    # grid for the first λ that meets the target: log2(len(grid)) + 2 solves, not len(grid).
-    lo, hi = 0, len(LAMBDA_GRID) - 1
-    if evaluate(hi)["mean_pm10_ugm3"] > target:
-        raise RuntimeError(f"no λ in {LAMBDA_GRID} brings mean PM10 under {target:.1f} µg/m³: extend LAMBDA_GRID")
-    if evaluate(lo)["mean_pm10_ugm3"] <= target:
-        hi = lo
-    while hi - lo > 1:
-        mid = (lo + hi) // 2
-        if evaluate(mid)["mean_pm10_ugm3"] <= target:
-            hi = mid
-        else:
-            lo = mid
-    chosen = LAMBDA_GRID[hi]
+    chosen = LAMBDA_GRID[_first_meeting(lambda i: evaluate(i)["mean_pm10_ugm3"], target)]
     sweep = [rows[i] for i in sorted(rows)]
     return LambdaChoice(chosen, ref, target, strategy, n, sweep)
 
 
-def choice_key(station: Station, profile: Profile, strategy: str = STRATEGY) -> str:
-    """Everything the λ choice depends on: station, scenario and grid settings, the rule, the code.
+def _sweep_row(station: Station, profile: Profile, w: np.ndarray, lam: float, strategy: str, *,
+               cache_root: Path | None, **executor) -> dict:
+    """``strategy`` at λ on the scenarios ``w``: its mean money, mean PM10 and share of low-airflow steps."""
+    s = station.replace(objective__pm10_price_eur_m3_per_ug=float(lam))
+    res = assess.assess(s, profile, w, [strategy], progress=False,
+                        cache_root=cache_root or paths.cache_dir(profile.name, "tuning"), **executor)
+    m = res.metrics[strategy]
+    return {
+        "pm10_price": lam,
+        "money_eur": float(m["cost_eur"].mean()),
+        "mean_pm10_ugm3": float(m["mean_pm10_ugm3"].mean()),
+        "low_airflow_share": float((res.controls[strategy][1] == 0).mean()),
+    }
 
-    The code is this module's closure and the swept strategy's (:func:`ems_core.assess.strategy_code`):
-    the runner imports a strategy's builder by name, so the first alone misses the solver, its
-    kernels, the laws and the online policy that the sweep runs.
+
+def _first_meeting(mean_pm10, target: float) -> int:
+    """The index of the first λ of the grid whose ``mean_pm10(i)`` meets the target, by bisection.
+
+    Mean PM10 decreases with λ (a dearer PM10 never buys less airflow), so the grid is bisected:
+    log2(len(grid)) + 2 solves, not len(grid).
+    """
+    lo, hi = 0, len(LAMBDA_GRID) - 1
+    if mean_pm10(hi) > target:
+        raise RuntimeError(f"no λ in {LAMBDA_GRID} brings mean PM10 under {target:.1f} µg/m³: extend LAMBDA_GRID")
+    if mean_pm10(lo) <= target:
+        hi = lo
+    while hi - lo > 1:
+        mid = (lo + hi) // 2
+        if mean_pm10(mid) <= target:
+            hi = mid
+        else:
+            lo = mid
+    return hi
+
+
+def choice_key(station: Station, profile: Profile, strategy: str = STRATEGY) -> str:
+    """A digest of everything the λ choice depends on: station, settings, the rule, the code.
+
+    Parameters
+    ----------
+    station : Station
+    profile : Profile
+    strategy : str
+
+    Returns
+    -------
+    str
     """
     d = profile.describe()
     return fingerprint.digest(station.to_dict(), profile.name, d["scenarios"], d["sdp"], LAMBDA_GRID,
@@ -189,7 +221,21 @@ def _write_choice(path: Path, choice: LambdaChoice) -> None:
 
 def tuned_station(profile: str | Profile, station: Station | None = None, *, executor: str = "process",
                   n_workers: int | None = None, scheduler: str | None = None) -> tuple[Station, LambdaChoice]:
-    """The station with λ chosen by :func:`choose_pm10_price` (cached, see the module docstring)."""
+    """The station with λ chosen by :func:`choose_pm10_price`, from the cache when it holds a valid choice.
+
+    Parameters
+    ----------
+    profile : str or Profile
+    station : Station, optional
+        Default the shipped station.
+    executor : str
+    n_workers : int, optional
+    scheduler : str, optional
+
+    Returns
+    -------
+    (station, choice) : tuple of (Station, LambdaChoice)
+    """
     from ems_core.scenarios import load_or_make_sets
 
     profile = get_profile(profile) if isinstance(profile, str) else profile
