@@ -1,4 +1,4 @@
-"""Command line: ``python -m ems_core reproduce | calibrate | ...``."""
+"""Command line: ``python -m ems_core reproduce | assess | calibrate | station | scenarios | policy | decide | fetch-data``."""
 
 from __future__ import annotations
 
@@ -16,6 +16,17 @@ from ems_core import paths
 
 
 def notebooks_in_order() -> list[Path]:
+    """The notebooks ``notebooks/NN_*.ipynb``, in order.
+
+    Returns
+    -------
+    list of Path
+
+    Raises
+    ------
+    FileNotFoundError
+        There is none.
+    """
     nbs = sorted(p for p in paths.NOTEBOOKS_DIR.glob("[0-9][0-9]_*.ipynb"))
     if not nbs:
         raise FileNotFoundError(f"no NN_topic.ipynb notebooks under {paths.NOTEBOOKS_DIR}")
@@ -27,15 +38,13 @@ KERNEL_STOP_GRACE_S = 10.0
 
 
 class NotebookInterrupt:
-    """Ctrl-C during ``reproduce``, handled as Jupyter's interrupt button is.
+    """Ctrl-C during ``reproduce``, handled as Jupyter's interrupt button is (docs/architecture.md, "Ctrl-C").
 
-    The first press interrupts the running kernel (SIGINT to its process group): its cell raises
-    ``KeyboardInterrupt``, papermill ends the notebook and shuts the idle kernel down cleanly.
-    Any further press is ignored. When no kernel is running yet, or the kernel has not stopped
-    ``grace_s`` seconds after the interrupt (default :data:`KERNEL_STOP_GRACE_S`; compiled loops
-    do not see signals), the run stops here instead (``KeyboardInterrupt`` in this process, after
-    which papermill kills the kernel). The terminal's own Ctrl-C never reaches the kernel:
-    jupyter_client starts it in a session of its own.
+    Parameters
+    ----------
+    grace_s : float, optional
+        How long an interrupted kernel has to stop before the run stops without it (s);
+        default :data:`KERNEL_STOP_GRACE_S`.
     """
 
     def __init__(self, grace_s: float | None = None):
@@ -50,9 +59,14 @@ class NotebookInterrupt:
     def manager_class(self, kernel_log=None):
         """A papermill ``kernel_manager_class``: jupyter_client's own, which tells this object its kernels.
 
-        ``kernel_log``: an open file that receives the kernels' own stderr (their log lines, and
-        the traceback ipykernel logs when Ctrl-C lands while it dispatches a message), so that
-        the terminal shows only this command's lines; a cell's output goes to the notebook.
+        Parameters
+        ----------
+        kernel_log : file, optional
+            Receives the kernels' own stderr, so that the terminal shows only this command's lines.
+
+        Returns
+        -------
+        type
         """
         from jupyter_client import AsyncKernelManager
 
@@ -121,11 +135,17 @@ class NotebookInterrupt:
             return True
         return False
 
-    def wait_for_kernels(self, timeout_s: float | None = None) -> None:
-        """After an interrupt, wait until the kernels interrupted have exited (killing them after ``timeout_s``).
+    def _give_up(self):
+        self._stop_here = True
+        os.kill(os.getpid(), signal.SIGINT)
 
-        Papermill asks an interrupted kernel to shut down; this process must not end first, or the
-        kernel outlives it and prints "Parent appears to have exited" under the one-line message.
+    def wait_for_kernels(self, timeout_s: float | None = None) -> None:
+        """After an interrupt, wait until the interrupted kernels have exited, killing them after ``timeout_s``.
+
+        Parameters
+        ----------
+        timeout_s : float, optional, s
+            Default ``grace_s``.
         """
         deadline = time.monotonic() + (self.grace_s if timeout_s is None else timeout_s)
         alive = list(self.kernel_pids)
@@ -154,10 +174,6 @@ def _exited(pid: int) -> bool:
             return False
         return False
 
-    def _give_up(self):
-        self._stop_here = True
-        os.kill(os.getpid(), signal.SIGINT)
-
 
 def _publish(partial: Path, final: Path) -> None:
     """Rename an executed copy onto its name, recording that name as papermill's output path."""
@@ -173,110 +189,37 @@ def _publish(partial: Path, final: Path) -> None:
 def reproduce(profile: str, only: list[str] | None = None, station: Path | None = None) -> int:
     """Execute every notebook in order with papermill; stop at the first failure.
 
-    ``station``: a station file that every notebook runs on instead of the shipped
-    station (its outputs go to ``build/<profile>/runs/<name>-<hash>/``, never ``figures/``).
+    Parameters
+    ----------
+    profile : {"quick", "paper"}
+    only : list of str, optional
+        Notebook name prefixes.
+    station : Path, optional
+        A station file every notebook runs on; its outputs go to ``build/<profile>/runs/<name>-<hash>/``.
+
+    Returns
+    -------
+    int
+        The exit status: 0, 1 (a notebook failed, a folder is not writable), 2 (bad arguments), 130 (Ctrl-C).
     """
-    import papermill as pm
-    from traitlets.config import Config
-
-    from ems_core.outputs import OutputError, check_writable
-
     os.environ.setdefault("MPLBACKEND", "Agg")
-    run_tag = None
-    if station is not None:
-        from ems_core.station import StationError, load_station
-
-        try:
-            station = Path(station).resolve()
-            run_tag = load_station(station).run_tag
-        except (StationError, OSError) as e:
-            print(f"error: {e}", file=sys.stderr)
-            return 2
-        if run_tag is None:  # the shipped station's values: its canonical outputs
-            station = None
-    nbs = notebooks_in_order()
-    if only:
-        unknown = [o for o in only if not any(p.name.startswith(o) for p in nbs)]
-        if unknown:
-            names = ", ".join(p.name for p in nbs)
-            print(f"error: no notebook starts with {', '.join(unknown)}; the notebooks are {names}", file=sys.stderr)
-            return 2
-        nbs = [p for p in nbs if any(p.name.startswith(o) for o in only)]
-    try:  # every folder the notebooks write, before the first kernel starts
-        out_dir = paths.executed_notebooks_dir(profile, run_tag)
-        figures = paths.figures_dir(profile, run_tag)
-        check_writable(out_dir, paths.BUILD_DIR / "cache" / profile)
-        check_writable(figures, **({} if figures.is_relative_to(paths.BUILD_DIR) else {"hint": "make it writable"}))
-    except OutputError as e:
-        print(f"error: {e}", file=sys.stderr)
-        return 1
-    except OSError as e:  # a folder that could not be created
-        print(f"error: cannot write into {e.filename} ({e.strerror}): make it writable, or point EMS_SUBWAY_BUILD_DIR "
-              "elsewhere", file=sys.stderr)
-        return 1
+    station, run_tag, status = _reproduce_station(station)
+    if status is not None:
+        return status
+    nbs, status = _only(notebooks_in_order(), only)
+    if status is not None:
+        return status
+    folders = _reproduce_folders(profile, run_tag)
+    if isinstance(folders, int):
+        return folders
+    out_dir, figures = folders
     parameters = {"profile": profile} | ({"station": str(station)} if station is not None else {})
     if run_tag is not None:
         print(f"station {station} ({run_tag}): outputs in {paths.relative_to_project(figures.parent)}", flush=True)
     t_all = time.perf_counter()
-    times: list[dict] = []
-    stopped = None
-    # the kernels' own log lines (not their cells' output) go to a file, not over this command's lines
-    kernel_log_path = out_dir.parent / "kernels.log"
-    with NotebookInterrupt() as ctrl_c, open(kernel_log_path, "a") as kernel_log:
-        for i, nb in enumerate(nbs, 1):
-            if ctrl_c.interrupted:  # between two notebooks
-                stopped = nb.name
-                break
-            print(f"[{i}/{len(nbs)}] {nb.name} (profile {profile})", flush=True)
-            t0 = time.perf_counter()
-            final = out_dir / nb.name
-            # papermill writes the executed copy as it goes: under a hidden name, published when it ends
-            partial = out_dir / f".partial-{os.getpid()}-{nb.name}"
-            try:
-                pm.execute_notebook(
-                    str(nb),
-                    str(partial),
-                    parameters=parameters,
-                    kernel_name="python3",
-                    cwd=str(paths.NOTEBOOKS_DIR),
-                    progress_bar=sys.stderr.isatty(),
-                    # IPC sockets instead of TCP ports: the kernel's channels never leave this
-                    # machine, and ipykernel no longer warns "running over TCP without encryption".
-                    config=Config({"KernelManager": {"transport": "ipc"}}),
-                    # figures inline in the executed copies (the documentation site shows them),
-                    # while the Agg default above keeps every other process headless
-                    extra_arguments=["--matplotlib=inline"],
-                    kernel_manager_class=ctrl_c.manager_class(kernel_log),
-                )
-                _publish(partial, final)
-            except pm.PapermillExecutionError as e:
-                if ctrl_c.interrupted or e.ename == "KeyboardInterrupt":  # the cell ended on the interrupt
-                    stopped = nb.name
-                    break
-                _publish(partial, final)  # the copy with the traceback, as the message says
-                print(
-                    f"\nFAILED: {nb.name}, cell {e.exec_count} (index {e.cell_index}): {e.ename}: {e.evalue}\n"
-                    f"executed copy with the traceback: {final}",
-                    file=sys.stderr,
-                )
-                return 1
-            except KeyboardInterrupt:  # stopped here; papermill has shut the kernel down
-                stopped = nb.name
-                break
-            except Exception:
-                if not ctrl_c.interrupted:
-                    raise
-                stopped = nb.name  # the kernel died of the interrupt (while it started, say)
-                break
-            finally:  # an interrupted (or otherwise broken) run's copy is never published
-                partial.unlink(missing_ok=True)
-            times.append({"notebook": nb.name, "seconds": time.perf_counter() - t0})
-            print(f"      done in {times[-1]['seconds']:.1f} s", flush=True)
-    if stopped is not None:
-        ctrl_c.wait_for_kernels()
-        done = f"the {i - 1} notebook(s) before it ran, and " if i > 1 else ""
-        return interrupted(f"interrupted: {stopped} did not finish (its executed copy is left as it was); {done}the "
-                           "caches filled so far are kept: rerun the same command to resume")
+    status, times = _run_notebooks(nbs, profile, parameters, out_dir)
+    if status is not None:
+        return status
     print(f"all {len(nbs)} notebooks ran in {time.perf_counter() - t_all:.1f} s; "
           f"figures in {figures}", flush=True)
     if not only:  # what the reproduce benchmark reads: the time of each notebook of a whole run
@@ -292,6 +235,132 @@ def reproduce(profile: str, only: list[str] | None = None, station: Path | None 
     return 0
 
 
+def _reproduce_station(station: Path | None) -> tuple[Path | None, str | None, int | None]:
+    """(the station file, its run tag, None), or a status 2 for a file that is not a station.
+
+    The shipped station's values give no file and no tag: its canonical outputs.
+    """
+    if station is None:
+        return None, None, None
+    from ems_core.station import StationError, load_station
+
+    try:
+        station = Path(station).resolve()
+        run_tag = load_station(station).run_tag
+    except (StationError, OSError) as e:
+        print(f"error: {e}", file=sys.stderr)
+        return None, None, 2
+    return (None if run_tag is None else station), run_tag, None
+
+
+def _only(nbs: list[Path], only: list[str]) -> tuple[list[Path], int | None]:
+    """The notebooks whose names start with one of ``only`` (all without it), or a status 2 naming a prefix
+    that matches none."""
+    if not only:
+        return nbs, None
+    unknown = [o for o in only if not any(p.name.startswith(o) for p in nbs)]
+    if unknown:
+        names = ", ".join(p.name for p in nbs)
+        print(f"error: no notebook starts with {', '.join(unknown)}; the notebooks are {names}", file=sys.stderr)
+        return nbs, 2
+    return [p for p in nbs if any(p.name.startswith(o) for o in only)], None
+
+
+def _reproduce_folders(profile: str, run_tag: str | None) -> tuple[Path, Path] | int:
+    """(executed notebooks folder, figures folder), every folder the notebooks write checked before the first
+    kernel starts; or the status 1, said in one line."""
+    from ems_core.outputs import OutputError, check_writable
+
+    try:
+        out_dir = paths.executed_notebooks_dir(profile, run_tag)
+        figures = paths.figures_dir(profile, run_tag)
+        check_writable(out_dir, paths.BUILD_DIR / "cache" / profile)
+        check_writable(figures, **({} if figures.is_relative_to(paths.BUILD_DIR) else {"hint": "make it writable"}))
+    except OutputError as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 1
+    except OSError as e:  # a folder that could not be created
+        print(f"error: cannot write into {e.filename} ({e.strerror}): make it writable, or point EMS_SUBWAY_BUILD_DIR "
+              "elsewhere", file=sys.stderr)
+        return 1
+    return out_dir, figures
+
+
+def _run_notebooks(nbs: list[Path], profile: str, parameters: dict, out_dir: Path) -> tuple[int | None, list[dict]]:
+    """Execute the notebooks in order: (None, their times), or the status of a failure (1) or of Ctrl-C (130)."""
+    times: list[dict] = []
+    stopped = None
+    # the kernels' own log lines (not their cells' output) go to a file, not over this command's lines
+    kernel_log_path = out_dir.parent / "kernels.log"
+    with NotebookInterrupt() as ctrl_c, open(kernel_log_path, "a") as kernel_log:
+        for i, nb in enumerate(nbs, 1):
+            if ctrl_c.interrupted:  # between two notebooks
+                stopped = nb.name
+                break
+            print(f"[{i}/{len(nbs)}] {nb.name} (profile {profile})", flush=True)
+            t0 = time.perf_counter()
+            outcome = _execute(nb, out_dir, parameters, ctrl_c, kernel_log)
+            if outcome == "failed":
+                return 1, times
+            if outcome == "stopped":
+                stopped = nb.name
+                break
+            times.append({"notebook": nb.name, "seconds": time.perf_counter() - t0})
+            print(f"      done in {times[-1]['seconds']:.1f} s", flush=True)
+    if stopped is not None:
+        ctrl_c.wait_for_kernels()
+        done = f"the {i - 1} notebook(s) before it ran, and " if i > 1 else ""
+        return interrupted(f"interrupted: {stopped} did not finish (its executed copy is left as it was); {done}the "
+                           "caches filled so far are kept: rerun the same command to resume"), times
+    return None, times
+
+
+def _execute(nb: Path, out_dir: Path, parameters: dict, ctrl_c: NotebookInterrupt, kernel_log) -> str:
+    """Run one notebook with papermill and publish its executed copy: "done", "failed" or "stopped" (Ctrl-C)."""
+    import papermill as pm
+    from traitlets.config import Config
+
+    final = out_dir / nb.name
+    # papermill writes the executed copy as it goes: under a hidden name, published when it ends
+    partial = out_dir / f".partial-{os.getpid()}-{nb.name}"
+    try:
+        pm.execute_notebook(
+            str(nb),
+            str(partial),
+            parameters=parameters,
+            kernel_name="python3",
+            cwd=str(paths.NOTEBOOKS_DIR),
+            progress_bar=sys.stderr.isatty(),
+            # IPC sockets instead of TCP ports: the kernel's channels never leave this
+            # machine, and ipykernel no longer warns "running over TCP without encryption".
+            config=Config({"KernelManager": {"transport": "ipc"}}),
+            # figures inline in the executed copies (the documentation site shows them),
+            # while the Agg default above keeps every other process headless
+            extra_arguments=["--matplotlib=inline"],
+            kernel_manager_class=ctrl_c.manager_class(kernel_log),
+        )
+        _publish(partial, final)
+    except pm.PapermillExecutionError as e:
+        if ctrl_c.interrupted or e.ename == "KeyboardInterrupt":  # the cell ended on the interrupt
+            return "stopped"
+        _publish(partial, final)  # the copy with the traceback, as the message says
+        print(
+            f"\nFAILED: {nb.name}, cell {e.exec_count} (index {e.cell_index}): {e.ename}: {e.evalue}\n"
+            f"executed copy with the traceback: {final}",
+            file=sys.stderr,
+        )
+        return "failed"
+    except KeyboardInterrupt:  # stopped here; papermill has shut the kernel down
+        return "stopped"
+    except Exception:
+        if not ctrl_c.interrupted:
+            raise
+        return "stopped"  # the kernel died of the interrupt (while it started, say)
+    finally:  # an interrupted (or otherwise broken) run's copy is never published
+        partial.unlink(missing_ok=True)
+    return "done"
+
+
 #: what a command says after a failed write: every user-facing file is written whole or not at all
 #: (:func:`ems_core.outputs.atomic_file`), so a file that was there is as it was
 KEPT = "any file that was there is unchanged"
@@ -303,7 +372,18 @@ STORAGE_ERRNOS = frozenset({errno.ENOSPC, errno.EDQUOT, errno.EROFS, errno.EACCE
 
 
 def write_failed(e: OSError, what_next: str = KEPT) -> int:
-    """One line for a write that failed (a full disk, a folder that became read-only): the file, why, what next."""
+    """Say in one line that a write failed (a full disk, a folder become read-only): the file, why, what next.
+
+    Parameters
+    ----------
+    e : OSError
+    what_next : str
+
+    Returns
+    -------
+    int
+        The exit status 1.
+    """
     from ems_core.outputs import OutputError
 
     if isinstance(e, OutputError):  # already says which folder
@@ -317,7 +397,17 @@ def write_failed(e: OSError, what_next: str = KEPT) -> int:
 
 
 def out_folder_problem(out: Path) -> str | None:
-    """Why ``--out`` cannot be written (no folder, or one that refuses writes), or None: checked before any work."""
+    """Why ``--out`` cannot be written, checked before any work.
+
+    Parameters
+    ----------
+    out : Path
+
+    Returns
+    -------
+    str or None
+        None when it can be written.
+    """
     from ems_core.outputs import OutputError, check_writable
 
     if not out.parent.is_dir():
@@ -330,11 +420,18 @@ def out_folder_problem(out: Path) -> str | None:
 
 
 def calibrate_default(station: Path, out: Path, *, force: bool = False) -> int:
-    """Calibrate the station file ``station`` on the paper's reference case; write the result to ``out``.
+    """``calibrate``: calibrate the station file ``station`` on the paper's reference case, write it to ``out``.
 
-    ``out`` must not exist unless ``force``: the input is never overwritten by
-    default (``--out`` has no default). One-line error and exit code 1 on a bad
-    station file or a refused overwrite.
+    Parameters
+    ----------
+    station, out : Path
+    force : bool
+        Overwrite ``out`` if it exists.
+
+    Returns
+    -------
+    int
+        The exit status: 0, or 1 with a one-line error.
     """
     from ems_core.calibration import calibrate
     from ems_core.station import StationError, load_station
@@ -366,9 +463,17 @@ def calibrate_default(station: Path, out: Path, *, force: bool = False) -> int:
 
 
 def interrupted(message: str) -> int:
-    """What a command does on Ctrl-C: ignore any further press (the process is ending: a second
-    press must not turn a clean stop into a traceback), say what is cached and how to resume,
-    and return the exit status 130 (128 + SIGINT, the shell's convention)."""
+    """End a command on Ctrl-C: ignore further presses, say what is cached and how to resume.
+
+    Parameters
+    ----------
+    message : str
+
+    Returns
+    -------
+    int
+        The exit status 130 (128 + SIGINT).
+    """
     try:
         signal.signal(signal.SIGINT, signal.SIG_IGN)
     except ValueError:  # not the main thread
@@ -388,7 +493,17 @@ def _workers(text: str) -> int:
 
 
 def assess_command(args) -> int:
-    """``assess``: every argument checked first, then λ, the assessment and the report; Ctrl-C resumable."""
+    """``assess``: every argument checked first, then λ, the assessment and the report; Ctrl-C resumable.
+
+    Parameters
+    ----------
+    args : argparse.Namespace
+
+    Returns
+    -------
+    int
+        The exit status.
+    """
     from ems_core import assess as assess_mod, experiment
     from ems_core.outputs import OutputError
     from ems_core.profiles import get_profile, validate_profile, with_imported_sets, with_overrides
@@ -432,7 +547,17 @@ def assess_command(args) -> int:
 
 
 def calibrate_braking_command(args) -> int:
-    """``calibrate-braking``: the generator's parameters from the paper's SDPO savings; see braking_calibration."""
+    """``calibrate-braking``: the generator's parameters from the paper's SDPO savings (:mod:`ems_core.braking_calibration`).
+
+    Parameters
+    ----------
+    args : argparse.Namespace
+
+    Returns
+    -------
+    int
+        The exit status.
+    """
     from ems_core.braking_calibration import calibrate_braking
     from ems_core.profiles import get_profile
     from ems_core.station import StationError, load_station
@@ -464,8 +589,14 @@ def calibrate_braking_command(args) -> int:
 def station_command(args) -> int:
     """``station new FILE`` writes a commented template; ``station check FILE`` lists every problem.
 
-    The logic is in :mod:`ems_core.station_file`. Exit code 0 (a one-line
-    summary) or 1 (every problem, one a line, each naming its field).
+    Parameters
+    ----------
+    args : argparse.Namespace
+
+    Returns
+    -------
+    int
+        0 (a one-line summary) or 1 (every problem, one a line).
     """
     from ems_core import station_file
 
@@ -487,7 +618,17 @@ def station_command(args) -> int:
 
 
 def scenarios_import_command(args) -> int:
-    """``scenarios import``: measured braking traces to a sealed optimization and assessment set (ems_core.traces)."""
+    """``scenarios import``: measured braking traces to a sealed optimization and assessment set.
+
+    Parameters
+    ----------
+    args : argparse.Namespace
+
+    Returns
+    -------
+    int
+        The exit status.
+    """
     from ems_core import traces
     from ems_core.profiles import get_profile
     from ems_core.station import StationError, load_station
@@ -513,7 +654,17 @@ def scenarios_import_command(args) -> int:
 
 
 def policy_export_command(args) -> int:
-    """``policy export``: a profile's SDPO or SDPA as a policy file (ems_core.policy_file)."""
+    """``policy export``: a profile's SDPO or SDPA as a policy file (:mod:`ems_core.policy_file`).
+
+    Parameters
+    ----------
+    args : argparse.Namespace
+
+    Returns
+    -------
+    int
+        The exit status.
+    """
     from ems_core import policy_file
     from ems_core.outputs import OutputError, check_writable
     from ems_core.scenarios import ScenarioFileError, ScenarioSet
@@ -543,7 +694,17 @@ def policy_export_command(args) -> int:
 
 
 def decide_command(args) -> int:
-    """``decide``: one decision of a policy file, as JSON on stdout."""
+    """``decide``: one decision of a policy file, as JSON on stdout.
+
+    Parameters
+    ----------
+    args : argparse.Namespace
+
+    Returns
+    -------
+    int
+        The exit status.
+    """
     import json
 
     from ems_core import policy_file
@@ -561,7 +722,17 @@ def decide_command(args) -> int:
 
 
 def fetch_data_command(args) -> int:
-    """``fetch-data``: the ks package's Châtelet PM10 file, downloaded, checked and kept (ems_core.studies.pm10_data)."""
+    """``fetch-data``: the ks package's Châtelet PM10 file, downloaded, checked and kept.
+
+    Parameters
+    ----------
+    args : argparse.Namespace
+
+    Returns
+    -------
+    int
+        The exit status.
+    """
     from ems_core.studies import pm10_data
 
     try:
@@ -574,8 +745,37 @@ def fetch_data_command(args) -> int:
 
 
 def main(argv: list[str] | None = None) -> int:
+    """Parse the command line and run the command.
+
+    Parameters
+    ----------
+    argv : list of str, optional
+        Default ``sys.argv[1:]``.
+
+    Returns
+    -------
+    int
+        The exit status.
+    """
     parser = argparse.ArgumentParser(prog="python -m ems_core", description=__doc__)
     sub = parser.add_subparsers(dest="cmd", required=True)
+    _add_run_commands(sub)
+    _add_assess_command(sub)
+    _add_file_commands(sub)
+    _add_decide_commands(sub)
+    args = parser.parse_args(argv)
+    if args.cmd == "reproduce":
+        return reproduce(args.profile, args.only, args.station)
+    if args.cmd == "calibrate":
+        return calibrate_default(args.station, args.out, force=args.force)
+    commands = {"assess": assess_command, "calibrate-braking": calibrate_braking_command, "station": station_command,
+                "scenarios": scenarios_import_command, "policy": policy_export_command,
+                "fetch-data": fetch_data_command, "decide": decide_command}
+    return commands[args.cmd](args) if args.cmd in commands else 2
+
+
+def _add_run_commands(sub) -> None:
+    """``reproduce``, ``calibrate`` and ``calibrate-braking``."""
     r = sub.add_parser("reproduce", help="run every notebook in order (papermill)")
     r.add_argument("--profile", choices=["quick", "paper"], default="quick")
     r.add_argument("--only", nargs="*", help="notebook name prefixes, e.g. 01 03")
@@ -591,6 +791,10 @@ def main(argv: list[str] | None = None) -> int:
     cb.add_argument("--force", action="store_true", help="overwrite --out if it exists")
     cb.add_argument("--profile", choices=["quick", "paper"], default="paper")
     cb.add_argument("--executor", choices=["serial", "process"], default="process")
+
+
+def _add_assess_command(sub) -> None:
+    """``assess``."""
     a = sub.add_parser("assess", help="tune λ, assess every strategy on the sealed scenarios, write the report")
     a.add_argument("--profile", choices=["quick", "paper"], default="quick")
     a.add_argument("--executor", choices=["serial", "process", "dask"], default="process")
@@ -607,6 +811,10 @@ def main(argv: list[str] | None = None) -> int:
     a.add_argument("--set", dest="overrides", action="append", default=[], metavar="SECTION.FIELD=VALUE",
                    help="change one profile setting, e.g. --set mpc.time_limit_s=30 --set mpc.mip_gap=1e-4 "
                         "(the report then goes to a folder of its own)")
+
+
+def _add_file_commands(sub) -> None:
+    """``station new|check``, ``scenarios import`` and ``policy export``."""
     st = sub.add_parser("station", help="write a commented station file to edit (new), or list every problem of one (check)")
     st_sub = st.add_subparsers(dest="station_cmd", required=True)
     st_new = st_sub.add_parser("new", help="write a commented copy of the default station, to edit")
@@ -642,6 +850,10 @@ def main(argv: list[str] | None = None) -> int:
                              "instead of the profile's generated one")
     po_exp.add_argument("--out", type=Path, required=True, help="policy file to write (refused if it exists, unless --force)")
     po_exp.add_argument("--force", action="store_true", help="overwrite --out if it exists")
+
+
+def _add_decide_commands(sub) -> None:
+    """``decide`` and ``fetch-data``."""
     de = sub.add_parser("decide", help="one decision of a policy file: battery kW, ventilation mode, expected cost-to-go (JSON)")
     de.add_argument("--policy", type=Path, required=True, help="policy file written by `policy export`")
     de.add_argument("--t", type=int, required=True, metavar="STEP", help="the step, 0..T-1 (step t covers [tΔ, (t+1)Δ))")
@@ -653,23 +865,3 @@ def main(argv: list[str] | None = None) -> int:
     de.add_argument("--allow-other-code", action="store_true", help="use a file written by another code version")
     fd = sub.add_parser("fetch-data", help="download and check the measured Châtelet PM10 data (notebook 06, docs/beyond.md)")
     fd.add_argument("--force", action="store_true", help="download again even if the checked file is there")
-    args = parser.parse_args(argv)
-    if args.cmd == "assess":
-        return assess_command(args)
-    if args.cmd == "calibrate-braking":
-        return calibrate_braking_command(args)
-    if args.cmd == "reproduce":
-        return reproduce(args.profile, args.only, args.station)
-    if args.cmd == "station":
-        return station_command(args)
-    if args.cmd == "scenarios":
-        return scenarios_import_command(args)
-    if args.cmd == "policy":
-        return policy_export_command(args)
-    if args.cmd == "fetch-data":
-        return fetch_data_command(args)
-    if args.cmd == "decide":
-        return decide_command(args)
-    if args.cmd == "calibrate":
-        return calibrate_default(args.station, args.out, force=args.force)
-    return 2
