@@ -1,20 +1,6 @@
-"""Keys of cached results: a digest of the inputs and of the code that computed them.
+"""Keys of cached results: a digest of the inputs and of the code that computed them, and the reading of cache files.
 
-Every cache of the project (scenario sets, value functions, assessment chunks,
-the λ choice) is keyed on everything its result depends on. The data part is
-:func:`digest` of the inputs themselves (station dict, settings, arrays). The
-code part is :func:`code_digest`: the source of every ``ems_core`` module the
-computation can execute, found by reading the import statements of the entry
-module, at any depth and inside functions too (:func:`module_closure`). A
-change to any line of that code changes the key, so a cached number is never
-served for code that would now compute another one; a change to a module the
-computation cannot reach (a figure, the command line) leaves it valid.
-
-The cache files are read through one helper, so that every cache treats damage
-alike: :func:`read_npz` returns an ``.npz``'s arrays as written or raises
-:class:`DamagedFile` (whatever the damage), so that the caller recomputes. They
-are written, like every other file, by :func:`ems_core.outputs.atomic_file`:
-whole or not at all.
+docs/architecture.md, "Caches".
 """
 
 from __future__ import annotations
@@ -33,7 +19,19 @@ PACKAGE = "ems_core"
 
 
 def digest(*parts, length: int = 16) -> str:
-    """SHA-256 (hex, ``length`` characters) of JSON-able parts and arrays, in order."""
+    """A SHA-256 of JSON-able parts and arrays, in order.
+
+    Parameters
+    ----------
+    *parts
+        JSON-able values or arrays (their bytes, dtype and shape).
+    length : int
+        Hex digits kept.
+
+    Returns
+    -------
+    str
+    """
     h = hashlib.sha256()
     for p in parts:
         if isinstance(p, np.ndarray):
@@ -73,10 +71,21 @@ def _imports_of(file: Path, name: str) -> set[str]:
 
 @lru_cache(maxsize=None)
 def module_closure(name: str) -> tuple[str, ...]:
-    """Every ``ems_core`` module that importing and running ``name`` can execute.
+    """Every ``ems_core`` module that importing and running ``name`` can execute, parent packages included.
 
-    Importing ``a.b.c`` runs ``a/__init__.py`` and ``a/b/__init__.py`` too, so
-    parent packages are included with their own imports.
+    Parameters
+    ----------
+    name : str
+        A dotted module name.
+
+    Returns
+    -------
+    tuple of str, sorted
+
+    Raises
+    ------
+    ModuleNotFoundError
+        A module of the package that has no file.
     """
     seen: set[str] = set()
     todo = [name]
@@ -95,7 +104,16 @@ def module_closure(name: str) -> tuple[str, ...]:
 
 
 def code_digest(*names: str) -> str:
-    """SHA-256 of the source of every module in the closures of ``names``."""
+    """A SHA-256 of the source of every module in the closures of ``names``.
+
+    Parameters
+    ----------
+    *names : str
+
+    Returns
+    -------
+    str
+    """
     h = hashlib.sha256()
     for m in sorted(set().union(*(module_closure(n) for n in names))):
         h.update(m.encode() + b"\x00" + _module_file(m).read_bytes() + b"\x00")
@@ -106,7 +124,13 @@ def code_digest(*names: str) -> str:
 
 
 class DamagedFile(ValueError):
-    """A cache file that exists but cannot be read back as it was written."""
+    """A cache file that exists but cannot be read back as it was written.
+
+    Parameters
+    ----------
+    path : Path
+    reason : str
+    """
 
     def __init__(self, path: Path, reason: str):
         super().__init__(f"{path}: {reason}")
@@ -114,17 +138,20 @@ class DamagedFile(ValueError):
 
 
 def read_npz(path: str | Path) -> dict[str, np.ndarray]:
-    """Every array of an ``.npz`` file, read in full without pickle, or :class:`DamagedFile`.
+    """Every array of an ``.npz`` file, read in full without pickle (every member's CRC-32 checked).
 
-    Reading every member to its end makes :mod:`zipfile` check each member's CRC-32, so an
-    array that is returned is the array written. A damaged file (cut short, a flipped bit,
-    overwritten) fails in the zip reader, in zlib or in NumPy's header parser, each with its
-    own exceptions: a bit-flip test of a chunk file met ``zipfile.BadZipFile``, ``zlib.error``,
-    ``NotImplementedError`` (a flipped compression method), ``RuntimeError`` (a flipped
-    "encrypted" flag) and ``tokenize.TokenError`` (a flipped array header), beside ``OSError``,
-    ``EOFError``, ``ValueError`` and ``KeyError``. A list would miss the next one, so every
-    ``Exception`` of the read is :class:`DamagedFile`, naming the file and the error. Only
-    ``MemoryError`` passes: it says nothing about the file.
+    Parameters
+    ----------
+    path : str or Path
+
+    Returns
+    -------
+    dict of str to ndarray
+
+    Raises
+    ------
+    DamagedFile
+        Whatever the read raised, but ``MemoryError``.
     """
     path = Path(path)
     try:

@@ -1,8 +1,7 @@
-"""Writing generated results: JSON with run metadata, tables as CSV and Markdown.
+"""Generated files: JSON with run metadata, the one table writer, and writes that are whole or not at all.
 
-Every generated file says what made it: the profile, the package version and,
-when given, scenario counts and seeds. Numbers quoted in the README or a
-notebook's prose are read back from these files, never typed.
+Every generated file says what made it; numbers quoted in the README or a notebook are
+read back from these files. docs/architecture.md, "Files".
 """
 
 from __future__ import annotations
@@ -30,6 +29,18 @@ import ems_core
 
 
 def run_metadata(profile: str, **extra: Any) -> dict[str, Any]:
+    """What every generated JSON file records about the run: the profile, versions, machine, time.
+
+    Parameters
+    ----------
+    profile : str
+    **extra
+        Scenario counts, seeds, λ, ...
+
+    Returns
+    -------
+    dict
+    """
     import numba
     import numpy
     import scipy
@@ -67,10 +78,7 @@ def _plain(x: Any) -> Any:
 
 
 class OutputError(OSError):
-    """A folder or a file the run must write cannot be written; the message says which, and what to do.
-
-    Raised as ``OutputError(errno, message)``; ``str()`` is the message alone (one line for the user).
-    """
+    """A folder or a file the run must write cannot be written: ``OutputError(errno, message)``, whose ``str()`` is the message alone."""
 
     def __str__(self) -> str:
         return self.strerror or super().__str__()
@@ -102,7 +110,16 @@ _OLD_TEMPORARIES = (re.compile(r"\.(?P<pid>\d+)\.tmp\.(npz|json)$"), re.compile(
 
 
 def temporary_path(path: str | Path) -> Path:
-    """``NAME.tmp-HOST-PID.SUFFIX`` beside ``path``: this process's temporary for it (same suffix)."""
+    """This process's temporary for ``path``, beside it: ``NAME.tmp-HOST-PID.SUFFIX``.
+
+    Parameters
+    ----------
+    path : str or Path
+
+    Returns
+    -------
+    Path
+    """
     path = Path(path)
     return path.with_name(f"{path.stem}.tmp-{HOST}-{os.getpid()}{path.suffix}")
 
@@ -131,13 +148,19 @@ def _writer_of(name: str) -> tuple[str, int] | None:
 
 
 def clean_stale_temporaries(folder: str | Path, *, max_age_s: float = STALE_AFTER_S) -> list[Path]:
-    """Remove the temporaries of dead processes from ``folder``; the files removed.
+    """Remove from ``folder`` the temporaries of dead processes (or older than ``max_age_s``).
 
-    A temporary (named by :func:`temporary_path`, or by an earlier version) is stale when it
-    was written on this host by a process that is no longer alive, or when nothing has
-    written it for ``max_age_s`` seconds. A temporary of a live process (this one included),
-    or of another host's process (whose life cannot be seen from here) younger than that, is
-    never touched.
+    A temporary of a live process, or of another host's younger than ``max_age_s``, is never touched.
+
+    Parameters
+    ----------
+    folder : str or Path
+    max_age_s : float, s
+
+    Returns
+    -------
+    list of Path
+        The files removed.
     """
     folder = Path(folder)
     removed: list[Path] = []
@@ -163,18 +186,24 @@ def clean_stale_temporaries(folder: str | Path, *, max_age_s: float = STALE_AFTE
 
 @contextmanager
 def atomic_file(path: str | Path, mode: str = "w", *, encoding: str | None = "utf-8", newline: str | None = None):
-    """Write ``path`` whole or not at all: the one writer of every file, caches and user-facing files alike.
+    """Write ``path`` whole or not at all: the one writer of every file (docs/architecture.md, "Files").
 
-    Yields a file opened on this process's temporary for ``path`` (:func:`temporary_path`, in
-    ``path``'s own folder, so the final rename stays on one file system), after removing the
-    folder's temporaries that dead processes left (:func:`clean_stale_temporaries`). When the
-    block ends normally the file is flushed, fsynced and renamed onto ``path``
-    (``os.replace``: a reader sees the old file or the new one, never a part; several
-    processes may write the same file at once, the last rename wins); when the block or the
-    write raises (a full disk), the temporary is removed and ``path``, if it existed, is left
-    byte for byte as it was. A replaced file keeps its permission bits. An ``OSError``
-    without a file name gets ``path`` as its name, so that the message says which file could
-    not be written.
+    Parameters
+    ----------
+    path : str or Path
+    mode : {"w", "wb"}
+    encoding, newline : str, optional
+        For text.
+
+    Yields
+    ------
+    file
+        Open on this process's temporary; renamed onto ``path`` when the block ends normally.
+
+    Raises
+    ------
+    OSError
+        Naming ``path``; a file that was there is left as it was.
     """
     if mode not in ("w", "wb"):
         raise ValueError(f"atomic_file writes text ('w') or bytes ('wb'), got mode {mode!r}")
@@ -202,7 +231,18 @@ def atomic_file(path: str | Path, mode: str = "w", *, encoding: str | None = "ut
 
 
 def write_text(path: str | Path, text: str, *, encoding: str = "utf-8") -> Path:
-    """``Path.write_text`` through :func:`atomic_file`: the old file stays whole if the write fails."""
+    """``Path.write_text`` through :func:`atomic_file`: the old file stays whole if the write fails.
+
+    Parameters
+    ----------
+    path : str or Path
+    text : str
+    encoding : str
+
+    Returns
+    -------
+    Path
+    """
     path = Path(path)
     with atomic_file(path, "w", encoding=encoding) as f:
         f.write(text)
@@ -210,12 +250,18 @@ def write_text(path: str | Path, text: str, *, encoding: str = "utf-8") -> Path:
 
 
 def check_writable(*folders: str | Path, hint: str = "make it writable, or point EMS_SUBWAY_BUILD_DIR elsewhere") -> None:
-    """Refuse, before any work, a run whose output folders cannot be written.
+    """Refuse, before any work, a run whose output folders cannot be written (each created if missing, then probed).
 
-    Each folder is created if missing (with its parents), then must pass ``os.access``
-    (write and search) and take a probe file, created and removed at once (which also
-    catches a read-only mount, where ``os.access`` says yes to root). Raises
-    :class:`OutputError`: one line naming the folder, the reason and ``hint``.
+    Parameters
+    ----------
+    *folders : str or Path
+    hint : str
+        What the user can do, ending the message.
+
+    Raises
+    ------
+    OutputError
+        One line naming the folder, the reason and ``hint``.
     """
     for folder in folders:
         folder = Path(folder)
@@ -232,7 +278,19 @@ def check_writable(*folders: str | Path, hint: str = "make it writable, or point
 
 
 def write_json(path: str | Path, data: Mapping[str, Any], *, profile: str, **meta: Any) -> Path:
-    """Write ``data`` plus a ``"meta"`` block (profile, versions, ``meta``)."""
+    """Write ``data`` and a ``meta`` block (:func:`run_metadata`).
+
+    Parameters
+    ----------
+    path : str or Path
+    data : mapping
+    profile : str
+    **meta
+
+    Returns
+    -------
+    Path
+    """
     path = Path(path)
     payload = dict(_plain(data))
     payload["meta"] = _plain(run_metadata(profile, **meta))
@@ -240,6 +298,21 @@ def write_json(path: str | Path, data: Mapping[str, Any], *, profile: str, **met
 
 
 def read_json(path: str | Path) -> dict[str, Any]:
+    """Read a generated JSON file.
+
+    Parameters
+    ----------
+    path : str or Path
+
+    Returns
+    -------
+    dict
+
+    Raises
+    ------
+    FileNotFoundError
+        Saying which run writes it.
+    """
     path = Path(path)
     if not path.is_file():
         raise FileNotFoundError(f"{path} is missing: run `make reproduce` (or the notebook that writes it) first")
@@ -263,7 +336,20 @@ def _columns(rows: Sequence[Mapping[str, Any]]) -> list[str]:
 
 
 def markdown_table(rows: Sequence[Mapping[str, Any]], columns: Sequence[str] | None = None, digits: int = 3) -> str:
-    """A Markdown table of ``rows``: numbers through :func:`_fmt`, strings as they are, missing cells empty."""
+    """A Markdown table of ``rows``: numbers rounded for people, strings as they are, missing cells empty.
+
+    Parameters
+    ----------
+    rows : sequence of mapping
+    columns : sequence of str, optional
+        Default every key, in the order of first appearance.
+    digits : int
+        Significant digits below 10**digits; larger numbers without decimals.
+
+    Returns
+    -------
+    str
+    """
     columns = list(columns or _columns(rows))
     head = "| " + " | ".join(columns) + " |"
     sep = "|" + "|".join("---" for _ in columns) + "|"
@@ -272,11 +358,18 @@ def markdown_table(rows: Sequence[Mapping[str, Any]], columns: Sequence[str] | N
 
 
 def write_csv(path: str | Path, rows: Iterable[Mapping[str, Any] | Sequence[Any]], columns: Sequence[str] | None = None) -> Path:
-    """Write ``rows`` as CSV at full precision (gzipped when ``path`` ends in ``.gz``).
+    """Write ``rows`` as CSV at full precision, gzipped when ``path`` ends in ``.gz``.
 
-    ``rows`` are mappings (missing cells empty; ``columns`` default to their keys) or sequences
-    in the order of ``columns``; with ``columns`` given they are streamed, so that a long
-    export is never held in memory twice.
+    Parameters
+    ----------
+    path : str or Path
+    rows : iterable of mapping or sequence
+        Mappings (missing cells empty), or sequences in the order of ``columns``, then streamed.
+    columns : sequence of str, optional
+
+    Returns
+    -------
+    Path
     """
     import gzip
 
@@ -300,11 +393,22 @@ def write_csv(path: str | Path, rows: Iterable[Mapping[str, Any] | Sequence[Any]
 
 def write_table(stem: str | Path, rows: Iterable[Mapping[str, Any]], *, columns: Sequence[str] | None = None,
                 digits: int = 3, preamble: str = "", markdown: str | None = None) -> tuple[Path, Path]:
-    """Write ``stem.csv`` (full precision) and ``stem.md`` (rounded), return both paths.
+    """Write ``stem.csv`` (full precision) and ``stem.md`` (rounded): the one table writer of the project.
 
-    The one table writer of the project: every generated table goes through it (or through
-    :func:`write_sections`, several tables in one file). ``markdown`` replaces the generated
-    Markdown body (a table whose cells are already formatted for people, such as Table I's).
+    Parameters
+    ----------
+    stem : str or Path
+    rows : iterable of mapping
+    columns : sequence of str, optional
+    digits : int
+    preamble : str
+        Text above the Markdown table.
+    markdown : str, optional
+        A Markdown body that replaces the generated one (cells already formatted).
+
+    Returns
+    -------
+    (csv_path, md_path) : tuple of Path
     """
     rows = [dict(_plain(r)) for r in rows]
     columns = list(columns or _columns(rows))
@@ -318,10 +422,20 @@ def write_table(stem: str | Path, rows: Iterable[Mapping[str, Any]], *, columns:
 
 def write_sections(stem: str | Path, sections: Sequence[tuple[str, Sequence[Mapping[str, Any]], Sequence[str]]], *,
                    title: str, meta: Mapping[str, Any], digits: int = 4) -> tuple[Path, Path]:
-    """Several tables as one long-form ``stem.csv`` (a ``section`` column first) and one
-    ``stem.md`` (a heading and a table a section, ``meta`` as a JSON block at the end).
+    """Several tables as one long-form ``stem.csv`` (a ``section`` column first) and one ``stem.md``.
 
-    ``sections``: ``(name, rows, columns)``; a section's CSV rows keep the columns of every section.
+    Parameters
+    ----------
+    stem : str or Path
+    sections : sequence of (name, rows, columns)
+    title : str
+    meta : mapping
+        Written as a JSON block at the end of the Markdown.
+    digits : int
+
+    Returns
+    -------
+    (csv_path, md_path) : tuple of Path
     """
     stem = Path(stem)
     csv_path, md_path = stem.with_suffix(".csv"), stem.with_suffix(".md")
@@ -337,7 +451,22 @@ def write_sections(stem: str | Path, sections: Sequence[tuple[str, Sequence[Mapp
 
 
 def fill_marked_sections(text: str, sections: Mapping[str, str]) -> str:
-    """Replace what stands between ``<!-- BEGIN name -->`` and ``<!-- END name -->``."""
+    """Replace what stands between ``<!-- BEGIN name -->`` and ``<!-- END name -->``.
+
+    Parameters
+    ----------
+    text : str
+    sections : mapping of str to str
+
+    Returns
+    -------
+    str
+
+    Raises
+    ------
+    KeyError
+        A section that is not marked.
+    """
     import re
 
     for name, body in sections.items():
@@ -349,7 +478,17 @@ def fill_marked_sections(text: str, sections: Mapping[str, str]) -> str:
 
 
 def update_readme(readme: str | Path, figures_dir: str | Path) -> list[str]:
-    """Fill every marked README section from ``figures_dir/<name>.md`` that exists."""
+    """Fill every marked README section from ``figures_dir/<name>.md`` that exists.
+
+    Parameters
+    ----------
+    readme, figures_dir : str or Path
+
+    Returns
+    -------
+    list of str
+        The sections filled.
+    """
     import re
 
     readme, figures_dir = Path(readme), Path(figures_dir)
@@ -364,11 +503,19 @@ def update_readme(readme: str | Path, figures_dir: str | Path) -> list[str]:
 def staged(*targets: str | Path):
     """Write a set of files into ``targets`` as one set: all of them, or none.
 
-    Yields one staging folder per target (a hidden folder inside it, so the final
-    renames stay on one file system). When the block ends normally every staged
-    file is renamed into its target; when it raises, or a target cannot be written
-    (a read-only folder: :class:`OutputError` naming it), nothing in the targets changes.
-    An ``OSError`` that names a staged file (a full disk) names the target's file instead.
+    Parameters
+    ----------
+    *targets : str or Path
+
+    Yields
+    ------
+    Path or tuple of Path
+        One staging folder per target; their files are renamed into the targets when the block ends normally.
+
+    Raises
+    ------
+    OutputError
+        A target cannot be written; nothing in the targets changes.
     """
     targets = [Path(t) for t in targets]
     stages: list[Path] = []

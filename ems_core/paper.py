@@ -1,12 +1,7 @@
-"""What the paper reports, in one place: its Table I, its win counts, its claims.
+"""What the paper reports, in one place: its Table I, its win counts, its claims (§V-A, §V-E).
 
-Rigaut, Carpentier, Chancelier, De Lara and Waeytens, "Stochastic Optimization
-of Braking Energy Storage and Ventilation in a Subway Station", §V-A and §V-E.
-Every side-by-side column and every claim check of the project reads these
-values; nothing else types them.
-
-Savings follow the paper's sign: a strategy's daily cost minus the reference
-case's on the same scenario, so a negative number is money saved.
+Every side-by-side column and claim check reads these values; savings follow the paper's
+sign (negative: money saved). docs/assessment.md, "The report".
 """
 
 from __future__ import annotations

@@ -1,14 +1,6 @@
-"""Where things live, from the package's own location.
+"""Where things live, derived from the package's own location, never from the working directory.
 
-Nothing in ems_core depends on the working directory: every path is derived
-from this file's location, so notebooks, tests and the command line find the
-same figures and caches wherever they are started from.
-
-* ``figures_dir("paper")`` is ``figures/``: committed, quoted by the README.
-* ``figures_dir("quick")`` is ``build/quick/figures/``: git-ignored, so that
-  running the tests never overwrites the committed paper-profile figures.
-* ``figures_dir(profile, station.run_tag)`` of any other station is
-  ``build/<profile>/runs/<name>-<hash>/figures/``.
+docs/architecture.md, "Where files go".
 """
 
 from __future__ import annotations
@@ -35,20 +27,37 @@ def _checked(profile: str) -> str:
 
 
 def run_dir(profile: str, run_tag: str | None) -> Path:
-    """Base folder of the outputs of a station other than the shipped one
-    (``run_tag``: :attr:`ems_core.station.Station.run_tag`): ``build/<profile>/runs/<run_tag>/``."""
+    """The base folder of the outputs of a station other than the shipped one.
+
+    Parameters
+    ----------
+    profile : {"quick", "paper"}
+    run_tag : str
+        :attr:`ems_core.station.Station.run_tag`.
+
+    Returns
+    -------
+    Path
+        ``build/<profile>/runs/<run_tag>/``.
+    """
     if not run_tag or "/" in run_tag or run_tag.startswith("."):
         raise ValueError(f"run_dir: expected a station's run tag such as 'small-1a2b3c4d', got {run_tag!r}")
     return BUILD_DIR / _checked(profile) / "runs" / run_tag
 
 
 def figures_dir(profile: str, run_tag: str | None = None) -> Path:
-    """Output folder of one profile's tables and figures (created on demand).
+    """The output folder of one profile's tables and figures, created on demand.
 
-    ``run_tag`` None (the shipped station): ``figures/`` for the paper profile,
-    ``build/quick/figures/`` for the quick one. Another station
-    (``run_tag = station.run_tag``): ``build/<profile>/runs/<run_tag>/figures/``,
-    so that it never overwrites the shipped station's figures.
+    Parameters
+    ----------
+    profile : {"quick", "paper"}
+    run_tag : str, optional
+        None for the shipped station: ``figures/`` (paper) or ``build/quick/figures/``; else
+        ``build/<profile>/runs/<run_tag>/figures/``.
+
+    Returns
+    -------
+    Path
     """
     if run_tag is not None:
         d = run_dir(profile, run_tag) / "figures"
@@ -59,22 +68,50 @@ def figures_dir(profile: str, run_tag: str | None = None) -> Path:
 
 
 def cache_dir(profile: str, kind: str = "") -> Path:
-    """Cache folder for expensive results (value functions, assessments)."""
+    """The cache folder of one profile and kind (value functions, assessments), created on demand.
+
+    Parameters
+    ----------
+    profile : {"quick", "paper"}
+    kind : str
+
+    Returns
+    -------
+    Path
+    """
     d = BUILD_DIR / "cache" / _checked(profile) / kind
     d.mkdir(parents=True, exist_ok=True)
     return d
 
 
 def executed_notebooks_dir(profile: str, run_tag: str | None = None) -> Path:
-    """Executed copies of the notebooks (with outputs), kept out of git."""
+    """The folder of the executed copies of the notebooks, kept out of git.
+
+    Parameters
+    ----------
+    profile : {"quick", "paper"}
+    run_tag : str, optional
+
+    Returns
+    -------
+    Path
+    """
     d = (run_dir(profile, run_tag) if run_tag is not None else BUILD_DIR / _checked(profile)) / "notebooks"
     d.mkdir(parents=True, exist_ok=True)
     return d
 
 
 def relative_to_project(path: str | Path) -> str:
-    """``path`` relative to the project folder when it lies inside it (what generated files record,
-    so that they do not name the machine they were made on), else as given."""
+    """``path`` relative to the project when it lies inside it (what generated files record), else as given.
+
+    Parameters
+    ----------
+    path : str or Path
+
+    Returns
+    -------
+    str
+    """
     try:
         return str(Path(path).resolve().relative_to(PROJECT_DIR))
     except ValueError:
@@ -83,8 +120,16 @@ def relative_to_project(path: str | Path) -> str:
 
 @contextmanager
 def temporary_build_dir(path: str | Path):
-    """Within the block, every cache and output of this process and of the workers it spawns
-    goes under ``path`` (for throw-away trials, such as a calibration's)."""
+    """Within the block, every cache and output of this process and its workers goes under ``path``.
+
+    Parameters
+    ----------
+    path : str or Path
+
+    Yields
+    ------
+    Path
+    """
     global BUILD_DIR
     old_dir, old_env = BUILD_DIR, os.environ.get("EMS_SUBWAY_BUILD_DIR")
     BUILD_DIR = Path(path).resolve()

@@ -1,10 +1,6 @@
-"""Progress for long runs, on the terminal the user is watching.
+"""Progress of long runs on the terminal the user is watching, never in a notebook's stream.
 
-Inside a Jupyter kernel (a notebook run by ``python -m ems_core reproduce``),
-``sys.stderr`` is captured into the notebook, where nobody sees it while the
-run lasts; the kernel's own file descriptor 2 is still the terminal that
-started papermill. Bars and notes therefore go to ``sys.__stderr__``: the
-terminal in every case, the notebook's stream never.
+docs/architecture.md, "Progress".
 """
 
 from __future__ import annotations
@@ -14,11 +10,22 @@ import time
 
 
 def stream():
+    """The terminal's stream: ``sys.__stderr__``, which a Jupyter kernel does not capture."""
     return sys.__stderr__ or sys.stderr
 
 
 def bar(**kwargs):
-    """A tqdm bar on the terminal (``disable=True`` gives a silent one with the same methods)."""
+    """A tqdm bar on the terminal.
+
+    Parameters
+    ----------
+    **kwargs
+        tqdm's; ``disable=True`` gives a silent bar with the same methods.
+
+    Returns
+    -------
+    tqdm.tqdm
+    """
     from tqdm import tqdm
 
     out = stream()
@@ -29,5 +36,10 @@ def bar(**kwargs):
 
 
 def note(message: str) -> None:
-    """One line on the terminal, with the clock time."""
+    """One line on the terminal, with the clock time.
+
+    Parameters
+    ----------
+    message : str
+    """
     print(f"[{time.strftime('%H:%M:%S')}] {message}", file=stream(), flush=True)

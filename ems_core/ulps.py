@@ -1,24 +1,6 @@
-"""What the same inputs give on another machine: what is exact, and what agrees to a few ulps.
+"""What the same inputs give on another machine: decisions exact, floats to :data:`CROSS_MACHINE_ULPS` ulps.
 
-NumPy, OpenBLAS and Numba choose their machine code at run time from the CPU. NumPy has
-AVX-512 versions of float64 ``exp`` and ``log`` that round differently from the scalar
-ones, OpenBLAS has one matrix-product kernel per CPU family (each sums in its own order),
-and Numba compiles for the host CPU. So a float computed from the same inputs by the same
-code may differ in its last bits from one machine to another. What this project promises:
-
-* **exact on every machine**: integers (scenario counts, ventilation modes, switches, win
-  counts), every decision (the control an SDP search, enum-dp or a MILP solver settles on:
-  ties between controls equal up to rounding go by :data:`ems_core.policies.DECISION_TIE_RTOL`),
-  and the digits every table prints;
-* **equal to** :data:`CROSS_MACHINE_ULPS` **ulps**: every float64 result (braking
-  energies, SoC, PM10, daily costs and criteria, objective values), measured in ulps of the
-  larger of the two values, or of the quantity's natural scale where it may cancel to
-  near zero (a battery power that brings the SoC onto a bound is a difference of two SoCs
-  over Δ: its scale is :func:`power_scale_kw`).
-
-``benchmarks/cross_cpu.py`` runs every strategy on two builds of the numerical stack and
-writes how far apart they are; the tests compare the golden files with
-:func:`ulps_apart` and this tolerance.
+docs/architecture.md, "The same numbers on every machine".
 """
 
 from __future__ import annotations
@@ -35,7 +17,16 @@ CROSS_MACHINE_ULPS = 16
 def ulps_apart(a, b, scale: float = 0.0) -> np.ndarray:
     """The distance of ``a`` and ``b`` in ulps of the largest of their magnitudes and ``scale``, elementwise.
 
-    0 where both are equal (NaN against NaN included).
+    Parameters
+    ----------
+    a, b : array_like
+    scale : float
+        The quantity's natural scale, where it may cancel to near zero.
+
+    Returns
+    -------
+    ndarray
+        0 where both are equal, NaN against NaN included.
     """
     a, b = np.asarray(a, dtype=float), np.asarray(b, dtype=float)
     same = (a == b) | (np.isnan(a) & np.isnan(b))
@@ -45,13 +36,36 @@ def ulps_apart(a, b, scale: float = 0.0) -> np.ndarray:
 
 
 def power_scale_kw(station) -> float:
-    """The natural scale of a battery power (kW): the SoC window's top over one step and the lower efficiency."""
+    """The natural scale of a battery power: the SoC window's top over one step and the lower efficiency.
+
+    Parameters
+    ----------
+    station : Station
+
+    Returns
+    -------
+    float, kW
+    """
     b = station.battery
     return float(b.soc_max_kwh / station.dt_h / min(b.charge_efficiency, b.discharge_efficiency))
 
 
 def disagreement(actual, desired, *, scale: float = 0.0, ulps: float = CROSS_MACHINE_ULPS, exact: bool = False) -> str | None:
-    """None when ``actual`` agrees with ``desired`` (exactly, or to ``ulps``); else what differs, in one line."""
+    """What differs between ``actual`` and ``desired``, in one line, or None when they agree.
+
+    Parameters
+    ----------
+    actual, desired : array_like
+    scale : float
+        As in :func:`ulps_apart`.
+    ulps : float
+    exact : bool
+        Require equality (decisions, counts).
+
+    Returns
+    -------
+    str or None
+    """
     actual, desired = np.asarray(actual), np.asarray(desired)
     if actual.shape != desired.shape:
         return f"shape {actual.shape} against {desired.shape}"
