@@ -1,42 +1,7 @@
 """The value-of-information oracle: braking drawn from exactly the law SDPA models.
 
-SDPA's extra state, the last braking ``w_t``, can only pay off if the braking
-has the memory its law describes. On the station's own generator the law is
-an approximation (a log-AR(1) of a latent-receptivity process), so a loss of
-SDPA against SDPO there does not say whether the law is misspecified or the
-solver is wrong. Here the braking *is* the law: a Markov chain in ``W``,
-
-* ``W_0``: positive with probability ``law.p_on[0]``, then one of the positive
-  values of step 0 of the set the law was fitted on, uniformly (SDPA conditions
-  on the observed ``w_0`` and assumes nothing about its law; this is the
-  fitted set's own marginal);
-* ``W_{t+1}`` given ``W_t = w``, ``t = 0..T-1``: exactly
-  ``law.conditional(t + 1, [w], n_atoms=None)``, the law that SDPA's offline
-  recursion (on the w grid) and its online search (at ``w_t``, through
-  ``z_law``/``f_w``) both use, with every residual sample: zero with
-  probability ``1 − p``, where ``p = p_on_after_on[t+1]`` if ``w > 0`` and
-  ``p_on_after_off[t+1]`` if ``w = 0`` (the zero rule); otherwise
-  ``w^a e^{z}`` with ``z`` uniform over the residual samples of step ``t+1``
-  (``w > 0``), or a positive value of step ``t+1`` drawn uniformly (``w = 0``).
-
-On these scenarios SDPA's model is exact up to its grids (linear
-interpolation in ``w`` between the w grid's points), so SDPA must do at least
-as well as SDPO, whose offline law forgets ``w``; ``tests/test_sdpa_oracle.py``
-checks it on the quick grid and ``benchmarks/sdpa_oracle.py`` writes the
-paper-grid table (``docs/sdpa_oracle.md``).
-
-Sealing: :func:`make_oracle_sets` returns two :class:`~ems_core.scenarios.ScenarioSet`
-(optimization, assessment) from two independent children of one
-``SeedSequence``, with a provenance naming the law and the set it was fitted
-on, so the sealed-set rules of :mod:`ems_core.scenarios` apply unchanged.
-
-Draw order of :func:`draw_from_law` (what "same seed, same bytes" rests on):
-``W_0``: ``n`` uniforms (on/off), then ``n`` integers (which positive value);
-then for each ``t = 1..T``: ``n`` uniforms (on/off), ``n`` integers (which
-residual), ``n`` integers (which positive value), each drawn whether or not
-it is used.
-
-Nothing in station, dynamics, scenarios or laws imports this module.
+On these scenarios SDPA's model is exact up to its grids, so SDPA must do at least as
+well as SDPO. The chain, its draw order and the comparison: docs/sdpa_oracle.md.
 """
 
 from __future__ import annotations
@@ -56,7 +21,16 @@ ORACLE_VERSION = 1
 
 
 def law_digest(law: LogAR1) -> str:
-    """sha256 of every array and number of ``law`` that the draws read."""
+    """A SHA-256 of every array and number of ``law`` that the draws read.
+
+    Parameters
+    ----------
+    law : LogAR1
+
+    Returns
+    -------
+    str
+    """
     h = hashlib.sha256()
     h.update(np.array([law.a], dtype=float).tobytes())
     for arr in (law.p_on, law.p_on_after_on, law.p_on_after_off, law.residual_values, law.positive_values):
@@ -69,7 +43,16 @@ def law_digest(law: LogAR1) -> str:
 
 
 def law_parameters(law: LogAR1) -> dict[str, Any]:
-    """The provenance of oracle sets: which law generated them, as plain JSON values."""
+    """The provenance of oracle sets: which law generated them, as plain JSON values.
+
+    Parameters
+    ----------
+    law : LogAR1
+
+    Returns
+    -------
+    dict
+    """
     return {
         "rule": "oracle: Markov chain in W from the fitted log-AR(1) with its zero rule (ems_core.oracle)",
         "version": ORACLE_VERSION,
@@ -95,11 +78,22 @@ def _check_law(law: LogAR1) -> None:
 
 
 def draw_from_law(law: LogAR1, n_scenarios: int, rng: np.random.Generator) -> np.ndarray:
-    """Braking (kWh per step), shape ``(n_scenarios, T+1)``, drawn from ``law`` as a Markov chain.
+    """Braking scenarios drawn from ``law`` as a Markov chain in W (docs/sdpa_oracle.md).
 
-    Entry ``[i, t]`` is ``W_t`` of scenario ``i`` (the array convention of
-    :mod:`ems_core.scenarios`); the rule and the draw order are in the module
-    docstring. Vectorised over scenarios, one pass over the T steps.
+    Parameters
+    ----------
+    law : LogAR1
+    n_scenarios : int
+    rng : numpy.random.Generator
+
+    Returns
+    -------
+    ndarray, (n_scenarios, T+1), kWh per step
+
+    Raises
+    ------
+    ValueError
+        A step whose law has probability to draw from an empty sample.
     """
     if not isinstance(rng, np.random.Generator):
         raise TypeError(f"rng must be a numpy.random.Generator, got {type(rng).__name__}")
@@ -131,7 +125,17 @@ def draw_from_law(law: LogAR1, n_scenarios: int, rng: np.random.Generator) -> np
 
 
 def oracle_key(law: LogAR1, n_optimization: int, n_assessment: int, seed: int) -> str:
-    """Hash of everything the oracle sets depend on (the law's arrays, the counts, the seed, the version)."""
+    """A hash of everything the oracle sets depend on: the law's arrays, the counts, the seed, the version.
+
+    Parameters
+    ----------
+    law : LogAR1
+    n_optimization, n_assessment, seed : int
+
+    Returns
+    -------
+    str
+    """
     payload = {"law_sha256": law_digest(law), "n_optimization": int(n_optimization),
                "n_assessment": int(n_assessment), "seed": int(seed), "version": ORACLE_VERSION}
     return "oracle-" + hashlib.sha256(json.dumps(payload, sort_keys=True).encode()).hexdigest()[:20]
@@ -139,12 +143,18 @@ def oracle_key(law: LogAR1, n_optimization: int, n_assessment: int, seed: int) -
 
 def make_oracle_sets(law: LogAR1, n_optimization: int, n_assessment: int, seed: int, *,
                      station_name: str = "") -> tuple[ScenarioSet, ScenarioSet]:
-    """(optimization, assessment) sets drawn from ``law`` with ``SeedSequence(seed).spawn(2)``.
+    """The optimization and assessment sets drawn from ``law``, from two independent children of one ``SeedSequence``.
 
-    As :func:`ems_core.scenarios.make_sets`: two independent child streams, so
-    neither count changes the other set. Both sets carry
-    :func:`law_parameters` as their ``generator`` and :func:`oracle_key` as
-    their ``key``; the assessment set is sealed (the laws refuse to fit on it).
+    Parameters
+    ----------
+    law : LogAR1
+    n_optimization, n_assessment, seed : int
+    station_name : str
+
+    Returns
+    -------
+    (optimization, assessment) : tuple of ScenarioSet
+        Sealed as generated sets are (the laws refuse to fit on the assessment set).
     """
     root = np.random.SeedSequence(int(seed))
     children = root.spawn(2)
@@ -167,7 +177,7 @@ CI_LEVEL = 0.95
 
 @dataclass(frozen=True)
 class PairedDifference:
-    """Paired comparison of two strategies on the same scenarios: ``a − b`` per scenario."""
+    """A paired comparison of two strategies on the same scenarios, ``a − b`` per scenario."""
 
     n: int
     mean_a: float
@@ -181,11 +191,23 @@ class PairedDifference:
 
     @property
     def excludes_zero(self) -> bool:
+        """True when the interval of the mean difference excludes zero."""
         return self.ci_high < 0 or self.ci_low > 0
 
 
 def paired_difference(a, b, level: float = CI_LEVEL) -> PairedDifference:
-    """Mean of ``a − b`` with its paired Student interval, and the win counts (lower wins)."""
+    """The mean of ``a − b`` with its paired Student interval, and the win counts (lower wins).
+
+    Parameters
+    ----------
+    a, b : array_like, (n,), n ≥ 2
+    level : float
+        Two-sided level of the interval.
+
+    Returns
+    -------
+    PairedDifference
+    """
     from scipy import stats
 
     a, b = np.asarray(a, dtype=float), np.asarray(b, dtype=float)
@@ -201,13 +223,20 @@ def paired_difference(a, b, level: float = CI_LEVEL) -> PairedDifference:
 
 
 def play(station, policy, sset: ScenarioSet, n: int | None = None) -> dict[str, np.ndarray]:
-    """Run ``policy`` on the first ``n`` scenarios of ``sset`` (closed loop, ``policies.run_day``).
+    """Run ``policy`` in closed loop on the first ``n`` scenarios of ``sset``.
 
-    Per scenario: the daily criterion ``objective_eur`` (money + λ·PM10, what
-    SDPO and SDPA minimise), ``cost_eur``, ``wasted_braking_kwh``, and the
-    battery-shift part of the money saved against the reference
-    (:func:`ems_core.assess.savings_split`: what moving energy in time earned,
-    net of the round-trip losses), ``battery_shift_eur``.
+    Parameters
+    ----------
+    station : Station
+    policy : Policy
+    sset : ScenarioSet
+    n : int, optional
+
+    Returns
+    -------
+    dict of str to ndarray
+        Per scenario: ``objective_eur`` (the daily criterion), ``cost_eur``,
+        ``wasted_braking_kwh`` and ``battery_shift_eur`` (:func:`ems_core.assess.savings_split`).
     """
     from ems_core.assess import savings_split
     from ems_core.policies import run_day
@@ -227,12 +256,22 @@ def compare_sdpa_sdpo(station, profile, opt_set: ScenarioSet, assessment_set: Sc
                       n: int | None = None, *, cache: bool = True) -> dict[str, Any]:
     """SDPO and SDPA built on ``opt_set`` (the profile's grids), played on ``assessment_set``.
 
-    Returns one row: the paired difference SDPA − SDPO of the daily criterion
-    (negative: SDPA better), the same for the wasted braking and for the
-    battery-shift saving (positive: SDPA earned more by it), and SDPA's own
-    forecast of its cost, ``V_0(s_0, c_0, w_0)``, minus the realized
-    criterion (paired): near zero when SDPA's law is the scenarios' law and
-    its grids are fine enough, far from it when the law is misspecified.
+    Parameters
+    ----------
+    station : Station
+    profile : Profile
+    opt_set, assessment_set : ScenarioSet
+    n : int, optional
+        Scenarios played; default all.
+    cache : bool
+        Use the value-function cache.
+
+    Returns
+    -------
+    dict
+        The paired differences SDPA − SDPO of the criterion (negative: SDPA better), of the
+        wasted braking and of the battery-shift saving, and SDPA's forecast V_0 minus the
+        realized criterion (near zero when its law is the scenarios').
     """
     from ems_core.laws import fit_for_optimizers
     from ems_core.sdp import build_sdpa_policy, build_sdpo_policy
@@ -247,11 +286,16 @@ def compare_sdpa_sdpo(station, profile, opt_set: ScenarioSet, assessment_set: Sc
     w0 = assessment_set.braking_kwh[:k, 0]
     v0 = sdpa.result.value_at(0, np.full(k, station.battery.initial_soc_kwh),
                               np.full(k, station.air.initial_pm10_ugm3), w0)
+    return _comparison_row(law, sdpa, ro, ra, v0, assessment_set.braking_kwh[:k, 1:].sum(axis=1))
+
+
+def _comparison_row(law: LogAR1, sdpa, ro: dict, ra: dict, v0: np.ndarray, daily: np.ndarray) -> dict[str, Any]:
+    """The row of :func:`compare_sdpa_sdpo` from SDPO's and SDPA's plays (``ro``, ``ra``) and SDPA's V_0."""
+    k = ro["objective_eur"].size
     diff = paired_difference(ra["objective_eur"], ro["objective_eur"])
     waste = paired_difference(ra["wasted_braking_kwh"], ro["wasted_braking_kwh"])
     shift = paired_difference(ra["battery_shift_eur"], ro["battery_shift_eur"])
     model = paired_difference(v0, ra["objective_eur"])
-    daily = assessment_set.braking_kwh[:k, 1:].sum(axis=1)
     return {
         "fitted_a": law.a,
         "n": k,
@@ -274,11 +318,18 @@ def compare_sdpa_sdpo(station, profile, opt_set: ScenarioSet, assessment_set: Sc
 
 
 def generator_sets(station, profile, n_assessment: int) -> tuple[ScenarioSet, ScenarioSet]:
-    """The station generator's sets with the profile's seed and optimization count, ``n_assessment`` sealed.
+    """The station generator's sets with the profile's seed and optimization count, and ``n_assessment`` sealed ones.
 
-    The optimization set is the profile's own (:func:`ems_core.scenarios.make_sets`
-    draws the two sets from independent streams, so the assessment count
-    does not change it); only the assessment set is smaller than the profile's.
+    Parameters
+    ----------
+    station : Station
+    profile : Profile
+    n_assessment : int
+
+    Returns
+    -------
+    (optimization, assessment) : tuple of ScenarioSet
+        The optimization set is the profile's own: the two are drawn from independent streams.
     """
     import dataclasses
 
@@ -290,12 +341,21 @@ def generator_sets(station, profile, n_assessment: int) -> tuple[ScenarioSet, Sc
 
 def fitted_oracle_sets(station, profile, n_assessment: int, *, seed: int = ORACLE_SEED,
                        fit_set: ScenarioSet | None = None) -> tuple[LogAR1, ScenarioSet, ScenarioSet]:
-    """(law, oracle optimization set, oracle assessment set) for a station and a profile.
+    """The optimizers' log-AR(1) fitted on ``fit_set``, and the oracle sets drawn from it.
 
-    ``law`` is the optimizers' log-AR(1) (:func:`ems_core.laws.fit_for_optimizers`)
-    fitted on ``fit_set``, by default the profile's own optimization set from
-    the station's generator (:func:`generator_sets`); the oracle optimization set has the profile's
-    size, so SDPO and SDPA are refitted on as many scenarios as usual.
+    Parameters
+    ----------
+    station : Station
+    profile : Profile
+    n_assessment : int
+    seed : int
+    fit_set : ScenarioSet, optional
+        Default the profile's own optimization set (:func:`generator_sets`).
+
+    Returns
+    -------
+    (law, optimization, assessment) : tuple
+        The oracle optimization set has the profile's size.
     """
     from ems_core.laws import fit_for_optimizers
 
@@ -311,13 +371,21 @@ def conditional_means(law: LogAR1, sets: dict[str, ScenarioSet], leads=(1, 5, 15
                       levels=((0.0, 0.1), (0.45, 0.55), (0.9, 1.0))) -> list[dict[str, Any]]:
     """E[W_{t+k} | W_t in a band] under ``law`` (closed form) and in each set (empirical), kWh.
 
-    A band is a range of quantile levels of the positive values the law was
-    fitted on (``law.positive_values``). The cells are every (scenario, t)
-    with ``W_t`` in the band and ``t + k ≤ T``, pooled; the law's column is
-    the mean of ``law.forecast(t, W_t, k)[-1]`` over the same cells of the
-    first set, so that law and data are averaged over the same states. On an
-    oracle set the empirical mean must match the law (up to sampling); on the
-    generator's set the gap is the misspecification of the law at lead k.
+    A band is a range of quantile levels of the positive values the law was fitted on; the
+    law's column is averaged over the same cells as the first set.
+
+    Parameters
+    ----------
+    law : LogAR1
+    sets : dict of str to ScenarioSet
+    leads : sequence of int
+        k, in steps.
+    levels : sequence of (float, float)
+        The bands' quantile levels.
+
+    Returns
+    -------
+    list of dict
     """
     T = law.n_steps
     rows = []

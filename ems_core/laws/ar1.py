@@ -1,57 +1,7 @@
-"""The log-AR(1) fit (the paper's equation log_AR1): ``log W_{t+1} = a log W_t + Z_{t+1}``, with a zero rule.
+"""The log-AR(1) fit of the paper, log W_{t+1} = a log W_t + Z_{t+1}, with a zero rule.
 
-:func:`estimate_log_ar1` fits it on the optimization set and returns an
-:class:`Ar1Estimate`: the coefficient ``a``, the on/off probabilities and the
-per-step samples. :class:`~ems_core.laws.fitted.LogAR1` is the law built on
-them (μ_on, the law of Z_t, f^w, forecasts); the optimizers get it from
-:func:`~ems_core.laws.fitted.fit_log_ar1`.
-
-The zero rule
--------------
-Some service steps have no braking at all, and ``log 0`` is not a number;
-with ``f^w(w, z) = w^a e^z`` the value ``w = 0`` would be absorbing. The rule
-used here, an atom at zero with its own probability:
-
-1. *On/off chain.* Whether ``W_t > 0`` is a two-state Markov chain with
-   per-step probabilities ``p_on_after_on[t] = P(W_t > 0 | W_{t-1} > 0)`` and
-   ``p_on_after_off[t] = P(W_t > 0 | W_{t-1} = 0)``, estimated per step from
-   the counts, shrunk towards the step's marginal share ``P(W_t > 0)`` with
-   ``prior_count`` pseudo-observations: ``p = (k + m·p_marg) / (n + m)``. A
-   conditioning state never seen at step ``t`` (``n = 0``: a positive ``w`` at
-   night, say) therefore gets the marginal share: zero at night, where no
-   train runs, so that night steps stay at zero whatever ``w`` is.
-2. *After a positive step* (both ``W_{t-1}`` and ``W_t`` positive), the log-AR(1):
-   ``W_t = W_{t-1}^a · exp(Z_t)``, where ``a`` is fitted by least squares on
-   the pairs of consecutive positive values of all steps, and the residual
-   samples ``z_t = log W_t − a log W_{t-1}`` are kept per step (their
-   empirical law is the law of ``Z_t`` given "on"; its per-step mean is the
-   intercept of the step). Steps with fewer than ``min_pairs`` such pairs
-   (the first steps of service) use ``z_t = log y − a·μ̄`` over the positive
-   values ``y`` of step ``t``, ``μ̄`` the mean of ``log W`` over all positive
-   values: ``W_t`` then forgets ``w`` (flagged in ``residual_fallback``).
-3. *After a zero step*, a positive ``W_t`` is drawn from the empirical law of
-   all positive values of step ``t`` (no memory of the zero). Hence ``w = 0``
-   is left with probability ``p_on_after_off[t]``: not absorbing.
-
-The centred form
-----------------
-``centred=True`` fits ``a`` on ``log W`` centred on its per-step mean over
-positive values (the within-step estimator, i.e. the AR(1) with a per-step
-intercept ``c_t = m_t − a m_{t-1}``). The residual samples still include the
-intercept, ``z_t = log W_t − a log W_{t-1}``, so both forms share the same
-``f^w(w, z) = w^a e^z`` and the same API; only ``a`` and the law of ``Z_t``
-differ. The uncentred least squares through the origin (the paper's
-equation as written) mixes the day's level into ``a``: when every ``log W``
-sits around the same positive level, the regression through the origin
-explains that level by ``a``, which then lends ``w`` more memory than its
-within-step autocorrelation. Which form the optimizers use is
-:data:`~ems_core.laws.fitted.OPTIMIZER_CENTRED`, chosen out of sample by
-:func:`ems_core.studies.law_selection.compare_forms`.
-
-A limit of the model, shown in notebook 02: the autocorrelation of centred
-log W decays like the generator's latent receptivity (``receptivity_ar^k``,
-:mod:`ems_core.scenarios`), not like ``a^k``, so the one-lag AR(1) captures
-the one-step memory and forgets the rest.
+:func:`estimate_log_ar1` returns an :class:`Ar1Estimate`; the law built on it is
+:class:`~ems_core.laws.fitted.LogAR1`. The zero rule and the centred form: docs/laws.md.
 """
 
 from __future__ import annotations
@@ -70,7 +20,7 @@ MIN_PAIRS = 10
 
 @dataclass(frozen=True, eq=False)
 class Ar1Estimate:
-    """What :func:`estimate_log_ar1` finds. Index t: W_t; entry 0 of the per-step arrays unused (NaN)."""
+    """What :func:`estimate_log_ar1` finds; index t is W_t, and entry 0 of the per-step arrays is unused (NaN)."""
 
     a: float  # the AR coefficient of log W
     centred: bool  # True: a fitted on log W centred on its per-step mean (within-step estimator)
@@ -91,15 +41,34 @@ class Ar1Estimate:
 
     @property
     def n_steps(self) -> int:
+        """T."""
         return self.p_on.size - 1
 
     def residuals(self, t: int) -> np.ndarray:
-        """Residual samples z_t (the law of Z_t given 'on after on'), 1 ≤ t ≤ T."""
+        """The residual samples z_t: the law of Z_t given on after on.
+
+        Parameters
+        ----------
+        t : int, 1..T
+
+        Returns
+        -------
+        ndarray
+        """
         o = self.residual_offsets
         return self.residual_values[o[t] : o[t + 1]]
 
     def positives(self, t: int) -> np.ndarray:
-        """Positive values of W_t in the optimization set (the law of W_t given 'on after off')."""
+        """The positive values of W_t in the optimization set: the law of W_t given on after off.
+
+        Parameters
+        ----------
+        t : int, 0..T
+
+        Returns
+        -------
+        ndarray, kWh
+        """
         o = self.positive_offsets
         return self.positive_values[o[t] : o[t + 1]]
 
@@ -115,19 +84,35 @@ def _csr(values_by_row: np.ndarray, mask: np.ndarray) -> tuple[np.ndarray, np.nd
 
 def estimate_log_ar1(opt_set: ScenarioSet, centred: bool = False, *, prior_count: float = PRIOR_COUNT,
                      min_pairs: int = MIN_PAIRS) -> Ar1Estimate:
-    """Fit equation log_AR1 with the zero rule of the module docstring, on the optimization set.
+    """Fit the log-AR(1) with its zero rule (docs/laws.md) on the optimization set.
 
-    ``centred=False``: least squares through the origin on pairs of
-    consecutive positive values, as the paper writes the equation.
-    ``centred=True``: the same on log W centred on its per-step mean. In both,
-    the residual samples ``z_t = log W_t − a log W_{t-1}`` are kept per step.
-    An assessment set raises :class:`~ems_core.scenarios.SealedSetError`.
+    Parameters
+    ----------
+    opt_set : ScenarioSet
+    centred : bool
+        False: least squares through the origin, as the paper writes the equation; True: on
+        log W centred on its per-step mean.
+    prior_count : float
+        Pseudo-counts shrinking the on/off probabilities towards the step's marginal share.
+    min_pairs : int
+        Fewer positive pairs at a step: its residuals forget w.
+
+    Returns
+    -------
+    Ar1Estimate
+
+    Raises
+    ------
+    SealedSetError
+        ``opt_set`` is the assessment set.
+    ValueError
+        No braking, too few pairs, or log W that does not vary.
     """
     require_optimization(opt_set)
     if prior_count < 0 or min_pairs < 1:
         raise ValueError("prior_count must be ≥ 0 and min_pairs ≥ 1")
     W = opt_set.braking_kwh
-    n, T1 = W.shape
+    n = W.shape[0]
     pos = W > 0
     with np.errstate(divide="ignore"):
         logW = np.where(pos, np.log(np.where(pos, W, 1.0)), np.nan)
@@ -138,7 +123,23 @@ def estimate_log_ar1(opt_set: ScenarioSet, centred: bool = False, *, prior_count
         raise ValueError("the optimization set has no braking at all: nothing to fit")
     mean_log_all = float(sum_log.sum() / cnt.sum())
 
-    # on/off chain, for t = 1..T
+    p_pp, p_zp, p_on = _on_off_chain(pos, prior_count)
+    pair = pos[:, :-1] & pos[:, 1:]
+    a, a_se, n_pairs = _fit_a(logW, pair, mean_log, centred)
+    res_vals, res_off, fallback = _residual_samples(logW, pos, pair, cnt, a, mean_log_all, min_pairs)
+    pos_vals, pos_off = _csr(W, pos)
+    # no residuals where p_on_after_on > 0 cannot happen: positives exist wherever p > 0
+    source = {"role": opt_set.role, "n": opt_set.n, "seed_entropy": opt_set.seed_entropy,
+              "spawn_key": list(opt_set.spawn_key), "key": opt_set.key, "prior_count": prior_count,
+              "min_pairs": min_pairs}
+    for arr in (p_pp, p_zp, p_on, mean_log, res_vals, res_off, fallback, pos_vals, pos_off):
+        arr.setflags(write=False)
+    return Ar1Estimate(a, bool(centred), a_se, n_pairs, n, p_pp, p_zp, p_on, mean_log, res_vals, res_off, fallback,
+                       pos_vals, pos_off, mean_log_all, source)
+
+
+def _on_off_chain(pos: np.ndarray, prior_count: float):
+    """(P(on | on), P(on | off), P(on)) per step, each (T+1,), the conditionals shrunk towards the marginal."""
     prev, cur = pos[:, :-1], pos[:, 1:]
     pair = prev & cur
     p_marg = cur.mean(axis=0)
@@ -151,8 +152,11 @@ def estimate_log_ar1(opt_set: ScenarioSet, centred: bool = False, *, prior_count
     p_pp[1:] = np.where(n_on + prior_count > 0, p_pp[1:], p_marg)
     p_zp[1:] = np.where(n_off + prior_count > 0, p_zp[1:], p_marg)
     p_on = np.concatenate([[pos[:, 0].mean()], p_marg])
+    return p_pp, p_zp, p_on
 
-    # the AR coefficient on positive pairs
+
+def _fit_a(logW: np.ndarray, pair: np.ndarray, mean_log: np.ndarray, centred: bool) -> tuple[float, float, int]:
+    """(a, its standard error, the pairs): least squares on the pairs of consecutive positive values."""
     n_pairs = int(pair.sum())
     if n_pairs < 2:
         raise ValueError(f"only {n_pairs} pairs of consecutive positive braking values: cannot fit a")
@@ -169,9 +173,13 @@ def estimate_log_ar1(opt_set: ScenarioSet, centred: bool = False, *, prior_count
         raise ValueError("log W does not vary over the pairs: a is not identified")
     a = float(yp @ yc) / sxx
     e = yc - a * yp
-    a_se = float(np.sqrt((e @ e) / max(dof, 1) / sxx))
+    return a, float(np.sqrt((e @ e) / max(dof, 1) / sxx)), n_pairs
 
-    # residual samples per step (row t: W_t), with the fallback for steps with few pairs
+
+def _residual_samples(logW, pos, pair, cnt, a: float, mean_log_all: float, min_pairs: int):
+    """(flat residuals z_t, their offsets, the fallback steps): per step (row t: W_t), the steps with fewer
+    than ``min_pairs`` pairs falling back to z_t = log y − a·μ̄."""
+    n, T1 = logW.shape
     zfull = np.full((n, T1), np.nan)
     zfull[:, 1:] = logW[:, 1:] - a * logW[:, :-1]
     pair_full = np.zeros((n, T1), dtype=bool)
@@ -183,12 +191,4 @@ def estimate_log_ar1(opt_set: ScenarioSet, centred: bool = False, *, prior_count
     zmask[:, fallback] = pos[:, fallback]
     zmask[:, 0] = False
     res_vals, res_off = _csr(zfull, zmask)
-    pos_vals, pos_off = _csr(W, pos)
-    # no residuals where p_on_after_on > 0 cannot happen: positives exist wherever p > 0
-    source = {"role": opt_set.role, "n": opt_set.n, "seed_entropy": opt_set.seed_entropy,
-              "spawn_key": list(opt_set.spawn_key), "key": opt_set.key, "prior_count": prior_count,
-              "min_pairs": min_pairs}
-    for arr in (p_pp, p_zp, p_on, mean_log, res_vals, res_off, fallback, pos_vals, pos_off):
-        arr.setflags(write=False)
-    return Ar1Estimate(a, bool(centred), a_se, n_pairs, n, p_pp, p_zp, p_on, mean_log, res_vals, res_off, fallback,
-                       pos_vals, pos_off, mean_log_all, source)
+    return res_vals, res_off, fallback

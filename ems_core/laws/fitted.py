@@ -1,29 +1,7 @@
 """The fitted log-AR(1) law (paper §V-B, §V-C): μ_on, the law of Z_t and f^w, forecasts, Monte Carlo paths.
 
-:func:`fit_log_ar1` wraps the estimate of :mod:`ems_core.laws.ar1` (the
-coefficient ``a``, the zero rule's on/off chain, the per-step samples) in a
-:class:`LogAR1`, which serves every consumer of the online law:
-
-* SDPO online and SDPL: μ_on, :meth:`LogAR1.conditional` (the law of W_t given W_{t-1});
-* SDPA: the stagewise-independent law of Z_t and the dynamics f^w, :meth:`LogAR1.z_law`, :meth:`LogAR1.f_w`;
-* MPC: :meth:`LogAR1.forecast` and :meth:`LogAR1.forecast_mean`;
-* the studies: :meth:`LogAR1.one_step_mean` and :meth:`LogAR1.simulate_paths`.
-
-The optimizers get theirs from :func:`fit_for_optimizers`.
-
-Forecast statistic (MPC)
-------------------------
-:meth:`LogAR1.forecast` gives the conditional mean (exact under the fitted
-law, propagated in closed form) or the conditional median (Monte Carlo, fixed
-seed). **The MPC uses the mean** (:data:`FORECAST_STATISTIC`): under the
-law, the conditional mean minimizes the squared error and leaves the horizon
-total unbiased, while the median of these skewed laws sits below the mean
-(at zero when the zero share exceeds one half) and under-forecasts the
-energy to store; the median minimizes the absolute error instead. Checked
-on a held-out part of the optimization set by
-:func:`ems_core.studies.law_selection.compare_forecasts`, whose numbers
-notebook 02 records in ``braking_laws.json``. As ``a^k`` vanishes with the
-lead ``k``, the mean forecast tends to the per-step mean profile.
+:class:`LogAR1` serves every consumer of the online law; the optimizers get theirs from
+:func:`fit_for_optimizers`. Who reads what, and the forecast statistic: docs/laws.md.
 """
 
 from __future__ import annotations
@@ -39,9 +17,9 @@ from ems_core.laws.offline import ConditionalLaw
 from ems_core.laws.quantize import quantize_1d
 from ems_core.scenarios import ScenarioSet
 
-#: The AR form the optimizers use (:mod:`ems_core.laws.ar1`, "The centred form").
+#: The AR form the optimizers use (docs/laws.md, "The centred form").
 OPTIMIZER_CENTRED = True
-#: The forecast statistic for MPC (module docstring).
+#: The forecast statistic for MPC (docs/laws.md, "Forecasts").
 FORECAST_STATISTIC = "mean"
 #: Paths of the Monte Carlo median forecast, and its seed.
 MEDIAN_PATHS = 2000
@@ -85,17 +63,19 @@ class LogAR1(Ar1Estimate):
         return self._sample_law("pos", t, self.positives(t), n_atoms)
 
     def z_law(self, t: int, n_atoms: int | None = None) -> tuple[np.ndarray, np.ndarray]:
-        """The law of Z_t, stagewise independent, for SDPA: (atoms (K, 2), probs (K,)).
+        """The law of Z_t = (Z⁺_t, Z⁰_t), stagewise independent, for SDPA (docs/laws.md, "SDPA's noise").
 
-        ``Z_t = (Z⁺_t, Z⁰_t)``, each in ``{−inf} ∪ ℝ``: ``Z⁺`` is used after a
-        positive step, ``Z⁰`` after a zero step (see :meth:`f_w`). Their
-        marginals are the zero rule: ``Z⁺ = −inf`` w.p. ``1 − p_on_after_on[t]``,
-        else a residual ``z_t``; ``Z⁰ = −inf`` w.p. ``1 − p_on_after_off[t]``,
-        else ``log y`` for a positive value ``y`` of step t. Only one coordinate
-        is ever used, so any coupling gives the same law of W_t; the
-        comonotone (quantile) coupling keeps the atoms few: at most
-        ``K⁺ + K⁰ − 1`` with ``K = n_atoms + 1`` (``n_atoms=None``: all samples).
-        ``f_w(w[:, None], atoms)`` with ``probs`` is then :meth:`conditional`.
+        Parameters
+        ----------
+        t : int, 1..T
+        n_atoms : int, optional
+            Quantize each marginal into that many atoms; None: every sample.
+
+        Returns
+        -------
+        atoms : ndarray, (K, 2)
+            Z⁺ then Z⁰, each in {−inf} ∪ ℝ.
+        probs : ndarray, (K,)
         """
         t = self._check_t(t)
         if n_atoms is not None:
@@ -105,11 +85,18 @@ class LogAR1(Ar1Estimate):
         return _comonotone((zr, pr, self.p_on_after_on[t]), (np.log(y), py, self.p_on_after_off[t]))
 
     def f_w(self, w, z):
-        """SDPA dynamics ``W_{t+1} = f^w(W_t, Z_{t+1})``: ``w^a e^{z⁺}`` if ``w > 0``, else ``e^{z⁰}``.
+        """SDPA's dynamics W_{t+1} = f^w(W_t, Z_{t+1}): w^a e^{z⁺} if w > 0, else e^{z⁰}.
 
-        ``z[..., 0] = z⁺`` and ``z[..., 1] = z⁰`` (see :meth:`z_law`);
-        ``e^{−inf} = 0`` is the zero atom. Broadcasts: ``f_w(w[:, None], atoms)``
-        is an (n_w, K) array of next values.
+        Parameters
+        ----------
+        w : array_like, kWh
+        z : array_like, (..., 2)
+            Atoms of :meth:`z_law`; e^{−inf} = 0 is the zero atom.
+
+        Returns
+        -------
+        ndarray, kWh
+            Broadcast: ``f_w(w[:, None], atoms)`` is (n_w, K).
         """
         w = np.asarray(w, dtype=float)
         z = np.asarray(z, dtype=float)
@@ -119,15 +106,22 @@ class LogAR1(Ar1Estimate):
 
     # -- μ_on ---------------------------------------------------------------------------
     def conditional(self, t: int, w_prev_kwh, n_atoms: int | None = None) -> ConditionalLaw:
-        """μ_on: the law of W_t given W_{t-1} = w_prev (vectorised over w_prev), 1 ≤ t ≤ T.
+        """μ_on: the law of W_t given W_{t−1} = w_prev, for each w_prev.
 
-        Row i: an atom at 0 first, then ``w_prev[i]^a e^{z}`` over the residual
-        law of step t (w_prev > 0) or the positive values of step t
-        (w_prev = 0). ``n_atoms=None`` uses every sample (the paper's μ_on);
-        an int quantizes each of the two laws by k-means into that many
-        atoms (cached per t; the residual law on e^z, so that the conditional
-        mean is exact for every w_prev); a law with fewer samples than
-        ``n_atoms`` keeps its samples. Row width: 1 + the larger of the two laws' atom counts.
+        Row i: an atom at 0 first, then w_prev[i]^a e^z over the residual law of step t
+        (w_prev > 0), or the positive values of step t (w_prev = 0).
+
+        Parameters
+        ----------
+        t : int, 1..T
+        w_prev_kwh : float or array_like, (n,), kWh
+        n_atoms : int, optional
+            Quantize each law by k-means into that many atoms (the residual law on e^z, so that
+            the conditional mean is exact); None: every sample, the paper's μ_on.
+
+        Returns
+        -------
+        ConditionalLaw
         """
         t = self._check_t(t)
         w = np.atleast_1d(np.asarray(w_prev_kwh, dtype=float))
@@ -209,16 +203,20 @@ class LogAR1(Ar1Estimate):
         return int(t), min(int(horizon), self.n_steps - int(t))
 
     def forecast(self, t: int, w_t_kwh: float, horizon: int, statistic: str = "mean") -> np.ndarray:
-        """Forecast of W_{t+1..t+horizon} given W_t = w_t (truncated at T), kWh per step.
+        """Forecast of W_{t+1..t+horizon} given W_t = w_t, truncated at T.
 
-        ``"mean"``: the conditional mean under the fitted law (zero rule
-        included), propagated exactly (no sampling): ``E[W_{t+k} | w] =
-        A_k w^{a^k} + B_k`` for ``w > 0`` and ``C_k`` for ``w = 0``, with
-        coefficients from the residual moments ``E[e^{a^j Z_s}]`` (cached per
-        (t, horizon)); :meth:`forecast_mean` is the same for many starts.
-        ``"median"``: the median of ``MEDIAN_PATHS`` paths simulated from the
-        fitted law with the fixed seed ``MEDIAN_SEED``. The optimizers should
-        use :data:`FORECAST_STATISTIC` (module docstring).
+        Parameters
+        ----------
+        t : int, 0..T
+        w_t_kwh : float, kWh
+        horizon : int
+        statistic : {"mean", "median"}
+            The conditional mean, exact (docs/laws.md, "Forecasts"), or the median of
+            :data:`MEDIAN_PATHS` paths with the seed :data:`MEDIAN_SEED`.
+
+        Returns
+        -------
+        ndarray, (h,), kWh per step
         """
         t, h = self._check_start(t, horizon)
         w = float(w_t_kwh)
@@ -235,7 +233,18 @@ class LogAR1(Ar1Estimate):
         raise ValueError(f"statistic must be 'mean' or 'median', got {statistic!r}")
 
     def forecast_mean(self, t: int, w_t_kwh, horizon: int) -> np.ndarray:
-        """The mean forecast of :meth:`forecast` for every start ``w_t`` (kWh, scalar or 1-D): (n, h), kWh per step."""
+        """The mean forecast of :meth:`forecast` for many starts w_t.
+
+        Parameters
+        ----------
+        t : int, 0..T
+        w_t_kwh : float or array_like, (n,), kWh
+        horizon : int
+
+        Returns
+        -------
+        ndarray, (n, h), kWh per step
+        """
         t, h = self._check_start(t, horizon)
         w = np.atleast_1d(np.asarray(w_t_kwh, dtype=float))
         if w.ndim != 1 or not np.all(np.isfinite(w)) or np.any(w < 0):
@@ -247,7 +256,16 @@ class LogAR1(Ar1Estimate):
         return np.where(pos, A * np.where(pos, w[:, None], 1.0) ** b + B, C)
 
     def one_step_mean(self, w_prev: np.ndarray) -> np.ndarray:
-        """E[W_t | W_{t-1}] for every t = 1..T of scenarios ``w_prev`` (n, T+1): an (n, T) array."""
+        """E[W_t | W_{t−1}] for every t = 1..T of some scenarios.
+
+        Parameters
+        ----------
+        w_prev : ndarray, (n, T+1), kWh per step
+
+        Returns
+        -------
+        ndarray, (n, T), kWh
+        """
         Mz, My, _ = self._moments()
         w = np.asarray(w_prev, dtype=float)[:, :-1]
         pos = w > 0
@@ -257,7 +275,19 @@ class LogAR1(Ar1Estimate):
         return np.where(pos, on, off)
 
     def simulate_paths(self, t: int, w_t_kwh: np.ndarray, horizon: int, n_paths: int, rng: np.random.Generator) -> np.ndarray:
-        """Paths of W_{t+1..t+h} from the fitted law (truncated at T), for each start w_t: (len(w_t), n_paths, h)."""
+        """Paths of W_{t+1..t+h} from the fitted law, truncated at T, for each start w_t.
+
+        Parameters
+        ----------
+        t : int, 0..T
+        w_t_kwh : ndarray, kWh
+        horizon, n_paths : int
+        rng : numpy.random.Generator
+
+        Returns
+        -------
+        ndarray, (len(w_t), n_paths, h), kWh per step
+        """
         t, h = self._check_start(t, horizon)
         w0 = np.asarray(w_t_kwh, dtype=float).ravel()
         if not np.all(np.isfinite(w0)) or np.any(w0 < 0):
@@ -327,15 +357,34 @@ def _comonotone(plus, zero) -> tuple[np.ndarray, np.ndarray]:
 
 def fit_log_ar1(opt_set: ScenarioSet, centred: bool = False, *, prior_count: float = PRIOR_COUNT,
                 min_pairs: int = MIN_PAIRS) -> LogAR1:
-    """The law of :func:`~ems_core.laws.ar1.estimate_log_ar1` (same arguments), fitted on the optimization set.
+    """The law of :func:`~ems_core.laws.ar1.estimate_log_ar1`, fitted on the optimization set.
 
-    ``centred=False``: the paper's equation as written; ``centred=True``: the
-    within-step estimator, the form the optimizers use (:data:`OPTIMIZER_CENTRED`).
+    Parameters
+    ----------
+    opt_set : ScenarioSet
+    centred : bool
+        False: the paper's equation as written; True: the within-step estimator, the
+        optimizers' form (:data:`OPTIMIZER_CENTRED`).
+    prior_count : float
+    min_pairs : int
+
+    Returns
+    -------
+    LogAR1
     """
     est = estimate_log_ar1(opt_set, centred, prior_count=prior_count, min_pairs=min_pairs)
     return LogAR1(**{f.name: getattr(est, f.name) for f in fields(Ar1Estimate)})
 
 
 def fit_for_optimizers(opt_set: ScenarioSet) -> LogAR1:
-    """The log-AR(1) the optimizers use: :func:`fit_log_ar1` with ``centred=OPTIMIZER_CENTRED``."""
+    """The log-AR(1) the optimizers use: :func:`fit_log_ar1` with ``centred=OPTIMIZER_CENTRED``.
+
+    Parameters
+    ----------
+    opt_set : ScenarioSet
+
+    Returns
+    -------
+    LogAR1
+    """
     return fit_log_ar1(opt_set, centred=OPTIMIZER_CENTRED)

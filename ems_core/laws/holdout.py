@@ -1,8 +1,6 @@
 """The held-out part of the optimization set, on which the options of a law are chosen out of sample.
 
-The laws' options (the log-AR(1) form, the forecast statistic, the smoothing of
-SDPL's level law) are chosen by fitting on one part of the optimization set
-and scoring on the rest: the assessment set stays sealed.
+docs/laws.md, "Choosing a law's options".
 """
 
 from __future__ import annotations
@@ -11,7 +9,17 @@ from ems_core.scenarios import ScenarioSet, require_optimization
 
 
 def holdout_split(opt_set: ScenarioSet, holdout_fraction: float = 0.2) -> tuple[ScenarioSet, ScenarioSet]:
-    """(fit part, held-out part) of the optimization set: its last ``holdout_fraction`` of scenarios."""
+    """The fit part and the held-out part of the optimization set: its last ``holdout_fraction`` of scenarios.
+
+    Parameters
+    ----------
+    opt_set : ScenarioSet
+    holdout_fraction : float, in (0, 1)
+
+    Returns
+    -------
+    (fit, held_out) : tuple of ScenarioSet
+    """
     require_optimization(opt_set)
     if not (0 < holdout_fraction < 1):
         raise ValueError(f"holdout_fraction must lie in (0, 1), got {holdout_fraction}")

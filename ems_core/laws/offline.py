@@ -1,9 +1,6 @@
 """μ_of, the offline law of SDPO (paper §V-B1): a discrete law of each W_t, independent across t.
 
-:func:`kmeans_law` quantizes column t of the optimization set (the sample of
-``W_t``) into a :class:`DiscreteLaw` row by :func:`~ems_core.laws.quantize.quantize_1d`.
-:class:`ConditionalLaw` is the same container for laws given a conditioning
-value (the online law μ_on of :class:`~ems_core.laws.fitted.LogAR1`).
+docs/laws.md, "μ_of".
 """
 
 from __future__ import annotations
@@ -49,6 +46,7 @@ class DiscreteLaw:
 
     @property
     def n_atoms(self) -> int:
+        """K, the atoms of each row."""
         return self.atoms_kwh.shape[1]
 
     def mean(self) -> np.ndarray:
@@ -58,7 +56,7 @@ class DiscreteLaw:
 
 @dataclass(frozen=True, eq=False)
 class ConditionalLaw:
-    """n conditional laws of W_t, one per conditioning value w_prev (row i: given w_prev[i])."""
+    """n conditional laws of W_t, one per conditioning value (row i: given w_prev[i])."""
 
     atoms_kwh: np.ndarray  # (n, K) atoms (kWh per step); unused atoms have prob 0
     probs: np.ndarray  # (n, K) their probabilities; each row sums to 1
@@ -69,7 +67,7 @@ class ConditionalLaw:
         object.__setattr__(self, "probs", p)
 
     def mean(self) -> np.ndarray:
-        """E[W_t | W_{t-1} = w_prev[i]] for each row (kWh)."""
+        """E[W_t | W_{t−1} = w_prev[i]] for each row (kWh)."""
         return (self.atoms_kwh * self.probs).sum(axis=1)
 
 
@@ -82,15 +80,25 @@ def _check_n_atoms(n_atoms, n_samples: int, what: str) -> int:
 
 
 def kmeans_law(opt_set: ScenarioSet, n_atoms: int, random_state: int = 0, n_init: int = N_INIT) -> DiscreteLaw:
-    """μ_of: per-step k-means quantization of the optimization set into ``n_atoms`` atoms.
+    """μ_of: the per-step k-means quantization of the optimization set (docs/laws.md, "μ_of").
 
-    Step t's sample is column t. An all-zero step (night) is one atom at 0.
-    A step with at most ``n_atoms`` distinct values keeps its empirical law.
-    Otherwise, if the step has zeros, 0 is kept as an exact atom with its
-    share and the positive values are quantized into ``n_atoms − 1`` atoms
-    (``n_atoms ≥ 2``); without zeros, all values into ``n_atoms``. Atoms are
-    weighted centroids: each step's sample mean is preserved exactly.
-    An assessment set raises :class:`~ems_core.scenarios.SealedSetError`.
+    Parameters
+    ----------
+    opt_set : ScenarioSet
+    n_atoms : int
+    random_state, n_init : int
+        Of :func:`~ems_core.laws.quantize.quantize_1d`.
+
+    Returns
+    -------
+    DiscreteLaw
+
+    Raises
+    ------
+    SealedSetError
+        ``opt_set`` is the assessment set.
+    ValueError
+        More atoms than scenarios.
     """
     require_optimization(opt_set)
     W = opt_set.braking_kwh

@@ -1,10 +1,7 @@
 """k-means quantization of a 1-D sample: the atoms of every discrete law in :mod:`ems_core.laws`.
 
-:func:`quantize_1d` is k-means as scikit-learn's ``KMeans`` does it (``n_init``
-greedy k-means++ seedings drawn from ``RandomState(random_state)``, Lloyd's
-iterations, the lowest inertia kept), written for 1-D, where Lloyd's step is
-exact on sorted data. It is deterministic for a given ``random_state``, so the
-laws built from it are too.
+k-means as scikit-learn's ``KMeans`` does it, written for 1-D and deterministic for a given
+``random_state``; docs/laws.md, "Quantization".
 """
 
 from __future__ import annotations
@@ -59,19 +56,29 @@ def _kmeans_plusplus_1d(xs: np.ndarray, n_atoms: int, rs: np.random.RandomState)
 
 def quantize_1d(x: np.ndarray, n_atoms: int, random_state: int = 0, n_init: int = N_INIT,
                 max_iter: int = 1000) -> tuple[np.ndarray, np.ndarray]:
-    """k-means quantization of a 1-D sample into at most ``n_atoms`` atoms: (atoms ascending, probs).
+    """The k-means quantization of a 1-D sample into at most ``n_atoms`` atoms, each the mean of its cluster.
 
-    Why not ``KMeans`` itself: it is called once per step and per law (720
-    steps a day), on samples of a few thousand values, where its per-call
-    overhead and its threads (which contend with other jobs on a small
-    machine) dominate; this one is single-threaded NumPy. Both are local
-    searches from random seeds, so they reach slightly different optima:
-    tests/test_laws.py compares the inertia with ``KMeans``'s for the same
-    ``n_init``.
+    Parameters
+    ----------
+    x : array_like
+    n_atoms : int
+    random_state : int
+        Seeds the k-means++ seedings.
+    n_init : int
+        Seedings tried; the lowest inertia is kept.
+    max_iter : int
+        Lloyd's iterations at most.
 
-    Atoms are the means of their clusters, so ``Σ p_k atom_k`` equals the
-    sample mean up to rounding. A sample with at most ``n_atoms`` distinct
-    values returns its exact empirical law. Empty clusters are dropped.
+    Returns
+    -------
+    atoms : ndarray
+        Ascending; a sample with at most ``n_atoms`` distinct values gives its empirical law.
+    probs : ndarray
+
+    Raises
+    ------
+    ValueError
+        An empty sample.
     """
     x = np.asarray(x, dtype=float).ravel()
     if x.size == 0:
