@@ -157,20 +157,8 @@ def calibrate_braking(station: Station, profile: Profile, *, n_evaluation: int |
     tuned, choice = tuning.tuned_station(profile, station, executor=executor)
     tgt = targets()
     names = list(FREE)
-    scale = np.array([abs(v) for v in tgt.values()])
     trials: list[dict] = []
-
-    def residual(x: np.ndarray) -> np.ndarray:
-        params = dict(zip(names, map(float, x)))
-        got = sdpo_figures(with_braking(tuned, params), profile, n_eval, executor=executor)
-        r = (np.array([got[k] for k in tgt]) - np.array(list(tgt.values()))) / scale
-        trials.append({**params, **got, "cost": float(0.5 * r @ r)})
-        progress.note(f"braking calibration, trial {len(trials)}: "
-                      + ", ".join(f"{k} = {v:.4g}" for k, v in params.items())
-                      + f" -> SDPO {got['money_mean_eur']:.1f} ± {got['money_std_eur']:.2f} €, "
-                        f"{got['energy_mean_kwh']:.0f} ± {got['energy_std_kwh']:.1f} kWh")
-        return r
-
+    residual = _residual(tuned, profile, n_eval, executor, tgt, trials)
     x0 = np.array([START[k] for k in names])
     lo, hi = np.array([FREE[k][0] for k in names]), np.array([FREE[k][1] for k in names])
     with tempfile.TemporaryDirectory(prefix="ems-braking-calibration-") as scratch, paths.temporary_build_dir(scratch):
@@ -193,3 +181,23 @@ def calibrate_braking(station: Station, profile: Profile, *, n_evaluation: int |
                   solver="scipy.optimize.least_squares (trf)", diff_step=DIFF_STEP)
     result.station = dataclasses.replace(calibrated, calibration={**calibrated.calibration, "braking": record})
     return result
+
+
+def _residual(tuned: Station, profile: Profile, n_eval: int, executor: str, tgt: dict[str, float], trials: list[dict]):
+    """The least squares' residuals: SDPO's four figures at parameters ``x`` less the targets, over their
+    magnitudes; each evaluation is appended to ``trials`` and noted on the terminal."""
+    names = list(FREE)
+    scale = np.array([abs(v) for v in tgt.values()])
+
+    def residual(x: np.ndarray) -> np.ndarray:
+        params = dict(zip(names, map(float, x)))
+        got = sdpo_figures(with_braking(tuned, params), profile, n_eval, executor=executor)
+        r = (np.array([got[k] for k in tgt]) - np.array(list(tgt.values()))) / scale
+        trials.append({**params, **got, "cost": float(0.5 * r @ r)})
+        progress.note(f"braking calibration, trial {len(trials)}: "
+                      + ", ".join(f"{k} = {v:.4g}" for k, v in params.items())
+                      + f" -> SDPO {got['money_mean_eur']:.1f} ± {got['money_std_eur']:.2f} €, "
+                        f"{got['energy_mean_kwh']:.0f} ± {got['energy_std_kwh']:.1f} kWh")
+        return r
+
+    return residual

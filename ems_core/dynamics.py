@@ -457,12 +457,16 @@ def simulate(
     ub, m, b_next = _simulation_inputs(station, battery_kw, mode, braking_kwh)
     if check:
         check_controls(station, ub, m)
-    bat = station.battery
-    s0 = bat.initial_soc_kwh if soc0_kwh is None else soc0_kwh
+    s0 = station.battery.initial_soc_kwh if soc0_kwh is None else soc0_kwh
     c0 = station.air.initial_pm10_ugm3 if pm10_0_ugm3 is None else pm10_0_ugm3
+    return _trajectory(station, ub, m, b_next, _soc_path(station, ub, s0, check), _pm10_path(station, m, c0))
+
+
+def _trajectory(station: Station, ub: np.ndarray, m: np.ndarray, b_next: np.ndarray, soc: np.ndarray,
+                c: np.ndarray) -> Trajectory:
+    """The day's flows and costs from its controls and its SoC and PM10 paths."""
+    bat = station.battery
     dt = station.dt_h
-    soc = _soc_path(station, ub, s0, check)
-    c = _pm10_path(station, m, c0)
     uv = np.asarray(station.ventilation.powers_kw)[m]
     inp = station.inputs
     er = dt * (inp.demand_kw[1:] + uv + ub) - b_next
