@@ -11,12 +11,13 @@ from scipy.optimize import linprog
 
 from ems_core import dynamics, policies, scenarios
 from ems_core.mpc import FORESIGHT_SETTINGS, ForesightBracketPolicy, build_foresight_bracket_policy
-from ems_core.mpc import battery as mpc_battery
 from ems_core.mpc import foresight_ventilation as fv
-from ems_core.mpc.foresight_battery import BatteryChain, battery_linear_value, battery_money_day
+from ems_core.mpc.battery import BatteryChain
 from ems_core.mpc.foresight_bounds import BracketSettings, foresight_bracket
 from ems_core.mpc.foresight_milp import solve_foresight_milp
 from ems_core.station import default_station
+
+from _reference_battery import solve_battery_reference
 
 #: Two exact solvers of the same LP (or one solver twice, or a plan and its re-simulation):
 #: float64 sums over at most 720 steps of terms ≤ 1 € round to ~1e-13 €.
@@ -86,6 +87,13 @@ def net_load(station, braking_kwh, mode) -> np.ndarray:
     return station.dt_h * (station.inputs.demand_kw[1:] + uv) - braking_kwh[1:]
 
 
+def bound_chain(station, soc0_kwh=None) -> BatteryChain:
+    """The battery chain as the bracket builds it: the day's prices, no tie-break, the leftmost minimizer."""
+    data = dynamics.stage_data(station)
+    return BatteryChain(data, data.price_eur_per_kwh, data.soc0_kwh if soc0_kwh is None else soc0_kwh,
+                        throughput_penalty_eur_per_kwh=0.0, tie_break="lowest-soc")
+
+
 def linprog_battery(station, x, energy_price=None) -> float:
     """min Σ p_t e_t, e_t ≥ x_t + Δ(u⁺ + u⁻), e ≥ 0, over the battery (the MILP's split form), by linprog.
 
@@ -117,21 +125,23 @@ def linprog_battery(station, x, energy_price=None) -> float:
 # -- the battery with the ventilation fixed --------------------------------------------------
 
 
-def test_battery_matches_linprog_and_the_mpc_solver(station, days):
-    """Full day, two schedules: the value equals linprog's and ems_core.mpc.battery's (an independent
-    implementation); the plan re-simulates to the money it claims."""
+def test_battery_matches_linprog_and_the_numpy_twin(station, days):
+    """Full day, two schedules: the value equals linprog's and the NumPy twin's
+    (tests/_reference_battery.py); the plan re-simulates to the money it claims."""
     rng = np.random.default_rng(2)
     T = station.n_steps
     for w, mode in ((days[0], np.ones(T, dtype=int)), (days[1], rng.integers(0, 2, T))):
         x = net_load(station, w, mode)
-        day = battery_money_day(station, x)
-        assert day.money_eur == pytest.approx(day.value_eur, abs=EXACT_TOL_EUR)
-        assert day.money_eur == pytest.approx(linprog_battery(station, x), abs=LINPROG_TOL_EUR)
-        other = mpc_battery.solve_battery(station.inputs.price_eur_per_kwh[1:], x, station.battery.initial_soc_kwh,
-                                          station, throughput_penalty_eur_per_kwh=0.0)
-        assert day.money_eur == pytest.approx(other.cost_eur, abs=EXACT_TOL_EUR)
+        day = bound_chain(station).plan(x)
+        assert day.cost_eur == pytest.approx(day.value_eur, abs=EXACT_TOL_EUR)
+        assert day.cost_eur == pytest.approx(linprog_battery(station, x), abs=LINPROG_TOL_EUR)
+        data = dynamics.stage_data(station)
+        other = solve_battery_reference(data.price_eur_per_kwh, x, data.soc0_kwh, data.battery,
+                                        throughput_penalty_eur_per_kwh=0.0, tie_break="lowest-soc")
+        assert day.cost_eur == pytest.approx(other.cost_eur, abs=EXACT_TOL_EUR)
+        assert day.value_eur == pytest.approx(other.value_eur, abs=EXACT_TOL_EUR)
         tr = dynamics.simulate(station, day.battery_kw, mode, w)
-        assert float(tr.money_eur.sum()) == pytest.approx(day.money_eur, abs=EXACT_TOL_EUR)
+        assert float(tr.money_eur.sum()) == pytest.approx(day.cost_eur, abs=EXACT_TOL_EUR)
         np.testing.assert_allclose(tr.soc_kwh, day.soc_kwh, atol=1e-9)
 
 
@@ -142,9 +152,9 @@ def test_battery_closed_forms(station, case):
     T = station.n_steps
     x = np.full(T, 2.0) if case == "deficit" else np.full(T, -1.0)
     s = station.replace(timetable__price_offpeak_eur_per_kwh=0.08, timetable__price_peak_eur_per_kwh=0.08)
-    day = battery_money_day(s, x)
+    day = bound_chain(s).plan(x)
     expected = 0.08 * x.sum() if case == "deficit" else 0.0
-    assert day.money_eur == pytest.approx(expected, abs=EXACT_TOL_EUR)
+    assert day.cost_eur == pytest.approx(expected, abs=EXACT_TOL_EUR)
     if case == "deficit":
         np.testing.assert_array_equal(day.battery_kw, 0.0)
 
@@ -155,22 +165,22 @@ def test_battery_duals_close_the_duality_gap(station, days):
     p = station.inputs.price_eur_per_kwh[1:]
     for w, mode in ((days[0], np.zeros(T, dtype=int)), (days[1], np.ones(T, dtype=int))):
         x = net_load(station, w, mode)
-        day = battery_money_day(station, x)
+        day = bound_chain(station).plan(x, duals=True)
         mu = day.energy_price_eur_per_kwh
         assert np.all(mu >= 0.0) and np.all(mu <= p)
-        lin = battery_linear_value(station, mu)
-        assert float(mu @ x) + lin == pytest.approx(day.money_eur, abs=EXACT_TOL_EUR)
+        lin = bound_chain(station).linear_value(mu)
+        assert float(mu @ x) + lin == pytest.approx(day.cost_eur, abs=EXACT_TOL_EUR)
         assert lin == pytest.approx(linprog_battery(station, x, energy_price=mu), abs=LINPROG_TOL_EUR)
 
 
 def test_battery_refuses_bad_input(station):
-    chain = BatteryChain(station)
+    chain = bound_chain(station)
     with pytest.raises(ValueError, match="net load"):
-        chain.money(np.zeros(3))
+        chain.plan(np.zeros(3))
     with pytest.raises(ValueError, match="non-negative"):
         chain.linear_value(np.full(station.n_steps, -1.0))
     with pytest.raises(ValueError, match="SoC window"):
-        BatteryChain(station, soc0_kwh=station.battery.soc_max_kwh + 1.0)
+        bound_chain(station, soc0_kwh=station.battery.soc_max_kwh + 1.0)
 
 
 # -- the priced ventilation ------------------------------------------------------------------
@@ -265,7 +275,7 @@ def test_bracket_plan_resimulates_and_lower_bounds_other_plans(station, days):
         others = [greedy, ref]
         for _ in range(4):  # random schedules, each with its exact battery
             m = rng.integers(0, 2, T)
-            bat = battery_money_day(station, net_load(station, w, m))
+            bat = bound_chain(station).plan(net_load(station, w, m))
             others.append(float(dynamics.simulate(station, bat.battery_kw, m, w).objective))
         assert all(br.lower_eur <= o for o in others)
         assert br.upper_eur <= min(others)

@@ -1,5 +1,6 @@
-"""The fast exact MPC solve ("enum-dp"): the battery DP against hand optima, its NumPy twin and
-linprog; the whole solve against the paper's MILP in CBC on the horizons an MPC day meets."""
+"""The fast exact MPC solve ("enum-dp"): the battery chain against hand optima, its NumPy twin
+(tests/_reference_battery.py) and linprog; the whole solve against the paper's MILP in CBC on the
+horizons an MPC day meets."""
 
 from __future__ import annotations
 
@@ -8,12 +9,15 @@ import pytest
 from scipy.optimize import linprog
 
 from ems_core import policies, scenarios
+from ems_core.dynamics import BatteryParams, stage_data
 from ems_core.mpc import MpcPolicy, build_mpc_policy, make_forecaster, milp
-from ems_core.mpc.battery import TIE_BREAKS, BatteryLimits, solve_battery, solve_battery_reference
+from ems_core.mpc.battery import TIE_BREAKS, solve_battery
 from ems_core.mpc.controller import make_solver
 from ems_core.mpc.enumdp import ENUM_DP_MAX_BLOCKS, EnumDpSolver, solve_enum_dp
 from ems_core.profiles import get_profile
 from ems_core.station import default_station
+
+from _reference_battery import solve_battery_reference
 
 #: Hand optima are sums of a few round numbers: equal up to a few ulps of O(1-10) values.
 HAND_TOL = 1e-12
@@ -43,11 +47,11 @@ INSTANCE_SEED = 2024
 QUICK_EVERY = 6
 
 
-def lossless(**changes) -> BatteryLimits:
+def lossless(**changes) -> BatteryParams:
     kw = dict(dt_h=1.0, soc_min_kwh=0.0, soc_max_kwh=10.0, power_min_kw=-10.0, power_max_kw=10.0,
               charge_efficiency=1.0, discharge_efficiency=1.0)
     kw.update(changes)
-    return BatteryLimits(**kw)
+    return BatteryParams(**kw)
 
 
 # -- the battery DP on problems solved on paper ------------------------------------------------
@@ -133,8 +137,14 @@ def test_battery_input_errors():
         solve_battery([1.0], [0.0], 10.5, lim)
     with pytest.raises(ValueError, match="same length"):
         solve_battery([1.0, 2.0], [0.0], 0.0, lim)
-    with pytest.raises(ValueError, match="efficiency"):
-        lossless(charge_efficiency=1.2)
+    with pytest.raises(ValueError, match="charge_efficiency must lie in"):
+        solve_battery([1.0], [0.0], 0.0, lossless(charge_efficiency=1.2))
+    with pytest.raises(ValueError, match="power_min_kw ≤ 0 ≤ power_max_kw"):
+        solve_battery([1.0], [0.0], 0.0, lossless(power_min_kw=1.0))
+    with pytest.raises(ValueError, match="soc_min_kwh ≤ soc_max_kwh"):
+        solve_battery([1.0], [0.0], 0.0, lossless(soc_min_kwh=11.0))
+    with pytest.raises(ValueError, match="finite"):
+        solve_battery([1.0], [0.0], 0.0, lossless(dt_h=float("nan")))
     with pytest.raises(ValueError, match="tie_break"):
         solve_battery([1.0], [0.0], 0.0, lim, tie_break="later")
 
@@ -147,7 +157,7 @@ def random_instance(rng, trial):
     prices, loads of both signs, Δ of 1 h or 2 min, lossy or not, SoC anywhere in its window."""
     h = int(rng.integers(1, 13))
     dt = float(rng.choice([1.0, 1 / 30]))
-    lim = BatteryLimits(dt, float(rng.uniform(0, 2)), float(3 + rng.uniform(0, 5)), float(-rng.uniform(0.5, 5) / dt),
+    lim = BatteryParams(dt, float(rng.uniform(0, 2)), float(3 + rng.uniform(0, 5)), float(-rng.uniform(0.5, 5) / dt),
                         float(rng.uniform(0.5, 5) / dt), float(rng.choice([1.0, 0.95, 0.9])),
                         float(rng.choice([1.0, 0.95, 0.8])))
     p = rng.choice([0.0545, 0.0817], size=h) if trial % 2 else rng.uniform(0, 1, size=h)
@@ -157,7 +167,7 @@ def random_instance(rng, trial):
     return p, L, s0, lim, eps
 
 
-def linprog_battery(p, L, s0, lim: BatteryLimits, eps: float) -> float:
+def linprog_battery(p, L, s0, lim: BatteryParams, eps: float) -> float:
     """The LP as the MILP writes it (split u⁺, u⁻, grid e ≥ balance, e ≥ 0), by linprog."""
     h, dt = p.size, lim.dt_h
     # columns [u⁺ | u⁻ | s_1..h | e]
@@ -211,16 +221,20 @@ def test_battery_equals_linprog():
         np.testing.assert_allclose(bp.grid_kwh, np.maximum(L + lim.dt_h * u, 0.0), atol=1e-12)
 
 
-def test_battery_from_station_matches_station_limits():
+def test_battery_from_the_station_record_is_its_battery():
+    """A StageData gives the chain its BatteryParams, the station's own numbers."""
     st = default_station()
-    lim = BatteryLimits.from_station(st)
-    assert lim.soc_step_range_kwh == (st.dt_h * st.battery.power_min_kw / st.battery.discharge_efficiency,
-                                      st.dt_h * st.battery.charge_efficiency * st.battery.power_max_kw)
+    data = stage_data(st)
+    b = st.battery
+    assert data.battery == (st.dt_h, b.soc_min_kwh, b.soc_max_kwh, b.power_min_kw, b.power_max_kw,
+                            b.charge_efficiency, b.discharge_efficiency)
     p = st.inputs.price_eur_per_kwh[1:31]
     L = np.random.default_rng(3).normal(1.0, 2.0, 30)
-    a = solve_battery(p, L, 30.0, st)
-    b = solve_battery(p, L, 30.0, lim)
-    np.testing.assert_array_equal(a.battery_kw, b.battery_kw)
+    a = solve_battery(p, L, 30.0, data)
+    c = solve_battery(p, L, 30.0, data.battery)
+    np.testing.assert_array_equal(a.battery_kw, c.battery_kw)
+    with pytest.raises(TypeError, match="BatteryParams or a StageData"):
+        solve_battery(p, L, 30.0, st)
 
 
 # -- the whole block problem ----------------------------------------------------------------------
@@ -242,14 +256,14 @@ def test_enum_dp_each_schedule_equals_linprog_plus_pm10(station):
     solver = EnumDpSolver()
     plan = solver.solve(d)
     A, B = dynamics.pm10_coefficients(station)
-    lim = BatteryLimits.from_station(station)
+    lim = d.stage.battery
     uv = np.asarray(station.ventilation.powers_kw)
     for code in range(2**d.n_blocks):
         mode = (code >> d.block) & 1
         c, pm = d.pm10_0_ugm3, 0.0
         for j in range(h):
             c = A[t0 + j, mode[j]] * c + B[t0 + j, mode[j]]
-            pm += d.lam * c
+            pm += d.stage.pm10_price * c
         net = station.dt_h * (station.inputs.demand_kw[t0 + 1 : t0 + h + 1] + uv[mode]) - d.braking_kwh
         ref = pm + linprog_battery(d.price, net, d.soc0_kwh, lim, d.throughput_penalty)
         assert abs(solver.last_totals[code] - ref) <= LINPROG_TOL_EUR, code
@@ -268,7 +282,7 @@ def test_enum_dp_refuses_too_many_blocks(station):
 
 def eps_objective(d: milp.HorizonData, plan: milp.Plan) -> float:
     """What both solvers minimize: Σ L plus the tie-break ε Δ Σ (u⁺ − u⁻)."""
-    return plan.objective + d.throughput_penalty * d.dt_h * float(np.sum(plan.charge_kw - plan.discharge_kw))
+    return plan.objective + d.throughput_penalty * d.stage.dt_h * float(np.sum(plan.charge_kw - plan.discharge_kw))
 
 
 def milp_with_first_controls(d: milp.HorizonData, plan: milp.Plan, n: int) -> float:
@@ -287,7 +301,7 @@ def milp_with_first_controls(d: milp.HorizonData, plan: milp.Plan, n: int) -> fl
     import pulp
 
     assert prob.sol_status == pulp.LpSolutionOptimal
-    return float(sum(d.price[j] * v["e"][j].value() + d.lam * v["c"][j].value() for j in range(d.h)))
+    return float(sum(d.price[j] * v["e"][j].value() + d.stage.pm10_price * v["c"][j].value() for j in range(d.h)))
 
 
 @pytest.fixture(scope="module")
@@ -354,10 +368,10 @@ def test_real_instances_plans_resimulate(station, real_instances):
         np.testing.assert_allclose(plan.soc_kwh[1:], dynamics.soc_next(station, plan.soc_kwh[:-1], plan.battery_kw),
                                    atol=1e-12)
         assert plan.complementarity_kw == 0.0
-        assert np.all(plan.battery_kw <= d.power_max_kw) and np.all(plan.battery_kw >= d.power_min_kw)
-        grid = d.base_load_kwh + d.vent_extra_kwh * plan.mode + d.dt_h * plan.battery_kw - d.braking_kwh
+        assert np.all(plan.battery_kw <= d.stage.power_max_kw) and np.all(plan.battery_kw >= d.stage.power_min_kw)
+        grid = d.base_load_kwh + d.vent_extra_kwh * plan.mode + d.stage.dt_h * plan.battery_kw - d.braking_kwh
         np.testing.assert_allclose(plan.grid_kwh, np.maximum(grid, 0.0), atol=1e-12)
-        assert plan.objective == pytest.approx(float(d.price @ plan.grid_kwh + d.lam * plan.pm10_ugm3[1:].sum()),
+        assert plan.objective == pytest.approx(float(d.price @ plan.grid_kwh + d.stage.pm10_price * plan.pm10_ugm3[1:].sum()),
                                                rel=1e-13)
 
 

@@ -11,6 +11,8 @@ from ems_core.mpc.enumdp import solve_enum_dp
 from ems_core.mpc.highs import HighsSolver
 from ems_core.station import default_station
 
+from _hand_problems import hand_horizon
+
 #: Primal feasibility of HiGHS and CBC is 1e-7 on rows whose entries are O(1-100):
 #: values compared against a hand optimum may be off by that, times the row scale.
 VALUE_TOL = 1e-6
@@ -58,7 +60,7 @@ def hand_problem(**changes) -> milp.HorizonData:
         soc_max_kwh=10.0, power_min_kw=-10.0, power_max_kw=10.0,
     )
     kw.update(changes)
-    return milp.HorizonData(**kw)
+    return hand_horizon(**kw)
 
 
 @pytest.mark.parametrize("name", SOLVERS)

@@ -26,6 +26,8 @@ from ems_core.mpc.enumdp import _code_costs, solve_enum_dp
 from ems_core.mpc.highs import HighsSolver
 from ems_core.station import default_station
 
+from _hand_problems import hand_horizon
+
 #: Primal feasibility of HiGHS and CBC is 1e-7 on rows of O(1-100) entries: an optimum
 #: worked by hand is met to that times the row scale.
 VALUE_TOL = 1e-6
@@ -170,7 +172,7 @@ def forced_switch_problem(**changes) -> milp.HorizonData:
         throughput_penalty=milp.THROUGHPUT_PENALTY_EUR_PER_KWH, prev_mode=0,
     )
     kw.update(changes)
-    return milp.HorizonData(**kw)
+    return hand_horizon(**kw)
 
 
 MILP_SOLVERS = ["cbc", "pulp-highs", "highspy"]
@@ -234,7 +236,7 @@ def test_hand_milp_dwell(name):
 def wear_problem(wear_eur_per_kwh: float) -> milp.HorizonData:
     """Two steps of one hour, prices (1, 3) €/kWh, 2 kWh of load each, nothing braked; a lossless
     battery (0..10 kWh from empty, ±10 kW); the fans cost nothing extra and PM10 nothing (λ = 0)."""
-    return milp.HorizonData(
+    return hand_horizon(
         t0=0, h=2, soc0_kwh=0.0, pm10_0_ugm3=20.0, braking_kwh=np.zeros(2), price=np.array([1.0, 3.0]),
         base_load_kwh=np.full(2, 2.0), vent_extra_kwh=0.0, A0=np.full(2, 0.5), B0=np.full(2, 10.0), gco=np.zeros(2),
         g=0.25, pm10_lo=np.array([20.0, 0.0, 0.0]), pm10_hi=np.array([20.0, 100.0, 100.0]), block=np.arange(2),
@@ -327,21 +329,21 @@ def random_operable_instance(station, rng) -> milp.HorizonData:
                           rng.gamma(2.0, 0.8, h), block_steps=int(rng.integers(-(-h // 10), 6)))  # ≤ 10 blocks
     prev = int(rng.integers(-1, 2))
     dwell = int(rng.integers(1, 8))
-    return dataclasses.replace(
-        d, switch_cost_eur=float(rng.choice([0.0, 0.01, 0.05, 0.3])), min_dwell_steps=dwell,
-        wear_cost_eur_per_kwh=float(rng.choice([0.0, 0.02, 0.1])), prev_mode=prev,
-        held_steps=int(rng.integers(0, dwell)) if prev >= 0 else 0)
+    stage = dataclasses.replace(d.stage, switch_cost_eur=float(rng.choice([0.0, 0.01, 0.05, 0.3])),
+                                min_dwell_steps=dwell, wear_cost_eur_per_kwh=float(rng.choice([0.0, 0.02, 0.1])))
+    return dataclasses.replace(d, stage=stage, prev_mode=prev, held_steps=int(rng.integers(0, dwell)) if prev >= 0 else 0)
 
 
 def assert_operable(d: milp.HorizonData, plan: milp.Plan):
     """The plan keeps the dwell (the reference's definition) and its objective counts its switches and wear."""
-    costs = code_costs_reference(d.block, d.prev_mode, d.held_steps, d.min_dwell_steps, 1.0)
+    st = d.stage
+    costs = code_costs_reference(d.block, d.prev_mode, d.held_steps, st.min_dwell_steps, 1.0)
     code = int(np.sum(plan.mode[np.searchsorted(d.block, np.arange(d.n_blocks))] << np.arange(d.n_blocks)))
     assert np.isfinite(costs[code]), "the plan breaks the dwell"
-    assert plan.switch_cost_eur == pytest.approx(d.switch_cost_eur * costs[code], abs=1e-12)
-    throughput = d.dt_h * float(np.sum(plan.charge_kw - plan.discharge_kw))
-    assert plan.wear_cost_eur == pytest.approx(d.wear_cost_eur_per_kwh * throughput, abs=1e-9)
-    money_pm10 = float(d.price @ plan.grid_kwh + d.lam * plan.pm10_ugm3[1:].sum())
+    assert plan.switch_cost_eur == pytest.approx(st.switch_cost_eur * costs[code], abs=1e-12)
+    throughput = st.dt_h * float(np.sum(plan.charge_kw - plan.discharge_kw))
+    assert plan.wear_cost_eur == pytest.approx(st.wear_cost_eur_per_kwh * throughput, abs=1e-9)
+    money_pm10 = float(d.price @ plan.grid_kwh + st.pm10_price * plan.pm10_ugm3[1:].sum())
     assert plan.objective == pytest.approx(money_pm10 + plan.switch_cost_eur + plan.wear_cost_eur, abs=1e-9)
 
 
@@ -360,7 +362,8 @@ def test_enum_dp_equals_milp_with_switching_dwell_and_wear(station):
             assert abs(fast.objective - ref.objective) <= AGREE_TOL_EUR, (trial, fast.objective, ref.objective)
         assert_operable(d, fast)
         assert_operable(d, refs[0])
-        free = solve_enum_dp(dataclasses.replace(d, switch_cost_eur=0.0, min_dwell_steps=1, wear_cost_eur_per_kwh=0.0))
+        free = solve_enum_dp(dataclasses.replace(d, stage=dataclasses.replace(
+            d.stage, switch_cost_eur=0.0, min_dwell_steps=1, wear_cost_eur_per_kwh=0.0)))
         changed += not (np.array_equal(free.mode, fast.mode) and np.allclose(free.battery_kw, fast.battery_kw))
     assert changed >= n // 4, f"the costs changed the plan on {changed} of {n} instances only"
 
@@ -371,7 +374,7 @@ def test_highs_enum_with_carried_in_dwell(station):
     for _ in range(10):
         d = random_operable_instance(station, rng)
         d = dataclasses.replace(d, prev_mode=1 - int(solve_enum_dp(d).mode[0]), held_steps=min(3, d.h),
-                                min_dwell_steps=max(4, d.min_dwell_steps))
+                                stage=dataclasses.replace(d.stage, min_dwell_steps=max(4, d.stage.min_dwell_steps)))
         if d.n_blocks > 6:
             continue
         fast, lp = solve_enum_dp(d), HighsSolver(time_limit_s=60.0, mip_gap=REFERENCE_GAP).solve_enumerate(d)
@@ -384,7 +387,7 @@ def test_horizon_data_reads_the_station_and_the_previous_mode(station):
     st = station.replace(ventilation__switch_cost_eur=0.2, ventilation__min_dwell_steps=10,
                          battery__wear_cost_eur_per_kwh=0.03)
     d = milp.horizon_data(st, 100, 30, 30.0, 80.0, np.ones(30), block_steps=5, prev_mode=1, steps_in_mode=4)
-    assert (d.switch_cost_eur, d.min_dwell_steps, d.wear_cost_eur_per_kwh) == (0.2, 10, 0.03)
+    assert (d.stage.switch_cost_eur, d.stage.min_dwell_steps, d.stage.wear_cost_eur_per_kwh) == (0.2, 10, 0.03)
     assert (d.prev_mode, d.held_steps, d.held_blocks) == (1, 6, 2)
     assert milp.horizon_data(st, 100, 30, 30.0, 80.0, np.ones(30), prev_mode=0).held_steps == 0  # held long enough
     assert milp.horizon_data(st, 0, 30, 30.0, 80.0, np.ones(30)).prev_mode == -1  # the day's first step

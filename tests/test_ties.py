@@ -92,7 +92,7 @@ def test_enum_dp_gives_a_tie_between_schedules_to_the_first_code():
 
     st = default_station()
     d = milp.horizon_data(st, 400, 30, 40.0, 90.0, np.full(30, 1.0), block_steps=10)
-    d = dataclasses.replace(d, vent_extra_kwh=0.0, lam=1e-18)
+    d = dataclasses.replace(d, vent_extra_kwh=0.0, stage=dataclasses.replace(d.stage, pm10_price=1e-18))
     solver = EnumDpSolver()
     plan = solver.solve(d)
     totals = solver.last_totals

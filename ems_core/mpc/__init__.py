@@ -8,8 +8,8 @@
   and :class:`ForesightBracketPolicy`, which plays the bracket's plan.
 * :mod:`~ems_core.mpc.foresight_bounds`: :func:`foresight_bracket`, a valid lower bound and a feasible
   plan of the clairvoyant optimum without a MILP, for the paper's model (a station with switching,
-  dwell or wear costs raises :class:`UnsupportedStation`) (:mod:`~ems_core.mpc.foresight_battery`: the exact
-  day-long battery with its duals; :mod:`~ems_core.mpc.foresight_ventilation`: the priced ventilation DP).
+  dwell or wear costs raises :class:`UnsupportedStation`) (:mod:`~ems_core.mpc.battery`: the exact
+  battery chain with its duals; :mod:`~ems_core.mpc.foresight_ventilation`: the priced ventilation DP).
 * :mod:`~ems_core.mpc.foresight_milp`: the clairvoyant MILP to a gap with no time limit, started from
   the bracket's plan (the check on a subsample).
 

@@ -1,145 +1,91 @@
-"""The battery problem with the ventilation fixed, solved exactly by convex piecewise-linear DP.
+"""The exact 1-D battery chain: one backward slope merge, one forward walk, and their duals.
 
-Once the ventilation schedule of a horizon is fixed, the PM10 trajectory is
-fixed too (it does not depend on the battery), and what is left of the
-deterministic problem of :mod:`ems_core.mpc.milp` is one battery over ``h``
-steps. With ``L_j`` the *net load* (kWh per step: demand and fans minus the
-braking energy, either sign; the grid energy with the battery idle)::
-
-    min   Σ_j  p_j (L_j + Δ(u⁺_j + u⁻_j))^+  +  ε Δ (u⁺_j − u⁻_j)
-    s.t.  s_{j+1} = s_j + Δ (ρ_c u⁺_j + u⁻_j / ρ_d),   s_min ≤ s_{j+1} ≤ s_max,
-          0 ≤ u⁺_j ≤ ū,   u_ ≤ u⁻_j ≤ 0
-
-(``ε`` is the tie-break :data:`ems_core.mpc.milp.THROUGHPUT_PENALTY_EUR_PER_KWH`; a battery
-wear cost ``w`` per kWh of throughput ``Δ |u|`` has the same form, and the MPC passes
-``ε + w`` in its place).
-This module solves it for any horizon, prices and net loads
-(:func:`solve_battery`); :mod:`ems_core.mpc.enumdp` uses it once per
-ventilation schedule.
-
-**One variable a step.** Write ``x_j = s_{j+1} − s_j`` (kWh of SoC). For a
-given ``x_j``, moving ``u⁺`` and ``u⁻`` up together (``du⁻ = −ρ_c ρ_d du⁺``)
-keeps ``x_j`` and raises both the grid term (by ``(1 − ρ_c ρ_d) Δ du⁺ ≥ 0``)
-and the tie-break (by ``(1 + ρ_c ρ_d) ε Δ du⁺ > 0``), so with ``ε > 0`` the
-optimal split is the complementary one and the step costs::
-
-    f_j(x) = p_j (L_j + g(x))^+ + ε |g(x)|,    g(x) = x / ρ_c (x ≥ 0),  ρ_d x (x < 0),
-
-``g(x) = Δ u`` being the energy the battery takes from the bus. ``f_j`` is
-convex and piecewise linear on ``[x_lo, x_hi] = [Δ u_ / ρ_d, Δ ρ_c ū]``, with at
-most two kinks (``x = 0`` and where ``L_j + g(x) = 0``), as long as ``p_j ≥ 0``,
-``ε ≥ 0`` and ``ρ_c ρ_d ≤ 1`` (checked). (With ``ε = 0`` the same ``f_j`` is
-still the problem's value for each ``x``: a split that wastes energy never
-costs less.)
-
-**Backward.** ``V_h = 0`` and
-``V_j(s) = min { f_j(x) + V_{j+1}(s + x) : x ∈ [x_lo, x_hi], s + x ∈ [s_min, s_max] }``.
-``V_j`` is the infimal convolution of ``V_{j+1}`` with ``w ↦ f_j(−w)``, cut to
-``[s_min, s_max]``; the infimal convolution of two convex piecewise-linear
-functions adds their epigraphs, so its segments are the two lists of
-segments merged by slope. Each ``V_j`` is stored as its value at ``s_min``
-and its segments (length, slope), slopes increasing: no grid, no
-approximation, each step adds at most three segments (equal slopes are
-merged), so ``V_j`` has at most ``1 + 3 (h − j)`` of them.
-
-**Forward.** From ``s_j``, the control minimizes the convex piecewise-linear
-``φ(x) = f_j(x) + V_{j+1}(s_j + x)`` over the feasible ``x``; a walk over
-``φ``'s pieces finds the interval of minimizers. Where it is not a single
-point (ties: with the station's two-level tariff, "discharge now" and
-"discharge at the next step" often cost the same), ``tie_break`` picks one
-(:data:`TIE_BREAKS`): ``"nearest-idle"`` (the default) the minimizer closest
-to ``x = 0``, ``"lowest-soc"`` the smallest ``x`` (discharge early, charge
-late), ``"highest-soc"`` the largest. Any minimizer is optimal
-(``V_{j+1}`` is exact), so the plan's cost is the same; in closed loop, where
-only the first controls are played before re-planning on a new forecast, the
-choice matters a little (``benchmarks/bench_mpc.py`` compares the three).
-
-**Exact.** Every operation is a sum, a product, a comparison or a merge of
-the problem's own numbers: the solution is the LP's optimum up to floating
-point rounding (the tests check it against ``scipy.optimize.linprog`` and
-CBC). Work ``O(h · n)`` with ``n`` the segments of the value functions (few:
-a segment's slope is one of a handful per price level), memory ``O(h²)`` in
-the worst case. It cannot fail or time out on valid input.
-
-:func:`solve_battery_reference` is a slow pure-NumPy twin (argsort instead of
-merge, candidate evaluation instead of the slope walk) for the tests.
+With the ventilation fixed, the MPC's horizon problem (:mod:`ems_core.mpc.enumdp`) and the
+clairvoyant bracket's day (:mod:`ems_core.mpc.foresight_bounds`) both leave one battery whose
+stage costs are convex and piecewise linear in the SoC change. This module solves that chain
+exactly, without a grid: :func:`solve_battery` once, :class:`BatteryChain` many times on one
+horizon. The derivation, the tie rules and the duals: docs/mpc.md, "The battery chain".
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 
 from ems_core._jit import jit
-from ems_core.dynamics import SOC_ROUNDING_TOL_KWH, power_for_soc_change_kw
+from ems_core.dynamics import SOC_ROUNDING_TOL_KWH, BatteryParams, StageData, power_for_soc_change_kw
 from ems_core.mpc.milp import THROUGHPUT_PENALTY_EUR_PER_KWH
 
-#: Tie rules of the forward pass (module doc) and their kernel codes.
+#: Tie rules of the forward walk among equally cheap SoC changes, and their kernel codes.
 TIE_BREAKS = {"lowest-soc": 0, "nearest-idle": 1, "highest-soc": 2}
+#: Stage costs of a chain: the money ``p (L + g)^+ + ε |g|`` or the bound's linear ``μ g``.
+MONEY, LINEAR = 0, 1
+#: A grid energy |E_j| below this (kWh) counts as balanced (E_j = 0) when the energy price is
+#: read off a plan: the forward walk lands on E_j = 0 through a product and a sum of O(1) kWh
+#: values, exact to ~1e-15; 1e-9 kWh is far above that and far below any energy that matters.
+BALANCE_TOL_KWH = 1e-9
+#: A SoC (kWh) within this of a kink counts as on it when a subgradient is read: positions are
+#: sums of a few O(10) kWh lengths, exact to ~1e-14.
+KINK_TOL_KWH = 1e-12
 
 
-@dataclass(frozen=True)
-class BatteryLimits:
-    """Everything of the battery the problem needs (kWh, kW, h)."""
+class StageCosts(NamedTuple):
+    """The stage costs ``f_j`` of one chain, as one Numba argument."""
 
-    dt_h: float
-    soc_min_kwh: float
-    soc_max_kwh: float
-    power_min_kw: float  # ≤ 0
-    power_max_kw: float  # ≥ 0
-    charge_efficiency: float  # ρ_c in (0, 1]
-    discharge_efficiency: float  # ρ_d in (0, 1]
-
-    def __post_init__(self):
-        vals = (self.dt_h, self.soc_min_kwh, self.soc_max_kwh, self.power_min_kw, self.power_max_kw,
-                self.charge_efficiency, self.discharge_efficiency)
-        if not all(np.isfinite(vals)):
-            raise ValueError(f"battery limits must be finite, got {self}")
-        if self.dt_h <= 0:
-            raise ValueError(f"dt_h must be positive, got {self.dt_h}")
-        if self.soc_min_kwh > self.soc_max_kwh:
-            raise ValueError(f"need soc_min_kwh ≤ soc_max_kwh, got {self.soc_min_kwh} > {self.soc_max_kwh}")
-        if not self.power_min_kw <= 0.0 <= self.power_max_kw:
-            raise ValueError(f"need power_min_kw ≤ 0 ≤ power_max_kw, got {self.power_min_kw}, {self.power_max_kw}")
-        for name in ("charge_efficiency", "discharge_efficiency"):
-            if not 0.0 < getattr(self, name) <= 1.0:
-                raise ValueError(f"{name} must lie in (0, 1], got {getattr(self, name)}")
-
-    @classmethod
-    def from_station(cls, station) -> "BatteryLimits":
-        b = station.battery
-        return cls(station.dt_h, b.soc_min_kwh, b.soc_max_kwh, b.power_min_kw, b.power_max_kw,
-                   b.charge_efficiency, b.discharge_efficiency)
-
-    @property
-    def soc_step_range_kwh(self) -> tuple[float, float]:
-        """[x_lo, x_hi]: the SoC change one step of full discharge / charge makes."""
-        return (self.dt_h * self.power_min_kw / self.discharge_efficiency,
-                self.dt_h * self.charge_efficiency * self.power_max_kw)
+    kind: int  # MONEY: p_j (L_j + g(x))^+ + ε |g(x)|;  LINEAR: μ_j g(x)
+    price: np.ndarray  # (h,) p_j (MONEY) or μ_j (LINEAR), €/kWh
+    net_load: np.ndarray  # (h,) L_j, kWh: the grid energy with the battery idle (read by MONEY only)
+    eps: float  # ε, € per kWh through the battery (MONEY only)
 
 
-@dataclass(frozen=True)
-class BatteryPlan:
-    """The optimal battery schedule over the horizon."""
+class ChainWork(NamedTuple):
+    """The value functions ``V_0..V_h`` of a chain of h steps, and the kernels' scratch."""
 
-    battery_kw: np.ndarray  # (h,) u_j, the net power (u⁺ or u⁻, never both)
-    soc_kwh: np.ndarray  # (h+1,) s_0..s_h
-    grid_kwh: np.ndarray  # (h,) (L_j + Δ u_j)^+, the energy bought
-    cost_eur: float  # Σ p_j grid_j, the money (no tie-break)
-    objective_eur: float  # cost_eur + ε Σ Δ|u_j|: what is minimized, recomputed from the controls
-    value_eur: float  # V_0(s_0) from the backward pass (= objective_eur up to rounding)
+    off: np.ndarray  # (h+2,) first segment of V_j in lens / slopes
+    lens: np.ndarray  # segment lengths (kWh of SoC)
+    slopes: np.ndarray  # segment slopes (€ per kWh of SoC), increasing within each V_j
+    cnt: np.ndarray  # (h+1,) number of segments of V_j
+    val: np.ndarray  # (h+1,) V_j(s_min) (€)
+    bx: np.ndarray  # (4,) breakpoints of one f_j
+    bs: np.ndarray  # (3,) slopes of one f_j
+    tl: np.ndarray  # merge buffer: lengths
+    ts: np.ndarray  # merge buffer: slopes
 
 
-# -- kernels --------------------------------------------------------------------------------
+def chain_work(h: int) -> ChainWork:
+    """Work arrays for chains of ``h`` steps.
+
+    Parameters
+    ----------
+    h : int
+        Steps of the chain (V_j has at most 1 + 3 (h − j) segments).
+
+    Returns
+    -------
+    ChainWork
+    """
+    caps = 1 + 3 * (h - np.arange(h + 1))
+    off = np.zeros(h + 2, dtype=np.int64)
+    off[1:] = np.cumsum(caps)
+    n, m = int(off[-1]), int(caps[0]) + 3
+    return ChainWork(off, np.empty(n), np.empty(n), np.zeros(h + 1, dtype=np.int64), np.zeros(h + 1),
+                     np.empty(4), np.empty(3), np.empty(m), np.empty(m))
+
+
+# -- the stage pieces -------------------------------------------------------------------------
 
 
 @jit
-def _step_pieces(p, L, xlo, xhi, rc, rd, eps, bx, bs):
-    """f_j on [xlo, xhi]: breakpoints bx[0..n] (bx[0] = xlo, bx[n] = xhi), slopes bs[0..n-1].
+def _step_range(bat):
+    """[x_lo, x_hi] (kWh of SoC): one step of full discharge and of full charge."""
+    return bat.dt_h * bat.power_min_kw / bat.discharge_efficiency, bat.dt_h * bat.charge_efficiency * bat.power_max_kw
 
-    Returns ``(n, f_j(xlo))``; ``n = 0`` when xlo = xhi.
-    """
+
+@jit
+def _money_pieces(p, L, xlo, xhi, rc, rd, eps, bx, bs):
+    """f_j = p (L + g)^+ + ε |g| on [xlo, xhi]: breakpoints bx[0..n], slopes bs[0..n-1]; returns (n, f_j(xlo))."""
     xs = -L * rc if L <= 0.0 else -L / rd  # L + g(xs) = 0
     k1 = min(0.0, xs)
     k2 = max(0.0, xs)
@@ -164,143 +110,207 @@ def _step_pieces(p, L, xlo, xhi, rc, rd, eps, bx, bs):
 
 
 @jit
-def _backward(price, net, xlo, xhi, smin, smax, rc, rd, eps, off, lens, slopes, cnt, val, bx, bs, tl, ts):
-    """V_h..V_0 into (off, lens, slopes, cnt, val): V_j is val[j] at smin, then cnt[j] segments at off[j]."""
-    h = price.size
-    width = smax - smin
-    o = off[h]
-    if width > 0.0:
-        lens[o] = width
-        slopes[o] = 0.0
-        cnt[h] = 1
-    else:
-        cnt[h] = 0
-    val[h] = 0.0
-    for j in range(h - 1, -1, -1):
-        n, f0 = _step_pieces(price[j], net[j], xlo, xhi, rc, rd, eps, bx, bs)
-        fhi = f0
-        for i in range(n):
-            fhi += bs[i] * (bx[i + 1] - bx[i])
-        # merge V_{j+1} with F(w) = f_j(-w) (f's pieces reversed, slopes negated), by slope;
-        # the merged function lives on [smin - xhi, smax - xlo] and starts at V_{j+1}(smin) + f_j(xhi)
-        on = off[j + 1]
-        nv = cnt[j + 1]
-        a = 0
-        b = 0
-        m = 0
-        while a < nv or b < n:
-            if b >= n or (a < nv and slopes[on + a] <= -bs[n - 1 - b]):
-                tl[m] = lens[on + a]
-                ts[m] = slopes[on + a]
-                a += 1
-            else:
-                i = n - 1 - b
-                tl[m] = bx[i + 1] - bx[i]
-                ts[m] = -bs[i]
-                b += 1
-            m += 1
-        # cut [smin - xhi, smin), keep [smin, smax], merging equal slopes
-        v = val[j + 1] + fhi
-        cut = xhi
-        k = 0
-        while k < m and cut > 0.0:
-            if tl[k] <= cut:
-                v += ts[k] * tl[k]
-                cut -= tl[k]
-                k += 1
-            else:
-                v += ts[k] * cut
-                tl[k] -= cut
-                cut = 0.0
-        o = off[j]
-        c = 0
-        rem = width
-        while k < m and rem > 0.0:
-            ln = min(tl[k], rem)
-            if ln > 0.0:
-                if c > 0 and slopes[o + c - 1] == ts[k]:
-                    lens[o + c - 1] += ln
-                else:
-                    lens[o + c] = ln
-                    slopes[o + c] = ts[k]
-                    c += 1
-            rem -= ln
-            k += 1
-        cnt[j] = c
-        val[j] = v
+def _linear_pieces(mu, xlo, xhi, rc, rd, bx, bs):
+    """f_j = μ g on [xlo, xhi]: slope μ ρ_d below 0, μ / ρ_c above; returns (n, f_j(xlo))."""
+    n = 0
+    bx[0] = xlo
+    if xlo < 0.0 < xhi:
+        n += 1
+        bx[n] = 0.0
+    if xhi > bx[n]:
+        n += 1
+        bx[n] = xhi
+    for i in range(n):
+        bs[i] = mu * rd if 0.5 * (bx[i] + bx[i + 1]) < 0.0 else mu / rc
+    return n, mu * rd * xlo
 
 
 @jit
-def _value_at(s, smin, o, n, lens, slopes, v0):
-    """V(s) for the function stored at offset o (n segments from smin; the last one extended)."""
-    v = v0
+def _pieces(stage, j, xlo, xhi, rc, rd, bx, bs):
+    """The pieces of f_j of ``stage`` into (bx, bs); returns (n, f_j(xlo))."""
+    if stage.kind == LINEAR:
+        return _linear_pieces(stage.price[j], xlo, xhi, rc, rd, bx, bs)
+    return _money_pieces(stage.price[j], stage.net_load[j], xlo, xhi, rc, rd, stage.eps, bx, bs)
+
+
+# -- backward: the slope merge --------------------------------------------------------------------
+
+
+@jit
+def _merge(ws, j, n):
+    """V_{j+1} and w ↦ f_j(−w) (n pieces in bx, bs) merged by slope into (tl, ts); returns their count."""
+    on = ws.off[j + 1]
+    nv = ws.cnt[j + 1]
+    a = 0
+    b = 0
+    m = 0
+    while a < nv or b < n:
+        if b >= n or (a < nv and ws.slopes[on + a] <= -ws.bs[n - 1 - b]):
+            ws.tl[m] = ws.lens[on + a]
+            ws.ts[m] = ws.slopes[on + a]
+            a += 1
+        else:
+            i = n - 1 - b
+            ws.tl[m] = ws.bx[i + 1] - ws.bx[i]
+            ws.ts[m] = -ws.bs[i]
+            b += 1
+        m += 1
+    return m
+
+
+@jit
+def _cut_below(tl, ts, m, cut, v):
+    """Drop the first ``cut`` kWh of the m merged segments, adding their cost to v; returns (first kept, v)."""
+    k = 0
+    while k < m and cut > 0.0:
+        if tl[k] <= cut:
+            v += ts[k] * tl[k]
+            cut -= tl[k]
+            k += 1
+        else:
+            v += ts[k] * cut
+            tl[k] -= cut
+            cut = 0.0
+    return k, v
+
+
+@jit
+def _keep(ws, j, k, m, width):
+    """Merged segments k..m-1, cut to ``width`` kWh, stored as V_j (equal slopes joined); returns their count."""
+    o = ws.off[j]
+    c = 0
+    rem = width
+    while k < m and rem > 0.0:
+        ln = min(ws.tl[k], rem)
+        if ln > 0.0:
+            if c > 0 and ws.slopes[o + c - 1] == ws.ts[k]:
+                ws.lens[o + c - 1] += ln
+            else:
+                ws.lens[o + c] = ln
+                ws.slopes[o + c] = ws.ts[k]
+                c += 1
+        rem -= ln
+        k += 1
+    return c
+
+
+@jit
+def _backward(bat, stage, ws):
+    """V_h..V_0 into ws: V_j is ws.val[j] at s_min, then ws.cnt[j] segments from ws.off[j]."""
+    h = stage.price.size
+    xlo, xhi = _step_range(bat)
+    rc, rd = bat.charge_efficiency, bat.discharge_efficiency
+    width = bat.soc_max_kwh - bat.soc_min_kwh
+    o = ws.off[h]
+    if width > 0.0:
+        ws.lens[o] = width
+        ws.slopes[o] = 0.0
+        ws.cnt[h] = 1
+    else:
+        ws.cnt[h] = 0
+    ws.val[h] = 0.0
+    for j in range(h - 1, -1, -1):
+        n, f0 = _pieces(stage, j, xlo, xhi, rc, rd, ws.bx, ws.bs)
+        fhi = f0
+        for i in range(n):
+            fhi += ws.bs[i] * (ws.bx[i + 1] - ws.bx[i])
+        # the merged function lives on [s_min − x_hi, s_max − x_lo] and starts at V_{j+1}(s_min) + f_j(x_hi)
+        m = _merge(ws, j, n)
+        k, v = _cut_below(ws.tl, ws.ts, m, xhi, ws.val[j + 1] + fhi)
+        ws.cnt[j] = _keep(ws, j, k, m, width)
+        ws.val[j] = v
+
+
+@jit
+def _value_at(s, smin, ws, j):
+    """V_j(s) (its last segment extended against rounding)."""
+    o = ws.off[j]
+    n = ws.cnt[j]
+    v = ws.val[j]
     z = smin
     for k in range(n):
-        ln = s - z if k == n - 1 else min(lens[o + k], s - z)
+        ln = s - z if k == n - 1 else min(ws.lens[o + k], s - z)
         if ln <= 0.0:
             break
-        v += slopes[o + k] * ln
-        z += lens[o + k]
+        v += ws.slopes[o + k] * ln
+        z += ws.lens[o + k]
     return v
 
 
+# -- forward: the walk over φ = f_j + V_{j+1}(s + ·) ---------------------------------------------
+
+
 @jit
-def _forward(price, net, xlo, xhi, smin, smax, rc, rd, eps, s0, off, lens, slopes, cnt, bx, bs, tie, x_out, soc_out):
-    """The optimal SoC changes x_out (h,) and SoC soc_out (h+1,) from s0, with V_1..V_h from _backward."""
-    h = price.size
-    inf = np.inf
+def _advance(ws, n, i, on, nv, k, zend, s, cur):
+    """Piece i of f_j and segment k of V_{j+1} (ending at zend) moved on to where ``cur`` starts."""
+    if i < n - 1 and ws.bx[i + 1] <= cur:
+        i += 1
+    if k < nv - 1 and zend - s <= cur:
+        k += 1
+        zend = zend + ws.lens[on + k] if k < nv - 1 else np.inf
+    return i, k, zend
+
+
+@jit
+def _walk_to_minimum(ws, n, i, on, nv, k, zend, s, xa, xb):
+    """From xa, the first x where φ's right slope is ≥ 0 (at most xb); returns (x, i, k, zend)."""
+    cur = xa
+    while True:
+        if ws.bs[i] + ws.slopes[on + k] >= 0.0:
+            return cur, i, k, zend
+        cur = min(ws.bx[i + 1], zend - s, xb)
+        if cur >= xb:
+            return xb, i, k, zend
+        i, k, zend = _advance(ws, n, i, on, nv, k, zend, s, cur)
+
+
+@jit
+def _walk_flat(ws, n, i, on, nv, k, zend, s, cur, xb, stop):
+    """From a minimizer ``cur``, the end of φ's flat part, or ``stop`` if that comes first."""
+    while True:
+        if ws.bs[i] + ws.slopes[on + k] > 0.0 or cur >= stop:
+            break
+        cur = min(ws.bx[i + 1], zend - s, xb)
+        if cur >= xb:
+            cur = xb
+            break
+        i, k, zend = _advance(ws, n, i, on, nv, k, zend, s, cur)
+    return min(cur, stop)
+
+
+@jit
+def _minimizer(ws, j1, n, s, smin, xa, xb, tie):
+    """The minimizer of φ on [xa, xb] (xa < xb) that the tie rule picks, V_{j+1} being V of index j1."""
+    on = ws.off[j1]
+    nv = ws.cnt[j1]
+    i = 0
+    while i < n - 1 and ws.bx[i + 1] <= xa:
+        i += 1
+    k = 0
+    zend = smin + ws.lens[on] if nv > 1 else np.inf  # the last segment is extended (rounding)
+    while k < nv - 1 and zend - s <= xa:
+        k += 1
+        zend = zend + ws.lens[on + k] if k < nv - 1 else np.inf
+    xl, i, k, zend = _walk_to_minimum(ws, n, i, on, nv, k, zend, s, xa, xb)
+    if tie == 0 or (tie == 1 and xl >= 0.0):
+        return xl
+    return _walk_flat(ws, n, i, on, nv, k, zend, s, xl, xb, 0.0 if tie == 1 else xb)
+
+
+@jit
+def _forward(bat, stage, s0, tie, ws, x_out, soc_out):
+    """SoC changes x_out (h,) and SoC soc_out (h+1,) from s0, with V_1..V_h of :func:`_backward` in ws."""
+    h = stage.price.size
+    xlo, xhi = _step_range(bat)
+    rc, rd = bat.charge_efficiency, bat.discharge_efficiency
+    smin, smax = bat.soc_min_kwh, bat.soc_max_kwh
     s = min(max(s0, smin), smax)
     soc_out[0] = s
     for j in range(h):
-        n, _ = _step_pieces(price[j], net[j], xlo, xhi, rc, rd, eps, bx, bs)
+        n, _ = _pieces(stage, j, xlo, xhi, rc, rd, ws.bx, ws.bs)
         xa = max(xlo, smin - s)
         xb = min(xhi, smax - s)
-        x = 0.0
-        if xa < xb:  # then n ≥ 1 and V_{j+1} has ≥ 1 segment
-            on = off[j + 1]
-            nv = cnt[j + 1]
-            i = 0
-            while i < n - 1 and bx[i + 1] <= xa:
-                i += 1
-            k = 0
-            zend = smin + lens[on] if nv > 1 else inf  # the last segment is extended (rounding)
-            while k < nv - 1 and zend - s <= xa:
-                k += 1
-                zend = zend + lens[on + k] if k < nv - 1 else inf
-            # first point where φ's right slope is ≥ 0
-            cur = xa
-            xl = xb
-            while True:
-                if bs[i] + slopes[on + k] >= 0.0:
-                    xl = cur
-                    break
-                cur = min(bx[i + 1], zend - s, xb)
-                if cur >= xb:
-                    xl = xb
-                    break
-                if i < n - 1 and bx[i + 1] <= cur:
-                    i += 1
-                if k < nv - 1 and zend - s <= cur:
-                    k += 1
-                    zend = zend + lens[on + k] if k < nv - 1 else inf
-            if tie == 0 or (tie == 1 and xl >= 0.0):
-                x = xl
-            else:  # walk φ's flat part from xl, up to x = 0 (tie 1) or its end (tie 2)
-                stop = 0.0 if tie == 1 else xb
-                cur = xl
-                while True:
-                    if bs[i] + slopes[on + k] > 0.0 or cur >= stop:
-                        break
-                    cur = min(bx[i + 1], zend - s, xb)
-                    if cur >= xb:
-                        cur = xb
-                        break
-                    if i < n - 1 and bx[i + 1] <= cur:
-                        i += 1
-                    if k < nv - 1 and zend - s <= cur:
-                        k += 1
-                        zend = zend + lens[on + k] if k < nv - 1 else inf
-                x = min(cur, stop)
+        x = _minimizer(ws, j + 1, n, s, smin, xa, xb, tie) if xa < xb else 0.0  # then n ≥ 1, V_{j+1} has segments
         s_new = min(max(s + x, smin), smax)
         x_out[j] = s_new - s
         s = s_new
@@ -308,160 +318,317 @@ def _forward(price, net, xlo, xhi, smin, smax, rc, rd, eps, s0, off, lens, slope
 
 
 @jit
-def _controls(x, price, net, dt, rc, rd, pmin, pmax, eps, u_out, e_out):
-    """Power, bought energy, money and tie-break term of SoC changes x."""
+def _controls(bat, stage, x, u_out, e_out):
+    """Power u_out and bought energy e_out of SoC changes x; returns (money, money + ε × throughput)."""
+    dt, rc, rd = bat.dt_h, bat.charge_efficiency, bat.discharge_efficiency
     money = 0.0
     thr = 0.0
     for j in range(x.size):
-        u = min(max(power_for_soc_change_kw(x[j], dt, rc, rd), pmin), pmax)
+        u = min(max(power_for_soc_change_kw(x[j], dt, rc, rd), bat.power_min_kw), bat.power_max_kw)
         u_out[j] = u
-        e = max(net[j] + dt * u, 0.0)
+        e = max(stage.net_load[j] + dt * u, 0.0)
         e_out[j] = e
-        money += price[j] * e
+        money += stage.price[j] * e
         thr += dt * abs(u)
-    return money, money + eps * thr
+    return money, money + stage.eps * thr
 
 
-class _Workspace:
-    """Preallocated arrays of the kernels for a horizon h (V_j has at most 1 + 3(h − j) segments)."""
-
-    def __init__(self, h: int):
-        caps = 1 + 3 * (h - np.arange(h + 1))
-        self.off = np.zeros(h + 2, dtype=np.int64)
-        self.off[1:] = np.cumsum(caps)
-        self.lens = np.empty(int(self.off[-1]))
-        self.slopes = np.empty(int(self.off[-1]))
-        self.cnt = np.zeros(h + 1, dtype=np.int64)
-        self.val = np.zeros(h + 1)
-        self.bx = np.empty(4)
-        self.bs = np.empty(3)
-        self.tl = np.empty(int(caps[0]) + 3)
-        self.ts = np.empty(int(caps[0]) + 3)
+# -- duals ------------------------------------------------------------------------------------------
 
 
-def _limits(limits) -> BatteryLimits:
-    return limits if isinstance(limits, BatteryLimits) else BatteryLimits.from_station(limits)
+@jit
+def _subgradient(z, lens, slopes, start, count):
+    """[left, right] slopes at z (from the domain's start) of a convex piecewise-linear function.
+
+    At the domain's ends the missing side is −inf / +inf: the normal cone of the bound.
+    """
+    left = -np.inf
+    right = np.inf
+    acc = 0.0
+    found = False
+    for q in range(count):
+        ln = lens[start + q]
+        if ln <= 0.0:
+            continue
+        if acc < z - KINK_TOL_KWH:
+            left = slopes[start + q]
+        if not found and acc + ln > z + KINK_TOL_KWH:
+            right = slopes[start + q]
+            found = True
+        acc += ln
+    if z <= KINK_TOL_KWH:
+        left = -np.inf
+    if not found:
+        right = np.inf
+    return left, right
 
 
-def _check(price_eur_per_kwh, net_load_kwh, soc0_kwh, lim: BatteryLimits, eps: float):
-    p = np.ascontiguousarray(price_eur_per_kwh, dtype=float)
-    L = np.ascontiguousarray(net_load_kwh, dtype=float)
-    if p.ndim != 1 or L.shape != p.shape:
-        raise ValueError(f"price and net load must be 1-D of the same length, got {p.shape} and {L.shape}")
-    if not (np.all(np.isfinite(p)) and np.all(np.isfinite(L))):
-        raise ValueError("price and net load must be finite")
-    if np.any(p < 0):
-        raise ValueError("prices must be non-negative (f_j is convex only then)")
-    if not (np.isfinite(eps) and eps >= 0):
-        raise ValueError(f"throughput penalty must be finite and non-negative, got {eps}")
-    s0 = float(soc0_kwh)
-    # an initial SoC outside the window by rounding of the simulator's SoC update is clipped; more is an error
-    if not lim.soc_min_kwh - SOC_ROUNDING_TOL_KWH <= s0 <= lim.soc_max_kwh + SOC_ROUNDING_TOL_KWH:
-        raise ValueError(f"soc0_kwh = {s0} outside [{lim.soc_min_kwh}, {lim.soc_max_kwh}]")
-    return p, L, min(max(s0, lim.soc_min_kwh), lim.soc_max_kwh)
+@jit
+def _next_price(nu, lo, hi):
+    """ν in [lo, hi] moved the least from the previous ν (the lowest allowed at the first step, ν < 0)."""
+    if hi < lo:  # rounding at a kink
+        hi = lo
+    if nu < 0.0:
+        nu = lo if lo > -np.inf else min(hi, 0.0)
+        if nu < 0.0:
+            nu = 0.0
+    return min(max(nu, lo), hi)
+
+
+@jit
+def _soc_prices(bat, stage, x, soc, ws, nu_out):
+    """SoC prices ν_{j+1} ∈ ∂f_j(x_j) ∩ −∂V_{j+1}(s_{j+1}) along the path, with V_1..V_h in ws."""
+    xlo, xhi = _step_range(bat)
+    rc, rd, smin = bat.charge_efficiency, bat.discharge_efficiency, bat.soc_min_kwh
+    pl = np.empty(3)
+    nu = -1.0
+    for j in range(x.size):
+        n, _ = _pieces(stage, j, xlo, xhi, rc, rd, ws.bx, ws.bs)
+        for i in range(n):
+            pl[i] = ws.bx[i + 1] - ws.bx[i]
+        hl, hr = _subgradient(x[j] - xlo, pl, ws.bs, 0, n)
+        vl, vr = _subgradient(soc[j + 1] - smin, ws.lens, ws.slopes, ws.off[j + 1], ws.cnt[j + 1])
+        nu = _next_price(nu, max(hl, -vr), min(hr, -vl))
+        nu_out[j] = nu
+
+
+@jit
+def _energy_prices(stage, x, nu, rc, rd, mu_out):
+    """μ_j ∈ p_j ∂(·)^+(E_j) consistent with ν_{j+1}, clipped to [0, p_j]."""
+    for j in range(x.size):
+        d = x[j]
+        e = stage.net_load[j] + (d / rc if d >= 0.0 else rd * d)
+        p = stage.price[j]
+        if e > BALANCE_TOL_KWH:
+            m = p
+        elif e < -BALANCE_TOL_KWH:
+            m = 0.0
+        elif d > 0.0:
+            m = rc * nu[j]
+        elif d < 0.0:
+            m = nu[j] / rd
+        else:
+            m = nu[j]
+        mu_out[j] = min(max(m, 0.0), p)
+
+
+# -- the Python layer --------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class BatteryPlan:
+    """The optimal battery schedule of one chain, with its duals when asked."""
+
+    battery_kw: np.ndarray  # (h,) u_j, the net power (u⁺ or u⁻, never both)
+    soc_kwh: np.ndarray  # (h+1,) s_0..s_h
+    grid_kwh: np.ndarray  # (h,) (L_j + Δ u_j)^+, the energy bought
+    cost_eur: float  # Σ p_j grid_j, the money (no tie-break)
+    objective_eur: float  # cost_eur + ε Σ Δ|u_j|: what is minimized, recomputed from the controls
+    value_eur: float  # V_0(s_0) from the backward pass (= objective_eur up to rounding)
+    energy_price_eur_per_kwh: np.ndarray | None = None  # (h,) μ_j in [0, p_j], dual of the grid row of step j
+    soc_price_eur_per_kwh: np.ndarray | None = None  # (h,) ν_{j+1}, dual of the SoC dynamics
 
 
 def tie_code(tie_break: str) -> int:
+    """The kernel code of a tie rule.
+
+    Parameters
+    ----------
+    tie_break : str
+        A key of :data:`TIE_BREAKS`.
+
+    Returns
+    -------
+    int
+    """
     try:
         return TIE_BREAKS[tie_break]
     except KeyError:
         raise ValueError(f"tie_break must be one of {sorted(TIE_BREAKS)}, got {tie_break!r}") from None
 
 
-def solve_battery(price_eur_per_kwh, net_load_kwh, soc0_kwh: float, limits, *,
-                  throughput_penalty_eur_per_kwh: float = THROUGHPUT_PENALTY_EUR_PER_KWH,
-                  tie_break: str = "nearest-idle") -> BatteryPlan:
-    """The exact optimal battery schedule (module doc) over ``h = len(price)`` steps, for any ``h``.
+def check_battery(battery: BatteryParams | StageData) -> BatteryParams:
+    """The battery record of a chain, checked.
 
-    ``price_eur_per_kwh[j]`` is the price of the energy bought at step ``j`` (``≥ 0``),
-    ``net_load_kwh[j]`` the grid energy of step ``j`` with the battery idle (``Δ(d + u^v) − b``,
-    either sign), ``limits`` a :class:`BatteryLimits` or a Station (its battery and Δ). The
-    schedule starts from ``soc0_kwh`` and has no terminal value (``V_h = 0``); ``tie_break``
-    chooses among optimal schedules (:data:`TIE_BREAKS`). Never fails or times out on valid input.
+    Parameters
+    ----------
+    battery : BatteryParams or StageData
+        The battery (h, kWh, kW), or the station record that holds it.
+
+    Returns
+    -------
+    BatteryParams
+        Finite, ``Δ > 0``, ``s_min ≤ s_max``, ``u_ ≤ 0 ≤ ū``, efficiencies in (0, 1].
     """
-    tie = tie_code(tie_break)
-    lim = _limits(limits)
-    eps = float(throughput_penalty_eur_per_kwh)
-    p, L, s0 = _check(price_eur_per_kwh, net_load_kwh, soc0_kwh, lim, eps)
-    h = p.size
-    xlo, xhi = lim.soc_step_range_kwh
-    rc, rd, smin, smax = lim.charge_efficiency, lim.discharge_efficiency, lim.soc_min_kwh, lim.soc_max_kwh
-    ws = _Workspace(h)
-    _backward(p, L, xlo, xhi, smin, smax, rc, rd, eps, ws.off, ws.lens, ws.slopes, ws.cnt, ws.val, ws.bx, ws.bs,
-              ws.tl, ws.ts)
-    value = _value_at(s0, smin, ws.off[0], ws.cnt[0], ws.lens, ws.slopes, ws.val[0])
-    x, soc = np.empty(h), np.empty(h + 1)
-    _forward(p, L, xlo, xhi, smin, smax, rc, rd, eps, s0, ws.off, ws.lens, ws.slopes, ws.cnt, ws.bx, ws.bs, tie, x, soc)
-    u, e = np.empty(h), np.empty(h)
-    money, obj = _controls(x, p, L, lim.dt_h, rc, rd, lim.power_min_kw, lim.power_max_kw, eps, u, e)
-    return BatteryPlan(u, soc, e, float(money), float(obj), float(value))
+    bat = battery.battery if isinstance(battery, StageData) else battery
+    if not isinstance(bat, BatteryParams):
+        raise TypeError(f"a battery chain takes a BatteryParams or a StageData, got {type(battery).__name__}")
+    if not all(np.isfinite(bat)):
+        raise ValueError(f"battery limits must be finite, got {bat}")
+    if bat.dt_h <= 0:
+        raise ValueError(f"dt_h must be positive, got {bat.dt_h}")
+    if bat.soc_min_kwh > bat.soc_max_kwh:
+        raise ValueError(f"need soc_min_kwh ≤ soc_max_kwh, got {bat.soc_min_kwh} > {bat.soc_max_kwh}")
+    if not bat.power_min_kw <= 0.0 <= bat.power_max_kw:
+        raise ValueError(f"need power_min_kw ≤ 0 ≤ power_max_kw, got {bat.power_min_kw}, {bat.power_max_kw}")
+    for name in ("charge_efficiency", "discharge_efficiency"):
+        if not 0.0 < getattr(bat, name) <= 1.0:
+            raise ValueError(f"{name} must lie in (0, 1], got {getattr(bat, name)}")
+    return bat
 
 
-# -- the slow reference (tests) ---------------------------------------------------------------
+def initial_soc(bat: BatteryParams, soc0_kwh: float) -> float:
+    """The chain's first SoC: ``soc0_kwh`` clipped into the window if only rounding puts it outside.
+
+    Parameters
+    ----------
+    bat : BatteryParams
+    soc0_kwh : float
+        s_0 (kWh); more than :data:`ems_core.dynamics.SOC_ROUNDING_TOL_KWH` outside the window is an error.
+
+    Returns
+    -------
+    float
+    """
+    s0 = float(soc0_kwh)
+    if not bat.soc_min_kwh - SOC_ROUNDING_TOL_KWH <= s0 <= bat.soc_max_kwh + SOC_ROUNDING_TOL_KWH:
+        raise ValueError(f"soc0_kwh = {s0} outside the SoC window [{bat.soc_min_kwh}, {bat.soc_max_kwh}]")
+    return min(max(s0, bat.soc_min_kwh), bat.soc_max_kwh)
 
 
-def _f_reference(x, p, L, rc, rd, eps):
-    g = np.where(x >= 0, x / rc, rd * x)
-    return p * np.maximum(L + g, 0.0) + eps * np.abs(g)
+class BatteryChain:
+    """Exact battery chains on fixed prices and battery, the work arrays kept between solves.
+
+    Parameters
+    ----------
+    battery : BatteryParams or StageData
+        The battery (:func:`check_battery`).
+    price_eur_per_kwh : array_like, shape (h,)
+        p_j, the price of the energy bought at step j (≥ 0, €/kWh).
+    soc0_kwh : float
+        s_0 (kWh).
+    throughput_penalty_eur_per_kwh : float
+        ε ≥ 0 (€ per kWh through the battery): the MPC's tie-break, plus any wear cost.
+    tie_break : str
+        Which minimizer the forward walk takes (:data:`TIE_BREAKS`).
+    """
+
+    def __init__(self, battery, price_eur_per_kwh, soc0_kwh: float, *,
+                 throughput_penalty_eur_per_kwh: float = THROUGHPUT_PENALTY_EUR_PER_KWH,
+                 tie_break: str = "nearest-idle"):
+        self._tie = tie_code(tie_break)
+        self.battery = check_battery(battery)
+        p = np.ascontiguousarray(price_eur_per_kwh, dtype=float)
+        if p.ndim != 1 or not np.all(np.isfinite(p)):
+            raise ValueError(f"prices must be 1-D and finite, got shape {p.shape}")
+        if np.any(p < 0):
+            raise ValueError("prices must be non-negative (f_j is convex only then)")
+        eps = float(throughput_penalty_eur_per_kwh)
+        if not (np.isfinite(eps) and eps >= 0):
+            raise ValueError(f"throughput penalty must be finite and non-negative, got {eps}")
+        self.price, self.eps = p, eps
+        self.soc0_kwh = initial_soc(self.battery, soc0_kwh)
+        self.h = p.size
+        self._ws = chain_work(self.h)
+
+    def _money(self, net_load_kwh) -> StageCosts:
+        L = np.ascontiguousarray(net_load_kwh, dtype=float)
+        if L.shape != self.price.shape or not np.all(np.isfinite(L)):
+            raise ValueError(f"price and net load must be 1-D of the same length and finite, got {self.price.shape} "
+                             f"and a net load of shape {L.shape}")
+        return StageCosts(MONEY, self.price, L, self.eps)
+
+    def _value(self, stage: StageCosts) -> float:
+        _backward(self.battery, stage, self._ws)
+        return float(_value_at(self.soc0_kwh, self.battery.soc_min_kwh, self._ws, 0))
+
+    def plan(self, net_load_kwh, *, duals: bool = False) -> BatteryPlan:
+        """The optimal schedule for one net load.
+
+        Parameters
+        ----------
+        net_load_kwh : array_like, shape (h,)
+            L_j, the grid energy of step j with the battery idle (kWh, either sign).
+        duals : bool
+            Also read the energy and SoC prices off the plan.
+
+        Returns
+        -------
+        BatteryPlan
+        """
+        stage = self._money(net_load_kwh)
+        value = self._value(stage)
+        h, bat, ws = self.h, self.battery, self._ws
+        x, soc, u, e = np.empty(h), np.empty(h + 1), np.empty(h), np.empty(h)
+        _forward(bat, stage, self.soc0_kwh, self._tie, ws, x, soc)
+        money, obj = _controls(bat, stage, x, u, e)
+        mu = nu = None
+        if duals:
+            mu, nu = np.empty(h), np.empty(h)
+            _soc_prices(bat, stage, x, soc, ws, nu)
+            _energy_prices(stage, x, nu, bat.charge_efficiency, bat.discharge_efficiency, mu)
+        return BatteryPlan(u, soc, e, float(money), float(obj), value, mu, nu)
+
+    def value(self, net_load_kwh) -> float:
+        """The optimal objective ``V_0(s_0)`` for one net load (backward pass only, no plan).
+
+        Parameters
+        ----------
+        net_load_kwh : array_like, shape (h,)
+            L_j (kWh).
+
+        Returns
+        -------
+        float
+            € (money plus ε × throughput).
+        """
+        return self._value(self._money(net_load_kwh))
+
+    def linear_value(self, energy_price_eur_per_kwh) -> float:
+        """``min Σ_j μ_j Δ u_j`` over the battery's feasible schedules: the battery part of the Lagrangian bound.
+
+        Parameters
+        ----------
+        energy_price_eur_per_kwh : array_like, shape (h,)
+            μ_j ≥ 0 (€/kWh).
+
+        Returns
+        -------
+        float
+            €.
+        """
+        mu = np.ascontiguousarray(energy_price_eur_per_kwh, dtype=float)
+        if mu.shape != self.price.shape or not np.all(np.isfinite(mu)) or np.any(mu < 0):
+            raise ValueError(f"energy prices must be {self.h} finite non-negative values")
+        return self._value(StageCosts(LINEAR, mu, mu, 0.0))
 
 
-def solve_battery_reference(price_eur_per_kwh, net_load_kwh, soc0_kwh: float, limits, *,
-                            throughput_penalty_eur_per_kwh: float = THROUGHPUT_PENALTY_EUR_PER_KWH,
-                            tie_break: str = "nearest-idle", tie_tol_eur: float = 1e-12) -> BatteryPlan:
-    """Same problem, same tie rules, in plain NumPy: value functions as (breakpoints, values) arrays,
-    the infimal convolution by one argsort of all slopes, the forward step by evaluating φ at every
-    breakpoint it has (a convex piecewise-linear function is minimal at one of them). Minimizers are
-    the candidates within ``tie_tol_eur`` of the minimum."""
-    tie = tie_code(tie_break)
-    lim = _limits(limits)
-    eps = float(throughput_penalty_eur_per_kwh)
-    p, L, s0 = _check(price_eur_per_kwh, net_load_kwh, soc0_kwh, lim, eps)
-    h = p.size
-    xlo, xhi = lim.soc_step_range_kwh
-    rc, rd, smin, smax = lim.charge_efficiency, lim.discharge_efficiency, lim.soc_min_kwh, lim.soc_max_kwh
+def solve_battery(price_eur_per_kwh, net_load_kwh, soc0_kwh: float, battery, *,
+                  throughput_penalty_eur_per_kwh: float = THROUGHPUT_PENALTY_EUR_PER_KWH,
+                  tie_break: str = "nearest-idle", duals: bool = False) -> BatteryPlan:
+    """The exact optimal battery schedule over ``h = len(price)`` steps, with no terminal value.
 
-    def f_points(j):
-        xs = -L[j] * rc if L[j] <= 0 else -L[j] / rd
-        pts = np.unique(np.clip(np.array([xlo, 0.0, xs, xhi]), xlo, xhi))
-        return pts, _f_reference(pts, p[j], L[j], rc, rd, eps)
+    Parameters
+    ----------
+    price_eur_per_kwh : array_like, shape (h,)
+        p_j ≥ 0 (€/kWh).
+    net_load_kwh : array_like, shape (h,)
+        L_j, the grid energy of step j with the battery idle (kWh, either sign).
+    soc0_kwh : float
+        s_0 (kWh).
+    battery : BatteryParams or StageData
+        The battery.
+    throughput_penalty_eur_per_kwh : float
+        ε ≥ 0 (€ per kWh through the battery).
+    tie_break : str
+        Which optimal schedule (:data:`TIE_BREAKS`).
+    duals : bool
+        Also return the energy and SoC prices.
 
-    V = [None] * (h + 1)
-    V[h] = (np.array([smin, smax]), np.zeros(2))
-    for j in range(h - 1, -1, -1):
-        zx, zv = V[j + 1]
-        fx, fv = f_points(j)
-        wx, wv = -fx[::-1], fv[::-1]  # F(w) = f(-w)
-        lens = np.concatenate([np.diff(zx), np.diff(wx)])
-        slopes = np.concatenate([np.diff(zv) / np.where(np.diff(zx) > 0, np.diff(zx), 1.0),
-                                 np.diff(wv) / np.where(np.diff(wx) > 0, np.diff(wx), 1.0)])
-        keep = lens > 0
-        lens, slopes = lens[keep], slopes[keep]
-        order = np.argsort(slopes, kind="stable")
-        x = np.concatenate([[zx[0] + wx[0]], zx[0] + wx[0] + np.cumsum(lens[order])])
-        v = np.concatenate([[zv[0] + wv[0]], zv[0] + wv[0] + np.cumsum(lens[order] * slopes[order])])
-        inner = (x > smin) & (x < smax)
-        nx = np.concatenate([[smin], x[inner], [smax]])
-        V[j] = (nx, np.interp(nx, x, v))
-    value = float(np.interp(s0, *V[0]))
-
-    x_out, soc = np.empty(h), np.empty(h + 1)
-    s = s0
-    soc[0] = s
-    for j in range(h):
-        xa, xb = max(xlo, smin - s), min(xhi, smax - s)
-        zx, zv = V[j + 1]
-        fx, _ = f_points(j)
-        cand = np.concatenate([[xa, xb, 0.0], fx, zx - s])
-        cand = np.unique(cand[(cand >= xa) & (cand <= xb)])
-        phi = _f_reference(cand, p[j], L[j], rc, rd, eps) + np.interp(s + cand, zx, zv)
-        near = cand[phi <= phi.min() + tie_tol_eur]
-        x = (near.min(), min(max(0.0, near.min()), near.max()), near.max())[tie]
-        s_new = min(max(s + x, smin), smax)
-        x_out[j] = s_new - s
-        s = s_new
-        soc[j + 1] = s
-    g = np.where(x_out >= 0, x_out / rc, rd * x_out)
-    u = np.clip(g / lim.dt_h, lim.power_min_kw, lim.power_max_kw)
-    e = np.maximum(L + lim.dt_h * u, 0.0)
-    money = float(np.dot(p, e))
-    return BatteryPlan(u, soc, e, money, money + eps * float(np.sum(lim.dt_h * np.abs(u))), value)
+    Returns
+    -------
+    BatteryPlan
+    """
+    chain = BatteryChain(battery, price_eur_per_kwh, soc0_kwh,
+                         throughput_penalty_eur_per_kwh=throughput_penalty_eur_per_kwh, tie_break=tie_break)
+    return chain.plan(net_load_kwh, duals=duals)

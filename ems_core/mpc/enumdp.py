@@ -1,50 +1,32 @@
 """The block problem of the MPC solved exactly without a MILP solver: solver ``"enum-dp"``.
 
-With the ventilation held over ``n_blocks`` blocks (:func:`ems_core.mpc.milp.block_map`),
-the deterministic problem of :mod:`ems_core.mpc.milp` has ``2^n_blocks``
-ventilation schedules. For each one:
-
-* the PM10 trajectory is fixed (the battery does not enter it):
-  ``c_{j+1} = A⁰_j c_j + B⁰_j + y_j (g c^o − g c_j)``, so ``λ Σ_j c_{j+1}`` is a
-  number computed in closed form;
-* the net load ``L_j = Δ(d + u^v(y_j)) − b̃`` is fixed, and what is left is the
-  battery problem of :mod:`ems_core.mpc.battery`, solved exactly by its
-  convex piecewise-linear dynamic programming (backward pass only: its
-  value ``V_0(s_0)`` is the schedule's optimal energy cost, tie-break
-  included).
-
-**Switching cost, dwell, wear** (:mod:`ems_core.mpc.milp`, station fields): a
-schedule's switches and its dwell feasibility depend on its code alone
-(:func:`_code_costs`): the switches sit at block boundaries (and into step 0
-when the previous mode is known); the dwell holds iff consecutive switches
-are at least ``d`` steps apart, the first at least ``held_steps`` from ``t0``
-(a switch at ``t`` keeps the mode on ``t..t+d−1``: the MILP's min-up/min-down
-rows). An infeasible schedule is skipped, a feasible one adds
-``σ × switches``. The wear cost ``w`` per kWh of ``Δ |u^b|`` has the form of
-the tie-break, so the battery DP runs with ``ε + w`` in its place.
-
-The schedule of least ``V_0(s_0) + λ Σ c`` (+ its switching cost) wins (the first in binary order on an
-exact tie); the forward pass is run for it alone. This is the MILP's optimum:
-the MILP's objective (with the tie-break ε) is minimized exactly over every
-binary point, and for a fixed binary point the McCormick rows pin
-``a = y c``, leaving the LP that the battery DP solves exactly
-(:mod:`ems_core.mpc.battery`). So gap 0 up to floating-point rounding, no
-time limit and no failure on valid input: the work is ``2^n_blocks`` backward
-passes of ``O(h · n)`` each, fixed in advance. Past
-:data:`ENUM_DP_MAX_BLOCKS` blocks the controller hands the problem to the
-HiGHS MILP instead (:func:`ems_core.mpc.controller.make_solver`), with that
-solver's time limit and fallback.
+Every ventilation schedule of the blocks is enumerated; for each, PM10 is fixed and the battery
+is the exact chain of :mod:`ems_core.mpc.battery`; the best schedule is the MILP's optimum,
+gap 0, with no time limit. Why it is exact, and the switching and dwell costs of a code:
+docs/mpc.md, "enum-dp: exact, and why it is fast".
 """
 
 from __future__ import annotations
 
 import time
+from typing import NamedTuple
 
 import numpy as np
 
 from ems_core._jit import jit
-from ems_core.dynamics import SOC_ROUNDING_TOL_KWH
-from ems_core.mpc.battery import _backward, _controls, _forward, _value_at, _Workspace, tie_code
+from ems_core.mpc.battery import (
+    MONEY,
+    ChainWork,
+    StageCosts,
+    _backward,
+    _controls,
+    _forward,
+    _value_at,
+    chain_work,
+    check_battery,
+    initial_soc,
+    tie_code,
+)
 from ems_core.mpc.milp import OPTIMAL, HorizonData, Plan, operating_costs
 from ems_core.policies import DECISION_TIE_RTOL, first_within_tolerance
 
@@ -56,6 +38,32 @@ LABEL = "enum-dp"
 
 #: ``code_cost`` of :func:`_enumerate` when switching is free and unconstrained.
 _NO_CODE_COST = np.empty(0)
+
+
+class BlockProblem(NamedTuple):
+    """The PM10 and load numbers of one horizon that the kernel reads (one Numba argument)."""
+
+    base_load: np.ndarray  # (h,) Δ (d_{t+1} + u^v_low), kWh
+    vent_extra: float  # Δ (u^v_high − u^v_low), kWh
+    braking: np.ndarray  # (h,) forecast b̃, kWh
+    A0: np.ndarray  # (h,) low-mode A
+    B0: np.ndarray  # (h,) low-mode B
+    gco: np.ndarray  # (h,) g c^o
+    g: float
+    pm10_0: float  # c_{t0}
+    block: np.ndarray  # (h,) block of each step
+    lam: float  # λ
+
+
+class EnumOutputs(NamedTuple):
+    """What the kernel writes: each schedule's total and the best one's trajectories."""
+
+    totals: np.ndarray  # (2^n_blocks,)
+    pm10: np.ndarray  # (h+1,)
+    x: np.ndarray  # (h,) SoC changes
+    soc: np.ndarray  # (h+1,)
+    u: np.ndarray  # (h,) battery power
+    e: np.ndarray  # (h,) energy bought
 
 
 @jit
@@ -86,110 +94,148 @@ def _code_costs(starts, prev, held, dwell, sigma, out):
 
 
 @jit
-def _enumerate(price, base, vent_extra, braking, A0, B0, gco, g, c0, block, n_blocks, lam, xlo, xhi, smin, smax,
-               rc, rd, eps, dt, pmin, pmax, s0, tie, off, lens, slopes, cnt, val, bx, bs, tl, ts, net, totals,
-               pm10_out, x_out, soc_out, u_out, e_out, code_cost, tie_rtol):
-    """Every schedule's optimum into totals (2^n_blocks,); the best one's trajectories into the outputs.
+def _schedule(prob, code, net, pm10_out):
+    """PM10 (into pm10_out) and net load (into net) of one schedule code; returns Σ_j c_{j+1}."""
+    c = prob.pm10_0
+    pm10_out[0] = c
+    csum = 0.0
+    for j in range(net.size):
+        y = (code >> prob.block[j]) & 1
+        c = prob.A0[j] * c + prob.B0[j] + y * (prob.gco[j] - prob.g * c)
+        pm10_out[j + 1] = c
+        csum += c
+        net[j] = prob.base_load[j] + prob.vent_extra * y - prob.braking[j]
+    return csum
 
-    ``code_cost`` is empty (no switching cost nor dwell) or each schedule's switching cost
-    (:func:`_code_costs`, inf: skipped). Returns the best schedule's code (bit k = mode of
-    block k) and its Σ L (money + λ Σ c, no ε, no switching cost). Ties between schedules
-    (:data:`ems_core.policies.DECISION_TIE_RTOL`, ``tie_rtol``): the first schedule, in the
-    order of their codes, within ``tie_rtol`` of the best total.
-    """
-    h = price.size
+
+@jit
+def _totals(prob, stage, bat, s0, ws, out, code_cost):
+    """Every schedule's optimum (with ε and its switching cost; inf: skipped) into out.totals."""
     costed = code_cost.size > 0
-    for code in range(1 << n_blocks):
+    smin = bat.soc_min_kwh
+    for code in range(out.totals.size):
         if costed and code_cost[code] == np.inf:
-            totals[code] = np.inf
+            out.totals[code] = np.inf
             continue
-        c = c0
-        csum = 0.0
-        for j in range(h):
-            y = (code >> block[j]) & 1
-            c = A0[j] * c + B0[j] + y * (gco[j] - g * c)
-            csum += c
-            net[j] = base[j] + vent_extra * y - braking[j]
-        _backward(price, net, xlo, xhi, smin, smax, rc, rd, eps, off, lens, slopes, cnt, val, bx, bs, tl, ts)
-        v = _value_at(s0, smin, off[0], cnt[0], lens, slopes, val[0]) + lam * csum
+        csum = _schedule(prob, code, stage.net_load, out.pm10)
+        _backward(bat, stage, ws)
+        v = _value_at(s0, smin, ws, 0) + prob.lam * csum
         if costed:
             v += code_cost[code]
-        totals[code] = v
-    best = first_within_tolerance(totals, tie_rtol)
+        out.totals[code] = v
+
+
+@jit
+def _enumerate(prob, stage, bat, s0, tie, ws, out, code_cost, tie_rtol):
+    """Every schedule's optimum into out.totals; the best one's trajectories into out.
+
+    Ties between schedules: the first code within ``tie_rtol`` of the best total
+    (:data:`ems_core.policies.DECISION_TIE_RTOL`). Returns the best code (bit k = mode of
+    block k) and its Σ L (money + λ Σ c; no ε, no switching cost).
+    """
+    _totals(prob, stage, bat, s0, ws, out, code_cost)
+    best = first_within_tolerance(out.totals, tie_rtol)
     if best < 0:  # every schedule was skipped: the caller's data admits none
         best = 0
-    c = c0
-    pm10_out[0] = c
-    for j in range(h):
-        y = (best >> block[j]) & 1
-        c = A0[j] * c + B0[j] + y * (gco[j] - g * c)
-        pm10_out[j + 1] = c
-        net[j] = base[j] + vent_extra * y - braking[j]
-    _backward(price, net, xlo, xhi, smin, smax, rc, rd, eps, off, lens, slopes, cnt, val, bx, bs, tl, ts)
-    _forward(price, net, xlo, xhi, smin, smax, rc, rd, eps, s0, off, lens, slopes, cnt, bx, bs, tie, x_out, soc_out)
-    money, _ = _controls(x_out, price, net, dt, rc, rd, pmin, pmax, eps, u_out, e_out)
-    csum = 0.0
-    for j in range(h):
-        csum += pm10_out[j + 1]
-    return best, money + lam * csum
+    csum = _schedule(prob, best, stage.net_load, out.pm10)
+    _backward(bat, stage, ws)
+    _forward(bat, stage, s0, tie, ws, out.x, out.soc)
+    money, _ = _controls(bat, stage, out.x, out.u, out.e)
+    return best, money + prob.lam * csum
+
+
+def _block_problem(d: HorizonData) -> BlockProblem:
+    return BlockProblem(d.base_load_kwh, d.vent_extra_kwh, d.braking_kwh, d.A0, d.B0, d.gco, d.g, d.pm10_0_ugm3,
+                        d.block, d.stage.pm10_price)
+
+
+def _outputs(h: int, n_blocks: int) -> EnumOutputs:
+    return EnumOutputs(np.empty(1 << n_blocks), np.empty(h + 1), np.empty(h), np.empty(h + 1), np.empty(h),
+                       np.empty(h))
 
 
 class EnumDpSolver:
-    """``solve(data) -> Plan``: the exact block problem (module doc). It cannot time out; the work
-    arrays are kept between solves of the same horizon. ``tie_break``: which optimal battery plan
-    (:data:`ems_core.mpc.battery.TIE_BREAKS`)."""
+    """The exact block problem: ``solve(data) -> Plan``; it cannot time out.
+
+    Parameters
+    ----------
+    tie_break : str
+        Which optimal battery plan (:data:`ems_core.mpc.battery.TIE_BREAKS`).
+    """
 
     label = LABEL
 
     def __init__(self, tie_break: str = "nearest-idle"):
         self.tie_break = tie_break
         self._tie = tie_code(tie_break)
-        self._ws: dict[int, _Workspace] = {}
+        self._ws: dict[int, ChainWork] = {}  # per horizon length, kept between solves
         self.last_totals: np.ndarray | None = None  # each schedule's optimum (with ε), of the last solve
 
+    def _code_costs(self, d: HorizonData) -> np.ndarray:
+        if not d.mode_costs:
+            return _NO_CODE_COST
+        out = np.empty(1 << d.n_blocks)
+        starts = np.searchsorted(d.block, np.arange(d.n_blocks))
+        st = d.stage
+        _code_costs(starts, d.prev_mode, d.held_steps, st.min_dwell_steps, st.switch_cost_eur, out)
+        return out
+
     def solve(self, d: HorizonData) -> Plan:
+        """The optimal plan of one horizon.
+
+        Parameters
+        ----------
+        d : HorizonData
+            At most :data:`ENUM_DP_MAX_BLOCKS` blocks, prices ≥ 0.
+
+        Returns
+        -------
+        Plan
+            Status optimal, gap 0; ``dual_bound`` is the best schedule's total with ε.
+        """
         t_build = time.perf_counter()
-        h, nb = d.h, d.n_blocks
-        if nb > ENUM_DP_MAX_BLOCKS:
-            raise ValueError(f"{nb} ventilation blocks: enum-dp enumerates at most {ENUM_DP_MAX_BLOCKS}")
+        if d.n_blocks > ENUM_DP_MAX_BLOCKS:
+            raise ValueError(f"{d.n_blocks} ventilation blocks: enum-dp enumerates at most {ENUM_DP_MAX_BLOCKS}")
         if d.price.min() < 0:
             raise ValueError("prices must be non-negative (the battery DP needs a convex step cost)")
-        s0 = d.soc0_kwh
-        if not d.soc_min_kwh - SOC_ROUNDING_TOL_KWH <= s0 <= d.soc_max_kwh + SOC_ROUNDING_TOL_KWH:
-            raise ValueError(f"soc0_kwh = {s0} outside [{d.soc_min_kwh}, {d.soc_max_kwh}]")
-        if not (d.power_min_kw <= 0.0 <= d.power_max_kw and 0 < d.rho_c <= 1 and 0 < d.rho_d <= 1):
-            raise ValueError("need power_min ≤ 0 ≤ power_max and efficiencies in (0, 1]")
-        ws = self._ws.get(h)
+        bat = check_battery(d.stage)
+        s0 = initial_soc(bat, d.soc0_kwh)
+        ws = self._ws.get(d.h)
         if ws is None:
-            ws = self._ws[h] = _Workspace(h)
-        totals = np.empty(1 << nb)
-        net, x = np.empty(h), np.empty(h)
-        c, soc = np.empty(h + 1), np.empty(h + 1)
-        u, e = np.empty(h), np.empty(h)
-        dt = d.dt_h
-        code_cost = np.empty(1 << nb) if d.mode_costs else _NO_CODE_COST
+            ws = self._ws[d.h] = chain_work(d.h)
+        out = _outputs(d.h, d.n_blocks)
+        stage = StageCosts(MONEY, d.price, np.empty(d.h), d.battery_penalty)
         build = time.perf_counter() - t_build
         t0 = time.perf_counter()
-        if d.mode_costs:
-            starts = np.searchsorted(d.block, np.arange(nb))
-            _code_costs(starts, d.prev_mode, d.held_steps, d.min_dwell_steps, d.switch_cost_eur, code_cost)
-        best, objective = _enumerate(
-            d.price, d.base_load_kwh, d.vent_extra_kwh, d.braking_kwh, d.A0, d.B0, d.gco, d.g, d.pm10_0_ugm3,
-            d.block, nb, d.lam, dt * d.power_min_kw / d.rho_d, dt * d.rho_c * d.power_max_kw, d.soc_min_kwh,
-            d.soc_max_kwh, d.rho_c, d.rho_d, d.battery_penalty, dt, d.power_min_kw, d.power_max_kw,
-            min(max(s0, d.soc_min_kwh), d.soc_max_kwh), self._tie, ws.off, ws.lens, ws.slopes, ws.cnt, ws.val, ws.bx, ws.bs,
-            ws.tl, ws.ts, net, totals, c, x, soc, u, e, code_cost, DECISION_TIE_RTOL,
-        )
+        best, objective = _enumerate(_block_problem(d), stage, bat, s0, self._tie, ws, out, self._code_costs(d),
+                                     DECISION_TIE_RTOL)
         elapsed = time.perf_counter() - t0
-        self.last_totals = totals
+        self.last_totals = out.totals
+        return self._plan(d, best, objective, out, elapsed, build)
+
+    def _plan(self, d: HorizonData, best: int, objective: float, out: EnumOutputs, elapsed: float,
+              build: float) -> Plan:
+        u, c = out.u, out.pm10
         mode = (best >> d.block) & 1
-        switch_eur, wear_eur = operating_costs(d, mode, dt * float(np.sum(np.abs(u))))
-        if d.mode_costs or d.wear_cost_eur_per_kwh:
+        switch_eur, wear_eur = operating_costs(d, mode, d.stage.dt_h * float(np.sum(np.abs(u))))
+        if d.mode_costs or d.stage.wear_cost_eur_per_kwh:
             objective += switch_eur + wear_eur
-        return Plan(OPTIMAL, LABEL, d.t0, float(objective), u, np.maximum(u, 0.0), np.minimum(u, 0.0), mode, soc, c,
-                    mode * c[:-1], e, elapsed, build, 0.0, float(totals[best]), False, switch_eur, wear_eur)
+        return Plan(OPTIMAL, LABEL, d.t0, float(objective), u, np.maximum(u, 0.0), np.minimum(u, 0.0), mode,
+                    out.soc, c, mode * c[:-1], out.e, elapsed, build, 0.0, float(out.totals[best]), False,
+                    switch_eur, wear_eur)
 
 
 def solve_enum_dp(d: HorizonData, *, tie_break: str = "nearest-idle") -> Plan:
-    """One-off exact solve of the block problem (:class:`EnumDpSolver`)."""
+    """One-off exact solve of the block problem.
+
+    Parameters
+    ----------
+    d : HorizonData
+    tie_break : str
+        :data:`ems_core.mpc.battery.TIE_BREAKS`.
+
+    Returns
+    -------
+    Plan
+    """
     return EnumDpSolver(tie_break).solve(d)

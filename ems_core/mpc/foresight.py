@@ -94,7 +94,7 @@ def solve_perfect_foresight(
     # The solver's objective carries the tie-break ε Δ (u⁺ − u⁻) ≥ 0, so its dual bound bounds
     # Σ L + penalty; the penalty is at most ε Δ T (ū − u_), subtracted to keep a valid bound on Σ L.
     bat = station.battery
-    max_penalty = d.throughput_penalty * d.dt_h * T * (bat.power_max_kw - bat.power_min_kw)
+    max_penalty = d.throughput_penalty * d.stage.dt_h * T * (bat.power_max_kw - bat.power_min_kw)
     # The LP relaxation is solved without the tie-break: its value is a bound on Σ L as it is.
     lp = solver.solve(dataclasses.replace(d, throughput_penalty=0.0), relax=True) if relaxation else None
     bound = plan.dual_bound - max_penalty if block_steps == 1 else float("nan")

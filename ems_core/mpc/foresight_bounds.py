@@ -1,75 +1,9 @@
-"""Bracket the clairvoyant optimum of one scenario: a valid lower bound and a feasible plan.
+"""Bracket the clairvoyant optimum of one scenario: a valid lower bound and a feasible plan, no MILP.
 
-Told the whole braking scenario ``b_1..b_T``, the best any strategy can do is
-the *clairvoyant optimum* ``J* = min Σ_t L_t`` (money + λ c) over the day's
-controls. :func:`foresight_bracket` returns ``lower ≤ J* ≤ upper`` without a
-MILP, in a fixed number of steps (no wall-clock limit decides anything, so
-the numbers do not depend on the machine's speed or load).
-
-**The coupling.** PM10 depends on the ventilation only, the SoC on the
-battery only; the two meet in the money term, through the grid energy
-``E_t = a_t + v y_t + Δ u^b_t`` with ``a_t = Δ(d_{t+1} + u^v_low) − b_{t+1}``,
-``v = Δ(u^v_high − u^v_low)`` and ``y_t ∈ {0, 1}`` the high airflow.
-
-**Lower bound (Lagrangian).** For every energy price ``μ_t ∈ [0, p_t]``,
-``p_t E^+ ≥ μ_t E`` for either sign of ``E``, so for every feasible day::
-
-    Σ L_t  ≥  Σ μ_t a_t  +  [Σ λ c_{t+1} + μ_t v y_t]  +  [Σ μ_t Δ u^b_t]
-
-and the two brackets separate: the ventilation priced at ``μ v``
-(:mod:`ems_core.mpc.foresight_ventilation`, whose grid recursion is itself a
-valid lower bound because its value functions are concave) and the battery
-buying and selling at ``μ`` (:class:`~ems_core.mpc.foresight_battery.BatteryChain`,
-exact). Hence ``L(μ) = Σ μ a + Ŵ(μ) + B(μ) ≤ J*`` for **every** such ``μ``:
-the bound is valid whatever the search for ``μ`` does. Its best value is the
-bound of the problem with the ventilation convexified (a Dantzig–Wolfe
-bound), at least as strong as the MILP's LP relaxation with McCormick rows:
-that relaxation also contains the convex hull of the ventilation set.
-
-**Upper bound (plan).** For a ventilation schedule ``y``, PM10 is fixed and
-the battery is an exact 1-D convex problem (:mod:`ems_core.mpc.foresight_battery`),
-whose duals are energy prices ``μ(y)``: ``P(y) + G(y)`` (PM10 cost plus the
-battery's optimal money) is a feasible day's Σ L_t.
-
-**The search** looks for good prices (steps 1-3) and good schedules (all steps):
-
-1. *Lagrangian cycle*: ``y → μ(y) → y' = argmin`` of the ventilation priced at
-   ``μ(y) v``, from the all-high schedule, until a schedule repeats (it cycles
-   between near-ties) or ``n_cycle`` rounds;
-2. *line search*: golden section of ``L`` on the segment between the last
-   two price vectors (``L`` is concave, so along a segment too);
-3. *two-column master*: the convexified problem restricted to two schedules,
-   ``min_γ (1−γ) P(ȳ) + γ P(y') + G((1−γ) ȳ + γ y')`` (``G`` of a fractional
-   schedule: the same battery problem, convex in ``γ``),
-   by golden section; ``L`` is then searched between the battery's prices at
-   the two ends of the final bracket (``G`` is piecewise linear: its prices
-   jump at the minimum, and the best multiplier lies between). The schedule
-   of the best ``L`` is the next column (a Frank–Wolfe step on
-   Dantzig–Wolfe's master), for ``n_master`` rounds;
-4. *local descent* from the best plan: the ventilation re-optimized against
-   the exact grid cost of each mode with the battery plan fixed
-   (``p (E⁰_t)^+`` against ``p (E⁰_t + v)^+``), then the battery re-solved;
-   kept only if Σ L_t falls. Then *relinking*: each run of steps where a
-   runner-up schedule differs is copied onto the best one, kept if it helps.
-
-Every schedule met on the way (steps 1-3) is a plan candidate: its battery
-is solved exactly and its Σ L_t kept if best.
-
-The plan is finally re-simulated by :func:`ems_core.dynamics.simulate`; its
-Σ L_t is ``upper``.
-
-**The paper's model only.** The separation above, the ventilation DP and the
-battery chain are written for the paper's stage cost: a station that charges
-ventilation switches, imposes a minimum dwell or charges battery wear
-(``ventilation.switch_cost_eur``, ``ventilation.min_dwell_steps``,
-``battery.wear_cost_eur_per_kwh``) is refused with :class:`UnsupportedStation`
-rather than bracketed wrongly. Its clairvoyant optimum is the MILP's, which
-carries those costs: :func:`ems_core.mpc.foresight_milp.solve_foresight_milp`
-(to a gap, no time limit) or :func:`ems_core.mpc.foresight.solve_perfect_foresight`.
-
-Every step is deterministic: the same scenario gives the same numbers, and
-a scenario's numbers do not depend on the others (nothing is carried from
-one scenario to the next). CPU times are recorded for the benchmarks only.
+:func:`foresight_bracket` returns ``lower ≤ J* ≤ upper`` for the paper's model in a fixed number
+of steps (nothing depends on the machine's speed): a Lagrangian bound that prices the grid energy
+(the ventilation DP of :mod:`ems_core.mpc.foresight_ventilation` plus the exact battery chain of
+:mod:`ems_core.mpc.battery`), and the best plan its search meets. The method: docs/foresight.md.
 """
 
 from __future__ import annotations
@@ -81,7 +15,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ems_core import dynamics
-from ems_core.mpc.foresight_battery import BatteryChain
+from ems_core.mpc.battery import BatteryChain
 from ems_core.mpc.foresight_ventilation import VentilationGrid
 from ems_core.station import Station
 
@@ -97,7 +31,13 @@ class UnsupportedStation(ValueError):
 
 
 def check_paper_model(station: Station) -> None:
-    """Raise :class:`UnsupportedStation` unless the station has the paper's stage cost (module doc)."""
+    """Raise :class:`UnsupportedStation` unless the station has the paper's stage cost.
+
+    Parameters
+    ----------
+    station : Station
+        Refused if it charges ventilation switches, imposes a dwell or charges battery wear.
+    """
     extra = station.operating_costs
     if extra:
         given = ", ".join(f"{k} = {x}" for k, x in extra.items())
@@ -152,6 +92,7 @@ class ForesightBracket:
 
     @property
     def width_eur(self) -> float:
+        """upper − lower (€)."""
         return self.upper_eur - self.lower_eur
 
     @property
@@ -160,6 +101,7 @@ class ForesightBracket:
         return self.width_eur / abs(self.upper_eur) if self.upper_eur else float("nan")
 
     def as_dict(self) -> dict:
+        """The numbers of the bracket (no arrays), by field name."""
         return {"lower_eur": self.lower_eur, "upper_eur": self.upper_eur, "width_eur": self.width_eur,
                 "relative_width": self.relative_width, "money_eur": self.money_eur,
                 "discomfort_eur": self.discomfort_eur, "n_plans": self.n_plans, "n_bounds": self.n_bounds,
@@ -172,17 +114,17 @@ class _Day:
 
     def __init__(self, station: Station, braking_kwh: np.ndarray, settings: BracketSettings,
                  soc0_kwh: float | None, pm10_0_ugm3: float | None):
-        T, dt = station.n_steps, station.dt_h
-        inp = station.inputs
+        stage = dynamics.stage_data(station)
         uv_low, uv_high = station.ventilation.powers_kw
-        self.T = T
-        self.price = np.ascontiguousarray(inp.price_eur_per_kwh[1:], dtype=float)
-        self.a = dt * (inp.demand_kw[1:] + uv_low) - braking_kwh[1:]  # grid energy, low airflow, battery idle
-        self.v = dt * (uv_high - uv_low)
-        self.dt = dt
-        self.battery = BatteryChain(station, soc0_kwh=soc0_kwh)
-        self.vent = VentilationGrid(station, settings.n_pm10, pm10_0_ugm3=pm10_0_ugm3)
-        self.zeros = np.zeros(T)
+        self.T = stage.n_steps
+        self.price = stage.price_eur_per_kwh
+        self.a = stage.load_kwh[:, 0] - braking_kwh[1:]  # grid energy, low airflow, battery idle
+        self.v = stage.dt_h * (uv_high - uv_low)
+        self.dt = stage.dt_h
+        s0 = stage.soc0_kwh if soc0_kwh is None else soc0_kwh
+        self.battery = BatteryChain(stage, self.price, s0, throughput_penalty_eur_per_kwh=0.0, tie_break="lowest-soc")
+        self.vent = VentilationGrid(stage, settings.n_pm10, pm10_0_ugm3=pm10_0_ugm3)
+        self.zeros = np.zeros(self.T)
         self.plans: dict[bytes, float] = {}  # schedule bytes → Σ L_t (exact)
         self.schedules: dict[bytes, np.ndarray] = {}
         self.best_upper, self.best_mode, self.best_battery = math.inf, None, None
@@ -193,8 +135,8 @@ class _Day:
     def plan(self, mode: np.ndarray):
         """Σ L_t of a schedule with its exact battery; returns (cost, battery plan)."""
         t0 = _clock()
-        bat = self.battery.money(self.a + self.v * mode)
-        cost = bat.money_eur + self.vent.pm10_cost(mode)
+        bat = self.battery.plan(self.a + self.v * mode, duals=True)
+        cost = bat.cost_eur + self.vent.pm10_cost(mode)
         key = mode.tobytes()
         if key not in self.plans:
             self.plans[key] = cost
@@ -216,50 +158,50 @@ class _Day:
         self.t_lower += _clock() - t0
         return value, day.mode
 
-    def master(self, y_a: np.ndarray, y_b: np.ndarray, settings: BracketSettings) -> None:
-        """Lower bounds from the ventilation convexified on two schedules at a time.
+    def _prices(self, net_load: np.ndarray) -> np.ndarray:
+        """The battery's energy prices μ for a net load (the duals of its exact plan)."""
+        return self.battery.plan(net_load, duals=True).energy_price_eur_per_kwh
 
-        ``F(γ) = (1−γ) P(ȳ) + γ P(y_b) + G((1−γ) ȳ + γ y_b)`` (P the PM10 cost, G
-        the exact battery money of a fractional schedule) is convex in γ: golden
-        section finds its minimum, where the battery's energy prices are the
-        Lagrangian's best on these columns. G is piecewise linear, so its prices
-        jump there: L is searched on the segment between the prices at the two
-        ends of the final golden bracket. The schedule of the best L is the next
-        column (a Frank-Wolfe step of Dantzig-Wolfe's master); rounds stop when
-        it repeats.
-        """
+    def master(self, y_a: np.ndarray, y_b: np.ndarray, settings: BracketSettings) -> None:
+        """Lower bounds from the ventilation convexified on two schedules at a time (docs/foresight.md, step 3)."""
         ybar, pbar = y_a.astype(float), self.vent.pm10_cost(y_a)
         used = {y_a.tobytes()}
         for _ in range(settings.n_master):
             if y_b.tobytes() in used and len(used) > 1:
                 break
             used.add(y_b.tobytes())
-            yb, pb = y_b.astype(float), self.vent.pm10_cost(y_b)
+            ybar, pbar, y_b = self._master_round(ybar, pbar, y_b, settings)
 
-            def master_value(g: float) -> float:
-                t0 = _clock()
-                mix = (1.0 - g) * ybar + g * yb
-                value = (1.0 - g) * pbar + g * pb + self.battery.money_value(self.a + self.v * mix)
-                self.t_lower += _clock() - t0
-                return value
+    def _master_round(self, ybar, pbar, y_b, settings: BracketSettings):
+        """One column: F(γ) minimized by golden section, then L between the prices at its bracket's ends.
 
-            g, _, lo, hi = _golden_min(master_value, settings.n_primal)
+        Returns the new convex combination ``(ȳ, P(ȳ))`` and the next column.
+        """
+        yb, pb = y_b.astype(float), self.vent.pm10_cost(y_b)
+
+        def master_value(g: float) -> float:
             t0 = _clock()
-            mu_lo = self.battery.money(self.a + self.v * ((1.0 - lo) * ybar + lo * yb)).energy_price_eur_per_kwh
-            mu_hi = self.battery.money(self.a + self.v * ((1.0 - hi) * ybar + hi * yb)).energy_price_eur_per_kwh
+            mix = (1.0 - g) * ybar + g * yb
+            value = (1.0 - g) * pbar + g * pb + self.battery.value(self.a + self.v * mix)
             self.t_lower += _clock() - t0
-            ybar, pbar = (1.0 - g) * ybar + g * yb, (1.0 - g) * pbar + g * pb
-            found = {}
+            return value
 
-            def neg_bound(h: float) -> float:
-                value, sched = self.bound((1.0 - h) * mu_lo + h * mu_hi)
-                found[h] = (value, sched)
-                if sched.tobytes() not in self.plans:
-                    self.plan(sched)
-                return -value
+        g, _, lo, hi = _golden_min(master_value, settings.n_primal)
+        t0 = _clock()
+        mu_lo = self._prices(self.a + self.v * ((1.0 - lo) * ybar + lo * yb))
+        mu_hi = self._prices(self.a + self.v * ((1.0 - hi) * ybar + hi * yb))
+        self.t_lower += _clock() - t0
+        found = {}
 
-            h, _, _, _ = _golden_min(neg_bound, settings.n_dual)
-            y_b = found[h][1]
+        def neg_bound(h: float) -> float:
+            value, sched = self.bound((1.0 - h) * mu_lo + h * mu_hi)
+            found[h] = (value, sched)
+            if sched.tobytes() not in self.plans:
+                self.plan(sched)
+            return -value
+
+        h, _, _, _ = _golden_min(neg_bound, settings.n_dual)
+        return (1.0 - g) * ybar + g * yb, (1.0 - g) * pbar + g * pb, found[h][1]
 
     def descend(self, mode: np.ndarray, bat, cost: float, rounds: int):
         """Ventilation against the fixed battery's exact grid cost, then the battery re-solved."""
@@ -317,12 +259,24 @@ def foresight_bracket(
     soc0_kwh: float | None = None,
     pm10_0_ugm3: float | None = None,
 ) -> ForesightBracket:
-    """Lower bound and feasible clairvoyant plan on one scenario (``T + 1`` braking values, kWh).
+    """A valid lower bound and a feasible clairvoyant plan on one scenario.
 
-    See the module doc for the method. ``lower_eur ≤ J* ≤ upper_eur`` always;
-    ``upper_eur`` is what :func:`ems_core.dynamics.simulate` gives for
-    ``(battery_kw, mode)`` on this scenario. The paper's model only: a station with a
-    switching cost, a dwell or a wear cost raises :class:`UnsupportedStation`.
+    Parameters
+    ----------
+    station : Station
+        The paper's model only: a switching cost, a dwell or a wear cost raises :class:`UnsupportedStation`.
+    braking_kwh : array_like, shape (T + 1,)
+        The scenario (kWh a step, ≥ 0).
+    settings : BracketSettings, optional
+        How hard to search (counts only).
+    soc0_kwh, pm10_0_ugm3 : float, optional
+        The initial state (kWh, µg/m³); the station's by default.
+
+    Returns
+    -------
+    ForesightBracket
+        ``lower_eur ≤ J* ≤ upper_eur`` (€), ``upper_eur`` being what :func:`ems_core.dynamics.simulate`
+        charges the plan ``(battery_kw, mode)`` on this scenario.
     """
     check_paper_model(station)
     t_start, wall_start = _clock(), time.perf_counter()
@@ -334,9 +288,25 @@ def foresight_bracket(
     if not np.all(np.isfinite(w)) or np.any(w < 0):
         raise ValueError("braking energy must be finite and non-negative")
     day = _Day(station, w, settings, soc0_kwh, pm10_0_ugm3)
+    _search_prices(day, settings)
+    _improve_best(day, settings)
+    t0 = _clock()
+    tr = dynamics.simulate(station, day.best_battery.battery_kw, day.best_mode, w, soc0_kwh=soc0_kwh,
+                           pm10_0_ugm3=pm10_0_ugm3)
+    money, discomfort = float(tr.money_eur.sum()), float(tr.discomfort.sum())
+    day.t_upper += _clock() - t0
+    return ForesightBracket(
+        lower_eur=float(day.best_lower), upper_eur=money + discomfort, battery_kw=np.array(day.best_battery.battery_kw),
+        mode=day.best_mode.copy(), money_eur=money, discomfort_eur=discomfort, energy_price_eur_per_kwh=day.best_mu,
+        n_plans=len(day.plans), n_bounds=day.n_bounds, lower_cpu_s=day.t_lower, upper_cpu_s=day.t_upper,
+        cpu_s=_clock() - t_start, wall_s=time.perf_counter() - wall_start, settings=settings,
+    )
 
+
+def _search_prices(day: _Day, settings: BracketSettings) -> None:
+    """Steps 1-3 of the search: the Lagrangian cycle, the line search, the two-column master."""
     # 1. Lagrangian cycle from the all-high schedule
-    mode = np.ones(T, dtype=np.int64)
+    mode = np.ones(day.T, dtype=np.int64)
     mus, modes = [], []
     for _ in range(settings.n_cycle):
         _, bat = day.plan(mode)
@@ -360,7 +330,10 @@ def foresight_bracket(
     # 3. the convexified problem on two columns at a time, and the prices at its minimum
     if len(mus) >= 2 and settings.n_master >= 1:
         day.master(modes[-1], modes[-2], settings)
-    # 4. local descent and relinking from the best plan
+
+
+def _improve_best(day: _Day, settings: BracketSettings) -> None:
+    """Step 4: local descent and relinking from the best plan met."""
     ranked = sorted(day.plans.items(), key=lambda kv: (kv[1], kv[0]))
     best = day.schedules[ranked[0][0]]
     others = [day.schedules[k] for k, _ in ranked[1 : 1 + settings.n_relink]]
@@ -369,28 +342,6 @@ def foresight_bracket(
     mode, cost = day.relink(mode, cost, others, settings.max_relink_evals)
     _, bat = day.plan(mode)
     day.descend(mode, bat, cost, settings.n_descent)
-
-    t0 = _clock()
-    tr = dynamics.simulate(station, day.best_battery.battery_kw, day.best_mode, w, soc0_kwh=soc0_kwh,
-                           pm10_0_ugm3=pm10_0_ugm3)
-    money, discomfort = float(tr.money_eur.sum()), float(tr.discomfort.sum())
-    day.t_upper += _clock() - t0
-    return ForesightBracket(
-        lower_eur=float(day.best_lower),
-        upper_eur=money + discomfort,
-        battery_kw=np.array(day.best_battery.battery_kw),
-        mode=day.best_mode.copy(),
-        money_eur=money,
-        discomfort_eur=discomfort,
-        energy_price_eur_per_kwh=day.best_mu,
-        n_plans=len(day.plans),
-        n_bounds=day.n_bounds,
-        lower_cpu_s=day.t_lower,
-        upper_cpu_s=day.t_upper,
-        cpu_s=_clock() - t_start,
-        wall_s=time.perf_counter() - wall_start,
-        settings=settings,
-    )
 
 
 def _golden_min(f, n_evals: int) -> tuple[float, float, float, float]:

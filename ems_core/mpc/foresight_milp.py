@@ -178,7 +178,7 @@ def solve_foresight_milp(
     ub = _feasible_net(station, ubp + ubm)
     mode = (x[o["y"] : o["y"] + pattern.nb][data.block] > 0.5).astype(np.int64)
     objective = float(dynamics.simulate(station, ub, mode, w).objective)
-    max_penalty = data.throughput_penalty * data.dt_h * T * (b.power_max_kw - b.power_min_kw)
+    max_penalty = data.throughput_penalty * data.stage.dt_h * T * (b.power_max_kw - b.power_min_kw)
     return ForesightMilp(
         objective_eur=objective,
         solver_objective_eur=float(info.objective_function_value),

@@ -1,38 +1,8 @@
 """The ventilation alone, with a price on each mode: a lower bound on a PM10 grid, and a schedule.
 
-Given a cost ``k_t(m)`` (€) for running mode ``m`` on step ``t``, this module
-solves the one-dimensional problem::
-
-    W(c_0) = min over modes m_0..m_{T-1} of  Σ_t  λ c_{t+1} + k_t(m_t),    c_{t+1} = A_t[m_t] c_t + B_t[m_t]
-
-(the PM10 map of :func:`ems_core.dynamics.pm10_coefficients`). The bracket of
-:mod:`ems_core.mpc.foresight_bounds` prices the high airflow with an energy
-price (``k_t(1) − k_t(0) = μ_t Δ (u^v_high − u^v_low)``, Lagrangian bound) or
-with the grid energy it adds to a fixed battery plan (local descent).
-
-**A lower bound from a grid.** For one fixed schedule, ``c_{τ}`` is an affine
-function of ``c_t`` with a positive slope (``0 < A < 1``), so the cost from
-step ``t`` on is affine in ``c_t``; ``W_t(c)``, the minimum over schedules,
-is a minimum of affine functions: **concave** and nondecreasing in ``c``. A
-concave function lies above its chords, so linear interpolation between
-grid values never exceeds it. The recursion on per-step grids
-
-    Ŵ_T = 0,   Ŵ_t(c_j) = min_m  λ c' + k_t(m) + I_{t+1}[Ŵ_{t+1}](c'),   c' = A_t[m] c_j + B_t[m]
-
-(``I_{t+1}``: linear interpolation on the grid of step ``t+1``) therefore
-gives ``Ŵ_t ≤ W_t`` at every grid point by induction
-(``I[Ŵ_{t+1}] ≤ I[W_{t+1}] ≤ W_{t+1}``): ``Ŵ_0(c_0)`` is a valid **lower
-bound** of the priced ventilation problem, whatever the grid size, and
-tightens as the grid is refined. The grid of step ``t`` spans the reachable
-envelope ``[c̲_t, c̄_t]`` of :func:`ems_core.mpc.milp.pm10_envelope`, widened by
-:data:`ENVELOPE_PAD` so that rounding never takes ``c'`` outside: every
-``c'`` from a grid point lands inside the next grid, so there is no
-extrapolation. At ``t = 0`` the envelope is the single point ``c_0``.
-
-**A schedule.** Forward from the true ``c_0``, each step takes the mode that
-minimizes ``λ c' + k_t(m) + I_{t+1}[Ŵ_{t+1}](c')`` at the true ``c``
-(ties: the high airflow). Its exact cost is :func:`schedule_pm10_cost` plus
-``Σ k_t(m_t)``: a feasible schedule, so an upper value.
+Solves ``min Σ_t λ c_{t+1} + k_t(m_t)`` over the mode schedules by a DP on per-step PM10 grids;
+its value functions are concave, so the interpolated recursion is a valid lower bound whatever
+the grid. The argument: docs/foresight.md, "The priced ventilation".
 """
 
 from __future__ import annotations
@@ -43,7 +13,7 @@ import numpy as np
 
 from ems_core import dynamics
 from ems_core._jit import jit
-from ems_core.mpc import milp
+from ems_core.dynamics import StageData
 from ems_core.policies import DECISION_TIE_RTOL, first_within_tolerance
 from ems_core.station import Station
 
@@ -131,31 +101,56 @@ def _pm10_cost(A, B, lam, modes, c0):
 
 @dataclass(frozen=True)
 class VentilationDay:
+    """The priced ventilation problem's lower bound and forward schedule."""
+
     mode: np.ndarray  # (T,) the forward schedule (0 low, 1 high)
     lower_bound_eur: float  # Ŵ_0(c_0) ≤ min over schedules of Σ λ c_{t+1} + k_t(m_t)
     cost_eur: float  # Σ λ c_{t+1} + k_t(m_t) of ``mode`` (≥ the true minimum)
 
 
 class VentilationGrid:
-    """The per-step PM10 grids of one station and initial PM10, and the solver on them."""
+    """The per-step PM10 grids of one station and initial PM10, and the solver on them.
 
-    def __init__(self, station: Station, n_points: int, *, pm10_0_ugm3: float | None = None):
+    Parameters
+    ----------
+    problem : Station or StageData
+        The station (its PM10 map, λ and c_0).
+    n_points : int
+        Grid points a step (≥ 2); the bound tightens as it grows.
+    pm10_0_ugm3 : float, optional
+        c_0 (µg/m³); the station's by default.
+    """
+
+    def __init__(self, problem: Station | StageData, n_points: int, *, pm10_0_ugm3: float | None = None):
         if int(n_points) != n_points or n_points < 2:
             raise ValueError(f"n_points must be an integer ≥ 2, got {n_points!r}")
-        A, B = dynamics.pm10_coefficients(station)
+        stage = dynamics.as_stage_data(problem)
+        A, B = stage.pm10_a, stage.pm10_b
         if np.any(A <= 0.0) or np.any(A >= 1.0):
             raise ValueError("the PM10 map needs 0 < A < 1 (concave value functions): reduce the time step")
-        self.T = station.n_steps
+        self.T = stage.n_steps
         self.A, self.B = np.ascontiguousarray(A), np.ascontiguousarray(B)
-        self.lam = float(station.objective.pm10_price_eur_m3_per_ug)
-        self.c0 = float(station.air.initial_pm10_ugm3 if pm10_0_ugm3 is None else pm10_0_ugm3)
-        lo, hi = milp.pm10_envelope(station, 0, self.T, self.c0)
+        self.lam = float(stage.pm10_price)
+        self.c0 = float(stage.pm10_0_ugm3 if pm10_0_ugm3 is None else pm10_0_ugm3)
+        lo, hi = np.empty(self.T + 1), np.empty(self.T + 1)
+        dynamics.pm10_reachable_steps(self.A, self.B, 0, self.c0, self.c0, lo, hi)  # the envelope from c_0
         pad = ENVELOPE_PAD * np.maximum(1.0, np.abs(hi))
         self.lo, self.hi = lo - pad, hi + pad
         self.n_points = int(n_points)
         self._W = np.empty((self.T + 1, self.n_points))
 
     def solve(self, cost_low_eur, cost_high_eur) -> VentilationDay:
+        """The lower bound and the forward schedule for the mode costs ``k_t(0)``, ``k_t(1)``.
+
+        Parameters
+        ----------
+        cost_low_eur, cost_high_eur : array_like, shape (T,)
+            k_t(m), € for running mode m on step t.
+
+        Returns
+        -------
+        VentilationDay
+        """
         k0 = np.ascontiguousarray(cost_low_eur, dtype=float)
         k1 = np.ascontiguousarray(cost_high_eur, dtype=float)
         if k0.shape != (self.T,) or k1.shape != (self.T,) or not (np.all(np.isfinite(k0)) and np.all(np.isfinite(k1))):
@@ -167,22 +162,62 @@ class VentilationGrid:
         return VentilationDay(modes, float(bound), float(cost))
 
     def pm10_cost(self, mode) -> float:
+        """λ Σ_{t=1}^{T} c_t of a schedule (€).
+
+        Parameters
+        ----------
+        mode : array_like, shape (T,)
+            0 (low) or 1 (high) a step.
+
+        Returns
+        -------
+        float
+        """
         m = np.ascontiguousarray(mode, dtype=np.int64)
         return float(_pm10_cost(self.A, self.B, self.lam, m, self.c0))
 
 
-def solve_ventilation(station: Station, cost_low_eur, cost_high_eur, *, n_points: int = 128,
+def solve_ventilation(problem: Station | StageData, cost_low_eur, cost_high_eur, *, n_points: int = 128,
                       pm10_0_ugm3: float | None = None) -> VentilationDay:
-    """The priced ventilation problem of the module doc: a lower bound and a schedule."""
-    return VentilationGrid(station, n_points, pm10_0_ugm3=pm10_0_ugm3).solve(cost_low_eur, cost_high_eur)
+    """The priced ventilation problem: a lower bound and a schedule.
+
+    Parameters
+    ----------
+    problem : Station or StageData
+    cost_low_eur, cost_high_eur : array_like, shape (T,)
+        k_t(m) (€).
+    n_points : int
+        PM10 grid points a step.
+    pm10_0_ugm3 : float, optional
+        c_0 (µg/m³).
+
+    Returns
+    -------
+    VentilationDay
+    """
+    return VentilationGrid(problem, n_points, pm10_0_ugm3=pm10_0_ugm3).solve(cost_low_eur, cost_high_eur)
 
 
-def schedule_pm10_cost(station: Station, mode, *, pm10_0_ugm3: float | None = None) -> float:
-    """λ Σ_{t=1}^{T} c_t of a ventilation schedule (the discomfort part of Σ L_t)."""
-    A, B = dynamics.pm10_coefficients(station)
-    c0 = station.air.initial_pm10_ugm3 if pm10_0_ugm3 is None else pm10_0_ugm3
+def schedule_pm10_cost(problem: Station | StageData, mode, *, pm10_0_ugm3: float | None = None) -> float:
+    """λ Σ_{t=1}^{T} c_t of a ventilation schedule: the discomfort part of Σ L_t.
+
+    Parameters
+    ----------
+    problem : Station or StageData
+    mode : array_like, shape (T,)
+        0 (low) or 1 (high) a step.
+    pm10_0_ugm3 : float, optional
+        c_0 (µg/m³).
+
+    Returns
+    -------
+    float
+        €.
+    """
+    stage = dynamics.as_stage_data(problem)
+    c0 = stage.pm10_0_ugm3 if pm10_0_ugm3 is None else pm10_0_ugm3
     m = np.ascontiguousarray(mode, dtype=np.int64)
-    if m.shape != (station.n_steps,) or not np.all((m == 0) | (m == 1)):
-        raise ValueError(f"a schedule is {station.n_steps} modes of 0 or 1")
-    return float(_pm10_cost(np.ascontiguousarray(A), np.ascontiguousarray(B),
-                            station.objective.pm10_price_eur_m3_per_ug, m, float(c0)))
+    if m.shape != (stage.n_steps,) or not np.all((m == 0) | (m == 1)):
+        raise ValueError(f"a schedule is {stage.n_steps} modes of 0 or 1")
+    return float(_pm10_cost(np.ascontiguousarray(stage.pm10_a), np.ascontiguousarray(stage.pm10_b),
+                            stage.pm10_price, m, float(c0)))

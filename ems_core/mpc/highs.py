@@ -147,15 +147,15 @@ class _Pattern:
         table = np.zeros((11, self.horizon_steps))
         table[0] = 1.0
         table[1] = -1.0
-        table[2] = -d.dt_h * d.rho_c
-        table[3] = -d.dt_h / d.rho_d
+        table[2] = -d.stage.dt_h * d.stage.charge_efficiency
+        table[3] = -d.stage.dt_h / d.stage.discharge_efficiency
         table[4] = -d.A0
         table[5] = -d.gco
         table[5, 0] = -(d.gco[0] - d.g * d.pm10_0_ugm3)
         table[6] = d.g
         table[7] = -d.pm10_hi[: self.horizon_steps]
         table[8] = -d.pm10_lo[: self.horizon_steps]
-        table[9] = -d.dt_h
+        table[9] = -d.stage.dt_h
         table[10] = -d.vent_extra_kwh
         return table[self.kinds, j]
 
@@ -209,18 +209,18 @@ class HighsSolver:
         inf = hp.kHighsInf
         cost = np.zeros(p.n_col)
         cost[o["e"] : o["e"] + h] = d.price
-        cost[o["c"] : o["c"] + h] = d.lam
-        cost[o["ubp"] : o["ubp"] + h] = d.battery_penalty * d.dt_h  # ε, plus the wear cost
-        cost[o["ubm"] : o["ubm"] + h] = -d.battery_penalty * d.dt_h
+        cost[o["c"] : o["c"] + h] = d.stage.pm10_price
+        cost[o["ubp"] : o["ubp"] + h] = d.battery_penalty * d.stage.dt_h  # ε, plus the wear cost
+        cost[o["ubm"] : o["ubm"] + h] = -d.battery_penalty * d.stage.dt_h
         lo = np.empty(p.n_col)
         up = np.empty(p.n_col)
-        lo[o["ubp"] : o["ubp"] + h], up[o["ubp"] : o["ubp"] + h] = 0.0, d.power_max_kw
-        lo[o["ubm"] : o["ubm"] + h], up[o["ubm"] : o["ubm"] + h] = d.power_min_kw, 0.0
-        lo[o["soc"] : o["soc"] + h], up[o["soc"] : o["soc"] + h] = d.soc_min_kwh, d.soc_max_kwh
+        lo[o["ubp"] : o["ubp"] + h], up[o["ubp"] : o["ubp"] + h] = 0.0, d.stage.power_max_kw
+        lo[o["ubm"] : o["ubm"] + h], up[o["ubm"] : o["ubm"] + h] = d.stage.power_min_kw, 0.0
+        lo[o["soc"] : o["soc"] + h], up[o["soc"] : o["soc"] + h] = d.stage.soc_min_kwh, d.stage.soc_max_kwh
         lo[o["c"] : o["c"] + h], up[o["c"] : o["c"] + h] = d.pm10_lo[1:], d.pm10_hi[1:]
         lo[o["e"] : o["e"] + h] = 0.0
         # a finite bound (the most the station can draw) keeps dual simplex away from "excessive primal values"
-        up[o["e"] : o["e"] + h] = d.base_load_kwh + d.vent_extra_kwh + d.dt_h * d.power_max_kw
+        up[o["e"] : o["e"] + h] = d.base_load_kwh + d.vent_extra_kwh + d.stage.dt_h * d.stage.power_max_kw
         lo[o["a"] : o["a"] + h - 1] = np.minimum(0.0, d.pm10_lo[1:h])
         up[o["a"] : o["a"] + h - 1] = d.pm10_hi[1:h]
         lo[o["y"] :], up[o["y"] :] = 0.0, 1.0
@@ -242,7 +242,7 @@ class HighsSolver:
         rg = slice(p.r_grid, p.r_grid + h)
         rlo[rg], rup[rg] = d.base_load_kwh - d.braking_kwh, inf
         if p.mode_rows is not None:  # switching and dwell
-            cost[o["z"] : o["z"] + p.nz] = d.switch_cost_eur
+            cost[o["z"] : o["z"] + p.nz] = d.stage.switch_cost_eur
             lo[o["z"] : o["z"] + p.nz], up[o["z"] : o["z"] + p.nz] = 0.0, 1.0
             rm = slice(p.r_mode, p.n_row)
             rlo[rm], rup[rm] = p.mode_rows.bounds(d.prev_mode)  # ±inf for the one-sided rows

@@ -151,89 +151,45 @@ def _block_map_cached(h: int, lengths: tuple) -> np.ndarray:
 
 @dataclass(frozen=True)
 class HorizonData:
-    """Every number of one deterministic problem, for either back end."""
+    """One deterministic problem: the horizon's own numbers, and the station's record it reads."""
 
     t0: int  # first decision step
     h: int  # number of decision steps (truncated at T)
     soc0_kwh: float  # s_{t0}
     pm10_0_ugm3: float  # c_{t0}
     braking_kwh: np.ndarray  # (h,) forecast b̃_{t0+1..t0+h}
-    price: np.ndarray  # (h,) p_{t+1} (€/kWh)
-    base_load_kwh: np.ndarray  # (h,) Δ (d_{t+1} + u^v_low)
+    price: np.ndarray  # (h,) p_{t+1} (€/kWh), a view of stage.price_eur_per_kwh
+    base_load_kwh: np.ndarray  # (h,) Δ (d_{t+1} + u^v_low), a view of stage.load_kwh[:, 0]
     vent_extra_kwh: float  # Δ (u^v_high − u^v_low)
-    A0: np.ndarray  # (h,) low-mode A[t, 0]
+    A0: np.ndarray  # (h,) low-mode A[t, 0], a view of stage.pm10_a
     B0: np.ndarray  # (h,) low-mode B[t, 0]
-    gco: np.ndarray  # (h,) g c^o_{t+1}
-    g: float  # Δ ρ_v (u^v_high − u^v_low) / v (h⁻¹ × h = dimensionless)
+    gco: np.ndarray  # (h,) g c^o_{t+1} = B[t, 1] − B[t, 0]
+    g: float  # A[t0, 0] − A[t0, 1] = Δ ρ_v (u^v_high − u^v_low) / v (dimensionless)
     pm10_lo: np.ndarray  # (h+1,) c̲_j used in the linearization
     pm10_hi: np.ndarray  # (h+1,) c̄_j
     block: np.ndarray  # (h,) index of the ventilation binary of step j
     n_blocks: int
-    lam: float  # λ
-    dt_h: float
-    rho_c: float
-    rho_d: float
-    soc_min_kwh: float
-    soc_max_kwh: float
-    power_min_kw: float
-    power_max_kw: float
+    stage: dynamics.StageData  # the station: battery (stage.battery), λ (pm10_price), σ, d, w
     throughput_penalty: float = 0.0  # ε (€/kWh through the battery, either way): the tie-break below
-    switch_cost_eur: float = 0.0  # σ: € per change of ventilation mode between consecutive steps
-    min_dwell_steps: int = 1  # d: a mode set at step t is kept on t..t+d−1
-    wear_cost_eur_per_kwh: float = 0.0  # w: € per kWh of battery throughput Δ |u^b|
     prev_mode: int = -1  # v_{-1}: mode of step t0 − 1 (0 low, 1 high); −1: none (day's first step; σ = 0, d = 1)
     held_steps: int = 0  # steps j < held_steps must keep prev_mode (the dwell carried in from before t0)
 
     @property
     def mode_costs(self) -> bool:
         """Switching charged or constrained: the model has the rows of :func:`mode_rows`."""
-        return self.switch_cost_eur > 0.0 or self.min_dwell_steps > 1
+        return self.stage.mode_in_state
 
     @property
     def battery_penalty(self) -> float:
         """€ per kWh through the battery in the solver's objective: the tie-break ε plus the wear cost w."""
-        if self.wear_cost_eur_per_kwh:
-            return self.throughput_penalty + self.wear_cost_eur_per_kwh
+        if self.stage.wear_cost_eur_per_kwh:
+            return self.throughput_penalty + self.stage.wear_cost_eur_per_kwh
         return self.throughput_penalty
 
     @property
     def held_blocks(self) -> int:
         """Blocks 0..held_blocks−1 hold a step j < held_steps: their binary is fixed to prev_mode."""
         return int(self.block[self.held_steps - 1]) + 1 if self.held_steps > 0 else 0
-
-
-@dataclass(frozen=True)
-class _DayArrays:
-    """The whole day's per-step numbers of :class:`HorizonData`, entry t for the decision at step t
-    (read-only: a horizon's arrays are views of these)."""
-
-    A: np.ndarray  # (T, 2) pm10_coefficients
-    B: np.ndarray  # (T, 2)
-    price: np.ndarray  # (T,) p_{t+1}
-    base_load_kwh: np.ndarray  # (T,) Δ (d_{t+1} + u^v_low)
-    vent_extra_kwh: float
-    A0: np.ndarray  # (T,) A[t, 0]
-    B0: np.ndarray  # (T,) B[t, 0]
-    gco: np.ndarray  # (T,) B[t, 1] − B[t, 0]
-
-
-@lru_cache(maxsize=32)
-def _day_arrays(station: Station) -> _DayArrays:
-    """Computed once per station (frozen, hashable), like dynamics.pm10_coefficients: slicing them
-    is all horizon_data does at each MPC re-planning step."""
-    A, B = dynamics.pm10_coefficients(station)
-    inp, dt = station.inputs, station.dt_h
-    uv0, uv1 = station.ventilation.powers_kw
-    arrays = dict(
-        price=np.array(inp.price_eur_per_kwh[1:], dtype=float),
-        base_load_kwh=dt * (inp.demand_kw[1:] + uv0),
-        A0=A[:, 0].copy(),
-        B0=B[:, 0].copy(),
-        gco=B[:, 1] - B[:, 0],
-    )
-    for a in arrays.values():
-        a.setflags(write=False)
-    return _DayArrays(A=A, B=B, vent_extra_kwh=dt * (uv1 - uv0), **arrays)
 
 
 def horizon_data(
@@ -250,86 +206,83 @@ def horizon_data(
     prev_mode: int | None = None,
     steps_in_mode: int | None = None,
 ) -> HorizonData:
-    """Assemble the problem from step ``t0`` over ``min(h, T − t0)`` steps.
+    """The deterministic problem from step ``t0`` over ``min(h, T − t0)`` steps.
 
-    ``braking_kwh`` holds at least that many forecast values b̃_{t0+1}, ...;
-    ``bounds`` is ``"envelope"`` (per-step McCormick) or ``"bigm"`` (the
-    paper's 0 ≤ c ≤ C̄). The switching cost, dwell and wear cost are the
-    station's (:func:`station_costs`). ``prev_mode`` is the mode played at
-    ``t0 − 1`` (``None`` at the day's first step) and ``steps_in_mode`` how many
-    steps it has been held up to ``t0 − 1`` (``None``: long enough for any dwell),
-    as :meth:`ems_core.policies.Policy.observe_mode` gives them (the day's first
-    mode is credited the whole dwell); both are ignored when the station charges
-    and constrains no switch.
+    Parameters
+    ----------
+    station : Station
+        Its record :func:`ems_core.dynamics.stage_data` is sliced, not copied.
+    t0, h : int
+        First decision step and horizon (steps).
+    soc0_kwh, pm10_0_ugm3 : float
+        The state at ``t0`` (kWh, µg/m³).
+    braking_kwh : array_like
+        At least ``min(h, T − t0)`` forecast values b̃_{t0+1}, ... (kWh, ≥ 0).
+    block_steps : int or tuple of int
+        Ventilation block lengths, the last repeated (:func:`block_map`).
+    bounds : str
+        ``"envelope"`` (per-step McCormick bounds) or ``"bigm"`` (the paper's 0 ≤ c ≤ C̄).
+    throughput_penalty : float
+        ε (€ per kWh through the battery).
+    prev_mode, steps_in_mode : int or None
+        The mode played at ``t0 − 1`` (``None`` at the day's first step) and how many steps it has
+        been held (``None``: long enough for any dwell), as :meth:`ems_core.policies.Policy.observe_mode`
+        gives them; ignored when the station charges and constrains no switch.
+
+    Returns
+    -------
+    HorizonData
     """
-    T = station.n_steps
+    stage = dynamics.stage_data(station)
+    T = stage.n_steps
     if not 0 <= t0 < T:
         raise ValueError(f"t0 must lie in [0, {T}), got {t0}")
-    sigma, dwell, wear = station_costs(station)
-    if sigma > 0.0 or dwell > 1:
-        prev, held = _carried_in(t0, prev_mode, steps_in_mode, dwell)
+    if stage.mode_in_state:
+        prev, held = _carried_in(t0, prev_mode, steps_in_mode, stage.min_dwell_steps)
     else:
         prev, held = -1, 0
+    lengths = _block_lengths(block_steps)
+    h = int(min(h, T - t0))
+    w = _forecast(braking_kwh, h)
+    lo, hi = _pm10_bounds(station, stage, t0, h, float(pm10_0_ugm3), bounds)
+    block = _block_map_cached(h, lengths)
+    sl = slice(t0, t0 + h)
+    A, B = stage.pm10_a, stage.pm10_b
+    uv0, uv1 = station.ventilation.powers_kw
+    return HorizonData(
+        t0=t0, h=h, soc0_kwh=float(soc0_kwh), pm10_0_ugm3=float(pm10_0_ugm3), braking_kwh=w,
+        price=stage.price_eur_per_kwh[sl], base_load_kwh=stage.load_kwh[sl, 0], vent_extra_kwh=station.dt_h * (uv1 - uv0),
+        A0=A[sl, 0], B0=B[sl, 0], gco=B[sl, 1] - B[sl, 0], g=float(A[t0, 0] - A[t0, 1]), pm10_lo=lo, pm10_hi=hi,
+        block=block, n_blocks=int(block[-1]) + 1, stage=stage, throughput_penalty=float(throughput_penalty),
+        prev_mode=prev, held_steps=min(held, h),
+    )
+
+
+def _block_lengths(block_steps) -> tuple:
     lengths = (block_steps,) if np.isscalar(block_steps) else tuple(block_steps)
     if not lengths or any(int(b) != b or b < 1 for b in lengths):
         raise ValueError(f"block_steps must be a positive integer or a sequence of them, got {block_steps!r}")
-    h = int(min(h, T - t0))
+    return lengths
+
+
+def _forecast(braking_kwh, h: int) -> np.ndarray:
     w = np.asarray(braking_kwh, dtype=float)[:h]
     if w.shape != (h,):
         raise ValueError(f"need {h} braking forecast values, got {np.asarray(braking_kwh).shape}")
     if not (w.min() >= 0.0 and w.max() < np.inf):  # NaN fails the first test
         raise ValueError("braking forecast must be finite and non-negative")
-    day = _day_arrays(station)
-    bat, dt = station.battery, station.dt_h
-    sl = slice(t0, t0 + h)
-    g = float(day.A[t0, 0] - day.A[t0, 1])
+    return w
+
+
+def _pm10_bounds(station: Station, stage, t0: int, h: int, c0: float, bounds: str) -> tuple[np.ndarray, np.ndarray]:
+    """(c̲_j, c̄_j), j = 0..h, of the linearization: the reachable envelope or the paper's big-M box."""
     if bounds == "envelope":
         lo, hi = np.empty(h + 1), np.empty(h + 1)
-        c0 = float(pm10_0_ugm3)
-        dynamics.pm10_reachable_steps(day.A, day.B, int(t0), c0, c0, lo, hi)  # pm10_envelope, one station hash fewer
-    elif bounds == "bigm":
-        lo, hi = np.zeros(h + 1), np.full(h + 1, pm10_upper_bound(station, pm10_0_ugm3))
-    else:
-        raise ValueError(f"bounds must be 'envelope' or 'bigm', got {bounds!r}")
-    block = _block_map_cached(h, lengths)
-    return HorizonData(
-        t0=t0,
-        h=h,
-        soc0_kwh=float(soc0_kwh),
-        pm10_0_ugm3=float(pm10_0_ugm3),
-        braking_kwh=w,
-        price=day.price[sl],
-        base_load_kwh=day.base_load_kwh[sl],
-        vent_extra_kwh=day.vent_extra_kwh,
-        A0=day.A0[sl],
-        B0=day.B0[sl],
-        gco=day.gco[sl],
-        g=g,
-        pm10_lo=lo,
-        pm10_hi=hi,
-        block=block,
-        n_blocks=int(block[-1]) + 1,
-        lam=station.objective.pm10_price_eur_m3_per_ug,
-        dt_h=dt,
-        rho_c=bat.charge_efficiency,
-        rho_d=bat.discharge_efficiency,
-        soc_min_kwh=bat.soc_min_kwh,
-        soc_max_kwh=bat.soc_max_kwh,
-        power_min_kw=bat.power_min_kw,
-        power_max_kw=bat.power_max_kw,
-        throughput_penalty=float(throughput_penalty),
-        switch_cost_eur=sigma,
-        min_dwell_steps=dwell,
-        wear_cost_eur_per_kwh=wear,
-        prev_mode=prev,
-        held_steps=min(held, h),
-    )
-
-
-def station_costs(station: Station) -> tuple[float, int, float]:
-    """``(σ, d, w)``: the station's switching cost (€), minimum dwell (steps) and wear cost (€/kWh)."""
-    v, b = station.ventilation, station.battery
-    return float(v.switch_cost_eur), int(v.min_dwell_steps), float(b.wear_cost_eur_per_kwh)
+        dynamics.pm10_reachable_steps(stage.pm10_a, stage.pm10_b, int(t0), c0, c0, lo, hi)  # pm10_envelope
+        return lo, hi
+    if bounds == "bigm":
+        return np.zeros(h + 1), np.full(h + 1, pm10_upper_bound(station, c0))
+    raise ValueError(f"bounds must be 'envelope' or 'bigm', got {bounds!r}")
 
 
 def _carried_in(t0: int, prev_mode, steps_in_mode, dwell: int) -> tuple[int, int]:
@@ -375,8 +328,8 @@ class ModeRows:
 
 def mode_rows(data: HorizonData) -> ModeRows:
     """The rows of the module doc for ``data`` (cached on the block map, σ > 0, v_{-1} known and d)."""
-    return _mode_rows(data.h, tuple(int(b) for b in data.block), data.switch_cost_eur > 0.0, data.prev_mode >= 0,
-                      int(data.min_dwell_steps))
+    return _mode_rows(data.h, tuple(int(b) for b in data.block), data.stage.switch_cost_eur > 0.0, data.prev_mode >= 0,
+                      int(data.stage.min_dwell_steps))
 
 
 @lru_cache(maxsize=64)
@@ -477,8 +430,8 @@ def failed_plan(solver: str, t0: int, h: int, solve_time_s: float, build_time_s:
 def plan_from_values(data: HorizonData, status, solver, ubp, ubm, soc, c, a, e, y, solve_time_s, build_time_s,
                      mip_gap=float("nan"), dual_bound=float("nan"), relaxed=False) -> Plan:
     """Assemble a :class:`Plan` from the variable values (soc, c: j = 1..h; a: j = 1..h-1; y per block)."""
-    ubp = np.clip(np.asarray(ubp, dtype=float), 0.0, data.power_max_kw)
-    ubm = np.clip(np.asarray(ubm, dtype=float), data.power_min_kw, 0.0)
+    ubp = np.clip(np.asarray(ubp, dtype=float), 0.0, data.stage.power_max_kw)
+    ubm = np.clip(np.asarray(ubm, dtype=float), data.stage.power_min_kw, 0.0)
     yb = np.asarray(y, dtype=float)
     ys = yb[data.block]
     mode = (ys > 0.5).astype(np.int64)
@@ -486,9 +439,9 @@ def plan_from_values(data: HorizonData, status, solver, ubp, ubm, soc, c, a, e, 
     c_all = np.concatenate([[data.pm10_0_ugm3], np.asarray(c, dtype=float)])
     a_all = np.concatenate([[ys[0] * data.pm10_0_ugm3], np.asarray(a, dtype=float)])
     e = np.asarray(e, dtype=float)
-    obj = float(np.dot(data.price, e) + data.lam * c_all[1:].sum())
-    switch_eur, wear_eur = operating_costs(data, mode, data.dt_h * float(np.sum(ubp - ubm)))
-    if data.mode_costs or data.wear_cost_eur_per_kwh:
+    obj = float(np.dot(data.price, e) + data.stage.pm10_price * c_all[1:].sum())
+    switch_eur, wear_eur = operating_costs(data, mode, data.stage.dt_h * float(np.sum(ubp - ubm)))
+    if data.mode_costs or data.stage.wear_cost_eur_per_kwh:
         obj += switch_eur + wear_eur
     return Plan(status, solver, data.t0, obj, ubp + ubm, ubp, ubm, mode, soc_all, c_all,
                 a_all, e, solve_time_s, build_time_s, float(mip_gap), float(dual_bound), relaxed, switch_eur, wear_eur)
@@ -496,8 +449,8 @@ def plan_from_values(data: HorizonData, status, solver, ubp, ubm, soc, c, a, e, 
 
 def operating_costs(data: HorizonData, mode, throughput_kwh: float) -> tuple[float, float]:
     """``(σ × switches, w × throughput)`` of a plan's schedule and battery throughput (kWh)."""
-    switch_eur = data.switch_cost_eur * switch_count(data, mode) if data.switch_cost_eur else 0.0
-    return switch_eur, data.wear_cost_eur_per_kwh * throughput_kwh if data.wear_cost_eur_per_kwh else 0.0
+    switch_eur = data.stage.switch_cost_eur * switch_count(data, mode) if data.stage.switch_cost_eur else 0.0
+    return switch_eur, data.stage.wear_cost_eur_per_kwh * throughput_kwh if data.stage.wear_cost_eur_per_kwh else 0.0
 
 
 # -- the PuLP model ----------------------------------------------------------------------
@@ -510,22 +463,22 @@ def build_pulp(data: HorizonData, *, relax: bool = False):
     h, nb = data.h, data.n_blocks
     J = range(h)
     prob = pulp.LpProblem("mpc_detproblem", pulp.LpMinimize)
-    ubp = [prob.add_variable(f"ubp_{j}", 0.0, data.power_max_kw) for j in J]
-    ubm = [prob.add_variable(f"ubm_{j}", data.power_min_kw, 0.0) for j in J]
-    soc = [prob.add_variable(f"soc_{j + 1}", data.soc_min_kwh, data.soc_max_kwh) for j in J]
+    ubp = [prob.add_variable(f"ubp_{j}", 0.0, data.stage.power_max_kw) for j in J]
+    ubm = [prob.add_variable(f"ubm_{j}", data.stage.power_min_kw, 0.0) for j in J]
+    soc = [prob.add_variable(f"soc_{j + 1}", data.stage.soc_min_kwh, data.stage.soc_max_kwh) for j in J]
     c = [prob.add_variable(f"c_{j + 1}", data.pm10_lo[j + 1], data.pm10_hi[j + 1]) for j in J]
-    e = [prob.add_variable(f"e_{j}", 0.0, data.base_load_kwh[j] + data.vent_extra_kwh + data.dt_h * data.power_max_kw) for j in J]
+    e = [prob.add_variable(f"e_{j}", 0.0, data.base_load_kwh[j] + data.vent_extra_kwh + data.stage.dt_h * data.stage.power_max_kw) for j in J]
     cat = pulp.LpContinuous if relax else pulp.LpBinary
     y = [prob.add_variable(f"y_{k}", 0, 1, cat=cat) for k in range(nb)]
     a = {j: prob.add_variable(f"a_{j}", min(0.0, data.pm10_lo[j]), data.pm10_hi[j]) for j in range(1, h)}
 
-    eps = data.battery_penalty * data.dt_h  # the tie-break ε, plus the wear cost w if any
-    objective = pulp.lpSum(data.price[j] * e[j] + data.lam * c[j] + eps * (ubp[j] - ubm[j]) for j in J)
+    eps = data.battery_penalty * data.stage.dt_h  # the tie-break ε, plus the wear cost w if any
+    objective = pulp.lpSum(data.price[j] * e[j] + data.stage.pm10_price * c[j] + eps * (ubp[j] - ubm[j]) for j in J)
     z = []
     if data.mode_costs:  # switching cost and dwell (module doc)
         rows = mode_rows(data)
         z = [prob.add_variable(f"z_{i}", 0.0, 1.0) for i in range(rows.z_block.size)]
-        objective += data.switch_cost_eur * pulp.lpSum(z)
+        objective += data.stage.switch_cost_eur * pulp.lpSum(z)
         lo, up = rows.bounds(data.prev_mode)
         for r in range(rows.n_rows):
             at = np.flatnonzero(rows.row == r)
@@ -543,7 +496,7 @@ def build_pulp(data: HorizonData, *, relax: bool = False):
 
     for j in J:
         yj = y[data.block[j]]
-        prob += soc[j] == soc_prev(j) + data.dt_h * (data.rho_c * ubp[j] + (1.0 / data.rho_d) * ubm[j]), f"soc_dyn_{j}"
+        prob += soc[j] == soc_prev(j) + data.stage.dt_h * (data.stage.charge_efficiency * ubp[j] + (1.0 / data.stage.discharge_efficiency) * ubm[j]), f"soc_dyn_{j}"
         if j == 0:
             prob += c[0] == data.A0[0] * data.pm10_0_ugm3 + data.B0[0] + (data.gco[0] - data.g * data.pm10_0_ugm3) * yj, "pm10_dyn_0"
         else:
@@ -554,7 +507,7 @@ def build_pulp(data: HorizonData, *, relax: bool = False):
             prob += a[j] <= c[j - 1] - lo * (1 - yj), f"prod_ub_c_{j}"
             prob += a[j] >= c[j - 1] - hi * (1 - yj), f"prod_lb_c_{j}"
         prob += (
-            e[j] >= data.base_load_kwh[j] + data.vent_extra_kwh * yj + data.dt_h * (ubp[j] + ubm[j]) - data.braking_kwh[j],
+            e[j] >= data.base_load_kwh[j] + data.vent_extra_kwh * yj + data.stage.dt_h * (ubp[j] + ubm[j]) - data.braking_kwh[j],
             f"grid_{j}",
         )
     return prob, dict(ubp=ubp, ubm=ubm, soc=soc, c=c, e=e, y=y, a=a, z=z)
