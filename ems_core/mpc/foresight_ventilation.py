@@ -25,49 +25,57 @@ ENVELOPE_PAD = 1e-9
 
 
 @jit
-def _ventilation_dp(A, B, lam, cost_low, cost_high, lo, hi, W, modes, c0, tie_rtol):
-    """Ŵ (T+1, n) on the per-step grids [lo_t, hi_t]; the forward schedule into ``modes``.
+def _grid_step(A, B, lam, cost_low, cost_high, lo, hi, W, t):
+    """Ŵ_t on the grid of step t from Ŵ_{t+1}.
 
-    Returns Ŵ_0 at c0 (interpolated on the grid of step 0, which holds c0). The
-    position of c' = A c_j + B on the next grid is affine in j, so each mode's
+    The position of c' = A c_j + B on the next grid is affine in j, so each mode's
     bracket index and weight come from one multiply-add (no branch in the loop).
     """
-    T = A.shape[0]
     n = W.shape[1]
-    for j in range(n):
-        W[T, j] = 0.0
     top = n - 1.0
-    for t in range(T - 1, -1, -1):
-        h0 = (hi[t] - lo[t]) / (n - 1)
-        h1 = (hi[t + 1] - lo[t + 1]) / (n - 1)
-        inv1 = 1.0 / h1 if h1 > 0.0 else 0.0
-        l1 = lo[t + 1]
-        nxt = W[t + 1]
-        cur = W[t]
-        c_lo0 = A[t, 0] * lo[t] + B[t, 0]  # c' of the grid's first point, low mode
-        c_lo1 = A[t, 1] * lo[t] + B[t, 1]
-        al0 = (c_lo0 - l1) * inv1  # its position on the next grid; + be * j for point j
-        al1 = (c_lo1 - l1) * inv1
-        be0 = A[t, 0] * h0 * inv1
-        be1 = A[t, 1] * h0 * inv1
-        g0 = lam * c_lo0 + cost_low[t]  # stage cost at point 0; + d * j for point j
-        g1 = lam * c_lo1 + cost_high[t]
-        d0 = lam * A[t, 0] * h0
-        d1 = lam * A[t, 1] * h0
-        for j in range(n):
-            p0 = min(max(al0 + be0 * j, 0.0), top)
-            q0 = min(int(p0), n - 2)
-            v0 = g0 + d0 * j + nxt[q0] + (p0 - q0) * (nxt[q0 + 1] - nxt[q0])
-            p1 = min(max(al1 + be1 * j, 0.0), top)
-            q1 = min(int(p1), n - 2)
-            v1 = g1 + d1 * j + nxt[q1] + (p1 - q1) * (nxt[q1 + 1] - nxt[q1])
-            cur[j] = min(v0, v1)
+    h0 = (hi[t] - lo[t]) / (n - 1)
+    h1 = (hi[t + 1] - lo[t + 1]) / (n - 1)
+    inv1 = 1.0 / h1 if h1 > 0.0 else 0.0
+    l1 = lo[t + 1]
+    nxt = W[t + 1]
+    cur = W[t]
+    c_lo0 = A[t, 0] * lo[t] + B[t, 0]  # c' of the grid's first point, low mode
+    c_lo1 = A[t, 1] * lo[t] + B[t, 1]
+    al0 = (c_lo0 - l1) * inv1  # its position on the next grid; + be * j for point j
+    al1 = (c_lo1 - l1) * inv1
+    be0 = A[t, 0] * h0 * inv1
+    be1 = A[t, 1] * h0 * inv1
+    g0 = lam * c_lo0 + cost_low[t]  # stage cost at point 0; + d * j for point j
+    g1 = lam * c_lo1 + cost_high[t]
+    d0 = lam * A[t, 0] * h0
+    d1 = lam * A[t, 1] * h0
+    for j in range(n):
+        p0 = min(max(al0 + be0 * j, 0.0), top)
+        q0 = min(int(p0), n - 2)
+        v0 = g0 + d0 * j + nxt[q0] + (p0 - q0) * (nxt[q0 + 1] - nxt[q0])
+        p1 = min(max(al1 + be1 * j, 0.0), top)
+        q1 = min(int(p1), n - 2)
+        v1 = g1 + d1 * j + nxt[q1] + (p1 - q1) * (nxt[q1 + 1] - nxt[q1])
+        cur[j] = min(v0, v1)
+
+
+@jit
+def _bound_at(W, lo, hi, c0):
+    """Ŵ_0(c0), interpolated on the grid of step 0 (which holds c0)."""
+    n = W.shape[1]
     h = (hi[0] - lo[0]) / (n - 1)
     pos = (c0 - lo[0]) / h if h > 0.0 else 0.0
     pos = min(max(pos, 0.0), n - 1.0)
     q = min(int(pos), n - 2)
     phi = pos - q
-    bound = W[0, q] + phi * (W[0, q + 1] - W[0, q])
+    return W[0, q] + phi * (W[0, q + 1] - W[0, q])
+
+
+@jit
+def _grid_forward(A, B, lam, cost_low, cost_high, lo, hi, W, modes, c0, tie_rtol):
+    """The forward schedule from the true c0 into ``modes``: each step's best mode on Ŵ_{t+1}, high on ties."""
+    T = A.shape[0]
+    n = W.shape[1]
     c = c0
     vm = np.empty(2)
     for t in range(T):
@@ -84,6 +92,18 @@ def _ventilation_dp(A, B, lam, cost_low, cost_high, lo, hi, W, modes, c0, tie_rt
         bm = 0 if first_within_tolerance(vm, tie_rtol) == 1 else 1  # high first (vm[0]): it wins ties (DECISION_TIE_RTOL)
         modes[t] = bm
         c = A[t, bm] * c + B[t, bm]
+
+
+@jit
+def _ventilation_dp(A, B, lam, cost_low, cost_high, lo, hi, W, modes, c0, tie_rtol):
+    """Ŵ (T+1, n) on the per-step grids [lo_t, hi_t] and the forward schedule into ``modes``; returns Ŵ_0(c0)."""
+    T = A.shape[0]
+    for j in range(W.shape[1]):
+        W[T, j] = 0.0
+    for t in range(T - 1, -1, -1):
+        _grid_step(A, B, lam, cost_low, cost_high, lo, hi, W, t)
+    bound = _bound_at(W, lo, hi, c0)
+    _grid_forward(A, B, lam, cost_low, cost_high, lo, hi, W, modes, c0, tie_rtol)
     return bound
 
 

@@ -192,20 +192,10 @@ class HorizonData:
         return int(self.block[self.held_steps - 1]) + 1 if self.held_steps > 0 else 0
 
 
-def horizon_data(
-    station: Station,
-    t0: int,
-    h: int,
-    soc0_kwh: float,
-    pm10_0_ugm3: float,
-    braking_kwh,
-    *,
-    block_steps: int | tuple[int, ...] = 1,
-    bounds: str = "envelope",
-    throughput_penalty: float = THROUGHPUT_PENALTY_EUR_PER_KWH,
-    prev_mode: int | None = None,
-    steps_in_mode: int | None = None,
-) -> HorizonData:
+def horizon_data(station: Station, t0: int, h: int, soc0_kwh: float, pm10_0_ugm3: float, braking_kwh, *,
+                 block_steps: int | tuple[int, ...] = 1, bounds: str = "envelope",
+                 throughput_penalty: float = THROUGHPUT_PENALTY_EUR_PER_KWH, prev_mode: int | None = None,
+                 steps_in_mode: int | None = None) -> HorizonData:
     """The deterministic problem from step ``t0`` over ``min(h, T − t0)`` steps.
 
     Parameters
@@ -246,16 +236,19 @@ def horizon_data(
     w = _forecast(braking_kwh, h)
     lo, hi = _pm10_bounds(station, stage, t0, h, float(pm10_0_ugm3), bounds)
     block = _block_map_cached(h, lengths)
+    uv0, uv1 = station.ventilation.powers_kw
+    return HorizonData(t0=t0, h=h, soc0_kwh=float(soc0_kwh), pm10_0_ugm3=float(pm10_0_ugm3), braking_kwh=w,
+                       vent_extra_kwh=station.dt_h * (uv1 - uv0), pm10_lo=lo, pm10_hi=hi, block=block,
+                       n_blocks=int(block[-1]) + 1, stage=stage, throughput_penalty=float(throughput_penalty),
+                       prev_mode=prev, held_steps=min(held, h), **_stage_views(stage, t0, h))
+
+
+def _stage_views(stage, t0: int, h: int) -> dict:
+    """The per-step numbers of steps t0..t0+h−1 of :class:`HorizonData`: views of the StageData."""
     sl = slice(t0, t0 + h)
     A, B = stage.pm10_a, stage.pm10_b
-    uv0, uv1 = station.ventilation.powers_kw
-    return HorizonData(
-        t0=t0, h=h, soc0_kwh=float(soc0_kwh), pm10_0_ugm3=float(pm10_0_ugm3), braking_kwh=w,
-        price=stage.price_eur_per_kwh[sl], base_load_kwh=stage.load_kwh[sl, 0], vent_extra_kwh=station.dt_h * (uv1 - uv0),
-        A0=A[sl, 0], B0=B[sl, 0], gco=B[sl, 1] - B[sl, 0], g=float(A[t0, 0] - A[t0, 1]), pm10_lo=lo, pm10_hi=hi,
-        block=block, n_blocks=int(block[-1]) + 1, stage=stage, throughput_penalty=float(throughput_penalty),
-        prev_mode=prev, held_steps=min(held, h),
-    )
+    return dict(price=stage.price_eur_per_kwh[sl], base_load_kwh=stage.load_kwh[sl, 0], A0=A[sl, 0], B0=B[sl, 0],
+                gco=B[sl, 1] - B[sl, 0], g=float(A[t0, 0] - A[t0, 1]))
 
 
 def _block_lengths(block_steps) -> tuple:
