@@ -147,7 +147,7 @@ class _Day:
         return cost, bat
 
     def bound(self, mu: np.ndarray) -> tuple[float, np.ndarray]:
-        """L(μ) (module doc), kept if best, and the ventilation DP's schedule at μ."""
+        """L(μ) (docs/foresight.md), kept if best, and the ventilation DP's schedule at μ."""
         t0 = _clock()
         mu = np.minimum(np.maximum(mu, 0.0), self.price)
         day = self.vent.solve(self.zeros, mu * self.v)
