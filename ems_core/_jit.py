@@ -56,10 +56,14 @@ if numba.config.CACHE_DIR != os.environ["NUMBA_CACHE_DIR"]:  # numba was importe
 JIT_OPTIONS = dict(cache=True, fastmath=False, error_model="numpy", nogil=True)
 
 
-def jit(func=None, *, parallel: bool = False):
-    """``numba.njit`` with the project's options; ``parallel=True`` for prange kernels."""
+def jit(func=None, *, parallel: bool = False, inline: bool = False):
+    """``numba.njit`` with the project's options; ``parallel=True`` for prange kernels.
+
+    ``inline=True`` (a small step of a kernel) has Numba inline the function into each jitted
+    caller: a call that passes arrays costs their reference counts, more than a short step itself.
+    """
 
     def wrap(f):
-        return numba.njit(parallel=parallel, **JIT_OPTIONS)(f)
+        return numba.njit(parallel=parallel, inline="always" if inline else "never", **JIT_OPTIONS)(f)
 
     return wrap(func) if func is not None else wrap

@@ -9,6 +9,7 @@ horizon. The derivation, the tie rules and the duals: docs/mpc.md, "The battery 
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from typing import NamedTuple
 
@@ -43,7 +44,7 @@ class StageCosts(NamedTuple):
 class ChainWork(NamedTuple):
     """The value functions ``V_0..V_h`` of a chain of h steps, and the kernels' scratch."""
 
-    off: np.ndarray  # (h+2,) first segment of V_j in lens / slopes
+    off: np.ndarray  # (h+1,) first segment of V_j in lens / slopes (V_h first, then V_{h-1}, ...)
     lens: np.ndarray  # segment lengths (kWh of SoC)
     slopes: np.ndarray  # segment slopes (€ per kWh of SoC), increasing within each V_j
     cnt: np.ndarray  # (h+1,) number of segments of V_j
@@ -66,24 +67,22 @@ def chain_work(h: int) -> ChainWork:
     -------
     ChainWork
     """
-    caps = 1 + 3 * (h - np.arange(h + 1))
-    off = np.zeros(h + 2, dtype=np.int64)
-    off[1:] = np.cumsum(caps)
-    n, m = int(off[-1]), int(caps[0]) + 3
-    return ChainWork(off, np.empty(n), np.empty(n), np.zeros(h + 1, dtype=np.int64), np.zeros(h + 1),
-                     np.empty(4), np.empty(3), np.empty(m), np.empty(m))
+    n = (h + 1) * (2 + 3 * h) // 2  # Σ_j 1 + 3 (h − j): room for the longest V_j of every j
+    m = 4 + 3 * h
+    return ChainWork(np.zeros(h + 1, dtype=np.int64), np.empty(n), np.empty(n), np.zeros(h + 1, dtype=np.int64),
+                     np.zeros(h + 1), np.empty(4), np.empty(3), np.empty(m), np.empty(m))
 
 
 # -- the stage pieces -------------------------------------------------------------------------
 
 
-@jit
+@jit(inline=True)
 def _step_range(bat):
     """[x_lo, x_hi] (kWh of SoC): one step of full discharge and of full charge."""
     return bat.dt_h * bat.power_min_kw / bat.discharge_efficiency, bat.dt_h * bat.charge_efficiency * bat.power_max_kw
 
 
-@jit
+@jit(inline=True)
 def _money_pieces(p, L, xlo, xhi, rc, rd, eps, bx, bs):
     """f_j = p (L + g)^+ + ε |g| on [xlo, xhi]: breakpoints bx[0..n], slopes bs[0..n-1]; returns (n, f_j(xlo))."""
     xs = -L * rc if L <= 0.0 else -L / rd  # L + g(xs) = 0
@@ -109,7 +108,7 @@ def _money_pieces(p, L, xlo, xhi, rc, rd, eps, bx, bs):
     return n, p * max(L + rd * xlo, 0.0) - eps * rd * xlo
 
 
-@jit
+@jit(inline=True)
 def _linear_pieces(mu, xlo, xhi, rc, rd, bx, bs):
     """f_j = μ g on [xlo, xhi]: slope μ ρ_d below 0, μ / ρ_c above; returns (n, f_j(xlo))."""
     n = 0
@@ -125,40 +124,44 @@ def _linear_pieces(mu, xlo, xhi, rc, rd, bx, bs):
     return n, mu * rd * xlo
 
 
-@jit
-def _pieces(stage, j, xlo, xhi, rc, rd, bx, bs):
-    """The pieces of f_j of ``stage`` into (bx, bs); returns (n, f_j(xlo))."""
-    if stage.kind == LINEAR:
-        return _linear_pieces(stage.price[j], xlo, xhi, rc, rd, bx, bs)
-    return _money_pieces(stage.price[j], stage.net_load[j], xlo, xhi, rc, rd, stage.eps, bx, bs)
+@jit(inline=True)
+def _pieces(kind, p, L, eps, xlo, xhi, rc, rd, bx, bs):
+    """The pieces of one f_j (``kind`` MONEY or LINEAR, price p, net load L) into (bx, bs); returns (n, f_j(xlo))."""
+    if kind == LINEAR:
+        return _linear_pieces(p, xlo, xhi, rc, rd, bx, bs)
+    return _money_pieces(p, L, xlo, xhi, rc, rd, eps, bx, bs)
 
 
 # -- backward: the slope merge --------------------------------------------------------------------
+#
+# The entry kernels unpack the records once: a record's field read inside a loop, or an array passed
+# to a call, costs reference counting that is dearer than these short steps.
 
 
-@jit
-def _merge(ws, j, n):
-    """V_{j+1} and w ↦ f_j(−w) (n pieces in bx, bs) merged by slope into (tl, ts); returns their count."""
-    on = ws.off[j + 1]
-    nv = ws.cnt[j + 1]
+@jit(inline=True)
+def _merge(lens, slopes, on, nv, bx, bs, n, tl, ts):
+    """V_{j+1} (nv segments from on) and w ↦ f_j(−w) (n pieces in bx, bs) merged by slope into (tl, ts).
+
+    Returns the number of merged segments.
+    """
     a = 0
     b = 0
     m = 0
     while a < nv or b < n:
-        if b >= n or (a < nv and ws.slopes[on + a] <= -ws.bs[n - 1 - b]):
-            ws.tl[m] = ws.lens[on + a]
-            ws.ts[m] = ws.slopes[on + a]
+        if b >= n or (a < nv and slopes[on + a] <= -bs[n - 1 - b]):
+            tl[m] = lens[on + a]
+            ts[m] = slopes[on + a]
             a += 1
         else:
             i = n - 1 - b
-            ws.tl[m] = ws.bx[i + 1] - ws.bx[i]
-            ws.ts[m] = -ws.bs[i]
+            tl[m] = bx[i + 1] - bx[i]
+            ts[m] = -bs[i]
             b += 1
         m += 1
     return m
 
 
-@jit
+@jit(inline=True)
 def _cut_below(tl, ts, m, cut, v):
     """Drop the first ``cut`` kWh of the m merged segments, adding their cost to v; returns (first kept, v)."""
     k = 0
@@ -174,20 +177,19 @@ def _cut_below(tl, ts, m, cut, v):
     return k, v
 
 
-@jit
-def _keep(ws, j, k, m, width):
-    """Merged segments k..m-1, cut to ``width`` kWh, stored as V_j (equal slopes joined); returns their count."""
-    o = ws.off[j]
+@jit(inline=True)
+def _keep(tl, ts, k, m, width, lens, slopes, o):
+    """Merged segments k..m-1, cut to ``width`` kWh, stored from o (equal slopes joined); returns their count."""
     c = 0
     rem = width
     while k < m and rem > 0.0:
-        ln = min(ws.tl[k], rem)
+        ln = min(tl[k], rem)
         if ln > 0.0:
-            if c > 0 and ws.slopes[o + c - 1] == ws.ts[k]:
-                ws.lens[o + c - 1] += ln
+            if c > 0 and slopes[o + c - 1] == ts[k]:
+                lens[o + c - 1] += ln
             else:
-                ws.lens[o + c] = ln
-                ws.slopes[o + c] = ws.ts[k]
+                lens[o + c] = ln
+                slopes[o + c] = ts[k]
                 c += 1
         rem -= ln
         k += 1
@@ -197,28 +199,31 @@ def _keep(ws, j, k, m, width):
 @jit
 def _backward(bat, stage, ws):
     """V_h..V_0 into ws: V_j is ws.val[j] at s_min, then ws.cnt[j] segments from ws.off[j]."""
-    h = stage.price.size
+    off, lens, slopes, cnt, val, bx, bs, tl, ts = ws
+    kind, price, net, eps = stage
+    h = price.size
     xlo, xhi = _step_range(bat)
     rc, rd = bat.charge_efficiency, bat.discharge_efficiency
     width = bat.soc_max_kwh - bat.soc_min_kwh
-    o = ws.off[h]
+    off[h] = 0  # V_h first, then V_{h-1} right after it, ...: the memory touched stays compact
     if width > 0.0:
-        ws.lens[o] = width
-        ws.slopes[o] = 0.0
-        ws.cnt[h] = 1
+        lens[0] = width
+        slopes[0] = 0.0
+        cnt[h] = 1
     else:
-        ws.cnt[h] = 0
-    ws.val[h] = 0.0
+        cnt[h] = 0
+    val[h] = 0.0
     for j in range(h - 1, -1, -1):
-        n, f0 = _pieces(stage, j, xlo, xhi, rc, rd, ws.bx, ws.bs)
+        n, f0 = _pieces(kind, price[j], net[j], eps, xlo, xhi, rc, rd, bx, bs)
         fhi = f0
         for i in range(n):
-            fhi += ws.bs[i] * (ws.bx[i + 1] - ws.bx[i])
+            fhi += bs[i] * (bx[i + 1] - bx[i])
         # the merged function lives on [s_min − x_hi, s_max − x_lo] and starts at V_{j+1}(s_min) + f_j(x_hi)
-        m = _merge(ws, j, n)
-        k, v = _cut_below(ws.tl, ws.ts, m, xhi, ws.val[j + 1] + fhi)
-        ws.cnt[j] = _keep(ws, j, k, m, width)
-        ws.val[j] = v
+        m = _merge(lens, slopes, off[j + 1], cnt[j + 1], bx, bs, n, tl, ts)
+        k, v = _cut_below(tl, ts, m, xhi, val[j + 1] + fhi)
+        off[j] = off[j + 1] + cnt[j + 1]
+        cnt[j] = _keep(tl, ts, k, m, width, lens, slopes, off[j])
+        val[j] = v
 
 
 @jit
@@ -226,91 +231,82 @@ def _value_at(s, smin, ws, j):
     """V_j(s) (its last segment extended against rounding)."""
     o = ws.off[j]
     n = ws.cnt[j]
+    lens, slopes = ws.lens, ws.slopes
     v = ws.val[j]
     z = smin
     for k in range(n):
-        ln = s - z if k == n - 1 else min(ws.lens[o + k], s - z)
+        ln = s - z if k == n - 1 else min(lens[o + k], s - z)
         if ln <= 0.0:
             break
-        v += ws.slopes[o + k] * ln
-        z += ws.lens[o + k]
+        v += slopes[o + k] * ln
+        z += lens[o + k]
     return v
 
 
 # -- forward: the walk over φ = f_j + V_{j+1}(s + ·) ---------------------------------------------
 
 
-@jit
-def _advance(ws, n, i, on, nv, k, zend, s, cur):
-    """Piece i of f_j and segment k of V_{j+1} (ending at zend) moved on to where ``cur`` starts."""
-    if i < n - 1 and ws.bx[i + 1] <= cur:
+@jit(inline=True)
+def _minimizer(bx, bs, n, lens, slopes, on, nv, s, smin, xa, xb, tie):
+    """The minimizer of φ = f_j + V(s + ·) on [xa, xb] (xa < xb) that the tie rule picks.
+
+    f_j: n pieces (bx, bs); V: nv segments (lens, slopes) from on. A walk over φ's pieces
+    (piece i of f_j, segment k of V ending at zend): to the first point where φ's right slope
+    is ≥ 0, then, for nearest-idle and highest-soc, along its flat part.
+    """
+    inf = np.inf
+    i = 0
+    while i < n - 1 and bx[i + 1] <= xa:
         i += 1
-    if k < nv - 1 and zend - s <= cur:
+    k = 0
+    zend = smin + lens[on] if nv > 1 else inf  # the last segment is extended (rounding)
+    while k < nv - 1 and zend - s <= xa:
         k += 1
-        zend = zend + ws.lens[on + k] if k < nv - 1 else np.inf
-    return i, k, zend
-
-
-@jit
-def _walk_to_minimum(ws, n, i, on, nv, k, zend, s, xa, xb):
-    """From xa, the first x where φ's right slope is ≥ 0 (at most xb); returns (x, i, k, zend)."""
+        zend = zend + lens[on + k] if k < nv - 1 else inf
     cur = xa
-    while True:
-        if ws.bs[i] + ws.slopes[on + k] >= 0.0:
-            return cur, i, k, zend
-        cur = min(ws.bx[i + 1], zend - s, xb)
-        if cur >= xb:
-            return xb, i, k, zend
-        i, k, zend = _advance(ws, n, i, on, nv, k, zend, s, cur)
-
-
-@jit
-def _walk_flat(ws, n, i, on, nv, k, zend, s, cur, xb, stop):
-    """From a minimizer ``cur``, the end of φ's flat part, or ``stop`` if that comes first."""
-    while True:
-        if ws.bs[i] + ws.slopes[on + k] > 0.0 or cur >= stop:
-            break
-        cur = min(ws.bx[i + 1], zend - s, xb)
+    while not bs[i] + slopes[on + k] >= 0.0:
+        cur = min(bx[i + 1], zend - s, xb)
         if cur >= xb:
             cur = xb
             break
-        i, k, zend = _advance(ws, n, i, on, nv, k, zend, s, cur)
+        if i < n - 1 and bx[i + 1] <= cur:
+            i += 1
+        if k < nv - 1 and zend - s <= cur:
+            k += 1
+            zend = zend + lens[on + k] if k < nv - 1 else inf
+    if tie == 0 or (tie == 1 and cur >= 0.0):
+        return cur
+    stop = 0.0 if tie == 1 else xb  # along φ's flat part, up to x = 0 (nearest-idle) or its end
+    while not (bs[i] + slopes[on + k] > 0.0 or cur >= stop):
+        cur = min(bx[i + 1], zend - s, xb)
+        if cur >= xb:
+            cur = xb
+            break
+        if i < n - 1 and bx[i + 1] <= cur:
+            i += 1
+        if k < nv - 1 and zend - s <= cur:
+            k += 1
+            zend = zend + lens[on + k] if k < nv - 1 else inf
     return min(cur, stop)
-
-
-@jit
-def _minimizer(ws, j1, n, s, smin, xa, xb, tie):
-    """The minimizer of φ on [xa, xb] (xa < xb) that the tie rule picks, V_{j+1} being V of index j1."""
-    on = ws.off[j1]
-    nv = ws.cnt[j1]
-    i = 0
-    while i < n - 1 and ws.bx[i + 1] <= xa:
-        i += 1
-    k = 0
-    zend = smin + ws.lens[on] if nv > 1 else np.inf  # the last segment is extended (rounding)
-    while k < nv - 1 and zend - s <= xa:
-        k += 1
-        zend = zend + ws.lens[on + k] if k < nv - 1 else np.inf
-    xl, i, k, zend = _walk_to_minimum(ws, n, i, on, nv, k, zend, s, xa, xb)
-    if tie == 0 or (tie == 1 and xl >= 0.0):
-        return xl
-    return _walk_flat(ws, n, i, on, nv, k, zend, s, xl, xb, 0.0 if tie == 1 else xb)
 
 
 @jit
 def _forward(bat, stage, s0, tie, ws, x_out, soc_out):
     """SoC changes x_out (h,) and SoC soc_out (h+1,) from s0, with V_1..V_h of :func:`_backward` in ws."""
-    h = stage.price.size
+    off, lens, slopes, cnt, _, bx, bs, _, _ = ws
+    kind, price, net, eps = stage
     xlo, xhi = _step_range(bat)
     rc, rd = bat.charge_efficiency, bat.discharge_efficiency
     smin, smax = bat.soc_min_kwh, bat.soc_max_kwh
     s = min(max(s0, smin), smax)
     soc_out[0] = s
-    for j in range(h):
-        n, _ = _pieces(stage, j, xlo, xhi, rc, rd, ws.bx, ws.bs)
+    for j in range(price.size):
+        n, _ = _pieces(kind, price[j], net[j], eps, xlo, xhi, rc, rd, bx, bs)
         xa = max(xlo, smin - s)
         xb = min(xhi, smax - s)
-        x = _minimizer(ws, j + 1, n, s, smin, xa, xb, tie) if xa < xb else 0.0  # then n ≥ 1, V_{j+1} has segments
+        x = 0.0
+        if xa < xb:  # then n ≥ 1 and V_{j+1} has segments
+            x = _minimizer(bx, bs, n, lens, slopes, off[j + 1], cnt[j + 1], s, smin, xa, xb, tie)
         s_new = min(max(s + x, smin), smax)
         x_out[j] = s_new - s
         s = s_new
@@ -320,23 +316,25 @@ def _forward(bat, stage, s0, tie, ws, x_out, soc_out):
 @jit
 def _controls(bat, stage, x, u_out, e_out):
     """Power u_out and bought energy e_out of SoC changes x; returns (money, money + ε × throughput)."""
+    _, price, net, eps = stage
     dt, rc, rd = bat.dt_h, bat.charge_efficiency, bat.discharge_efficiency
+    pmin, pmax = bat.power_min_kw, bat.power_max_kw
     money = 0.0
     thr = 0.0
     for j in range(x.size):
-        u = min(max(power_for_soc_change_kw(x[j], dt, rc, rd), bat.power_min_kw), bat.power_max_kw)
+        u = min(max(power_for_soc_change_kw(x[j], dt, rc, rd), pmin), pmax)
         u_out[j] = u
-        e = max(stage.net_load[j] + dt * u, 0.0)
+        e = max(net[j] + dt * u, 0.0)
         e_out[j] = e
-        money += stage.price[j] * e
+        money += price[j] * e
         thr += dt * abs(u)
-    return money, money + stage.eps * thr
+    return money, money + eps * thr
 
 
 # -- duals ------------------------------------------------------------------------------------------
 
 
-@jit
+@jit(inline=True)
 def _subgradient(z, lens, slopes, start, count):
     """[left, right] slopes at z (from the domain's start) of a convex piecewise-linear function.
 
@@ -363,7 +361,7 @@ def _subgradient(z, lens, slopes, start, count):
     return left, right
 
 
-@jit
+@jit(inline=True)
 def _next_price(nu, lo, hi):
     """ν in [lo, hi] moved the least from the previous ν (the lowest allowed at the first step, ν < 0)."""
     if hi < lo:  # rounding at a kink
@@ -378,16 +376,18 @@ def _next_price(nu, lo, hi):
 @jit
 def _soc_prices(bat, stage, x, soc, ws, nu_out):
     """SoC prices ν_{j+1} ∈ ∂f_j(x_j) ∩ −∂V_{j+1}(s_{j+1}) along the path, with V_1..V_h in ws."""
+    off, lens, slopes, cnt, _, bx, bs, _, _ = ws
+    kind, price, net, eps = stage
     xlo, xhi = _step_range(bat)
     rc, rd, smin = bat.charge_efficiency, bat.discharge_efficiency, bat.soc_min_kwh
     pl = np.empty(3)
     nu = -1.0
     for j in range(x.size):
-        n, _ = _pieces(stage, j, xlo, xhi, rc, rd, ws.bx, ws.bs)
+        n, _ = _pieces(kind, price[j], net[j], eps, xlo, xhi, rc, rd, bx, bs)
         for i in range(n):
-            pl[i] = ws.bx[i + 1] - ws.bx[i]
-        hl, hr = _subgradient(x[j] - xlo, pl, ws.bs, 0, n)
-        vl, vr = _subgradient(soc[j + 1] - smin, ws.lens, ws.slopes, ws.off[j + 1], ws.cnt[j + 1])
+            pl[i] = bx[i + 1] - bx[i]
+        hl, hr = _subgradient(x[j] - xlo, pl, bs, 0, n)
+        vl, vr = _subgradient(soc[j + 1] - smin, lens, slopes, off[j + 1], cnt[j + 1])
         nu = _next_price(nu, max(hl, -vr), min(hr, -vl))
         nu_out[j] = nu
 
@@ -395,10 +395,11 @@ def _soc_prices(bat, stage, x, soc, ws, nu_out):
 @jit
 def _energy_prices(stage, x, nu, rc, rd, mu_out):
     """μ_j ∈ p_j ∂(·)^+(E_j) consistent with ν_{j+1}, clipped to [0, p_j]."""
+    _, price, net, _ = stage
     for j in range(x.size):
         d = x[j]
-        e = stage.net_load[j] + (d / rc if d >= 0.0 else rd * d)
-        p = stage.price[j]
+        e = net[j] + (d / rc if d >= 0.0 else rd * d)
+        p = price[j]
         if e > BALANCE_TOL_KWH:
             m = p
         elif e < -BALANCE_TOL_KWH:
@@ -463,7 +464,7 @@ def check_battery(battery: BatteryParams | StageData) -> BatteryParams:
     bat = battery.battery if isinstance(battery, StageData) else battery
     if not isinstance(bat, BatteryParams):
         raise TypeError(f"a battery chain takes a BatteryParams or a StageData, got {type(battery).__name__}")
-    if not all(np.isfinite(bat)):
+    if not all(math.isfinite(v) for v in bat):
         raise ValueError(f"battery limits must be finite, got {bat}")
     if bat.dt_h <= 0:
         raise ValueError(f"dt_h must be positive, got {bat.dt_h}")
