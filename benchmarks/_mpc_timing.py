@@ -125,7 +125,8 @@ def reference_objectives(station: Station, instances, *, horizon_steps: int) -> 
         times.append(time.perf_counter() - t0)
         objs.append(p.objective)
         # the dual bound includes the tie-break; so does nothing else here, so subtract its maximum
-        bounds.append(p.dual_bound - d.throughput_penalty * d.stage.dt_h * d.h * (d.stage.power_max_kw - d.stage.power_min_kw))
+        st = d.stage
+        bounds.append(p.dual_bound - d.throughput_penalty * st.dt_h * d.h * (st.power_max_kw - st.power_min_kw))
         statuses.append(p.status)
     return {"objectives": objs, "bounds": bounds, "times_s": times, "statuses": statuses}
 

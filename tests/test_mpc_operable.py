@@ -331,7 +331,8 @@ def random_operable_instance(station, rng) -> milp.HorizonData:
     dwell = int(rng.integers(1, 8))
     stage = dataclasses.replace(d.stage, switch_cost_eur=float(rng.choice([0.0, 0.01, 0.05, 0.3])),
                                 min_dwell_steps=dwell, wear_cost_eur_per_kwh=float(rng.choice([0.0, 0.02, 0.1])))
-    return dataclasses.replace(d, stage=stage, prev_mode=prev, held_steps=int(rng.integers(0, dwell)) if prev >= 0 else 0)
+    held = int(rng.integers(0, dwell)) if prev >= 0 else 0
+    return dataclasses.replace(d, stage=stage, prev_mode=prev, held_steps=held)
 
 
 def assert_operable(d: milp.HorizonData, plan: milp.Plan):
