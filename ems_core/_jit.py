@@ -49,7 +49,7 @@ if numba.config.CACHE_DIR != os.environ["NUMBA_CACHE_DIR"]:  # numba was importe
 JIT_OPTIONS = dict(cache=True, fastmath=False, error_model="numpy", nogil=True)
 
 
-def jit(func=None, *, parallel: bool = False):
+def jit(func=None, *, parallel: bool = False, inline: bool = False):
     """``numba.njit`` with the project's options.
 
     Parameters
@@ -57,6 +57,9 @@ def jit(func=None, *, parallel: bool = False):
     func : callable, optional
     parallel : bool
         For ``prange`` kernels.
+    inline : bool
+        Inline the function into each jitted caller (a short step of a kernel: a call that passes
+        arrays costs their reference counts, more than the step itself).
 
     Returns
     -------
@@ -64,6 +67,6 @@ def jit(func=None, *, parallel: bool = False):
     """
 
     def wrap(f):
-        return numba.njit(parallel=parallel, **JIT_OPTIONS)(f)
+        return numba.njit(parallel=parallel, inline="always" if inline else "never", **JIT_OPTIONS)(f)
 
     return wrap(func) if func is not None else wrap

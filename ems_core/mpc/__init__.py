@@ -1,7 +1,8 @@
 """Model predictive control (paper §IV-A, §V-B, appendix B) and the clairvoyant bracket.
 
 * :mod:`~ems_core.mpc.milp`: one horizon's deterministic problem, as data and as the paper's MILP in PuLP.
-* :mod:`~ems_core.mpc.enumdp`: the same problem solved exactly without a MILP solver (``enum-dp``).
+* :mod:`~ems_core.mpc.enumdp`: the same problem solved exactly without a MILP solver (``enum-dp``), on
+  :mod:`~ems_core.mpc.battery`, the exact battery chain that the bracket shares.
 * :mod:`~ems_core.mpc.forecast`: the forecasters; :mod:`~ems_core.mpc.controller`: :class:`MpcPolicy`.
 * :mod:`~ems_core.mpc.foresight_bounds`, :mod:`~ems_core.mpc.foresight`: the clairvoyant bracket and
   :class:`ForesightBracketPolicy`; :mod:`~ems_core.mpc.foresight_milp`: its exact MILP check.

@@ -321,7 +321,7 @@ def _result(highspy, h, station: Station, data: milp.HorizonData, columns: _Colu
     ub = _feasible_net(station, ubp + ubm)
     mode = (x[o["y"] : o["y"] + columns.n_blocks][data.block] > 0.5).astype(np.int64)
     objective = float(dynamics.simulate(station, ub, mode, w).objective)
-    max_penalty = data.throughput_penalty * data.dt_h * T * (b.power_max_kw - b.power_min_kw)
+    max_penalty = data.throughput_penalty * data.stage.dt_h * T * (b.power_max_kw - b.power_min_kw)
     return ForesightMilp(
         objective_eur=objective,
         solver_objective_eur=float(info.objective_function_value),

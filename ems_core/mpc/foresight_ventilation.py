@@ -1,38 +1,8 @@
 """The ventilation alone, with a price on each mode: a lower bound on a PM10 grid, and a schedule.
 
-Given a cost ``k_t(m)`` (€) for running mode ``m`` on step ``t``, this module
-solves the one-dimensional problem::
-
-    W(c_0) = min over modes m_0..m_{T-1} of  Σ_t  λ c_{t+1} + k_t(m_t),    c_{t+1} = A_t[m_t] c_t + B_t[m_t]
-
-(the PM10 map of :func:`ems_core.dynamics.pm10_coefficients`). The bracket of
-:mod:`ems_core.mpc.foresight_bounds` prices the high airflow with an energy
-price (``k_t(1) − k_t(0) = μ_t Δ (u^v_high − u^v_low)``, Lagrangian bound) or
-with the grid energy it adds to a fixed battery plan (local descent).
-
-**A lower bound from a grid.** For one fixed schedule, ``c_{τ}`` is an affine
-function of ``c_t`` with a positive slope (``0 < A < 1``), so the cost from
-step ``t`` on is affine in ``c_t``; ``W_t(c)``, the minimum over schedules,
-is a minimum of affine functions: **concave** and nondecreasing in ``c``. A
-concave function lies above its chords, so linear interpolation between
-grid values never exceeds it. The recursion on per-step grids
-
-    Ŵ_T = 0,   Ŵ_t(c_j) = min_m  λ c' + k_t(m) + I_{t+1}[Ŵ_{t+1}](c'),   c' = A_t[m] c_j + B_t[m]
-
-(``I_{t+1}``: linear interpolation on the grid of step ``t+1``) therefore
-gives ``Ŵ_t ≤ W_t`` at every grid point by induction
-(``I[Ŵ_{t+1}] ≤ I[W_{t+1}] ≤ W_{t+1}``): ``Ŵ_0(c_0)`` is a valid **lower
-bound** of the priced ventilation problem, whatever the grid size, and
-tightens as the grid is refined. The grid of step ``t`` spans the reachable
-envelope ``[c̲_t, c̄_t]`` of :func:`ems_core.mpc.milp.pm10_envelope`, widened by
-:data:`ENVELOPE_PAD` so that rounding never takes ``c'`` outside: every
-``c'`` from a grid point lands inside the next grid, so there is no
-extrapolation. At ``t = 0`` the envelope is the single point ``c_0``.
-
-**A schedule.** Forward from the true ``c_0``, each step takes the mode that
-minimizes ``λ c' + k_t(m) + I_{t+1}[Ŵ_{t+1}](c')`` at the true ``c``
-(ties: the high airflow). Its exact cost is :func:`schedule_pm10_cost` plus
-``Σ k_t(m_t)``: a feasible schedule, so an upper value.
+Solves ``min Σ_t λ c_{t+1} + k_t(m_t)`` over the mode schedules by a DP on per-step PM10 grids;
+its value functions are concave, so the interpolated recursion is a valid lower bound whatever
+the grid. The argument: docs/foresight.md, "The priced ventilation".
 """
 
 from __future__ import annotations
@@ -43,7 +13,7 @@ import numpy as np
 
 from ems_core import dynamics
 from ems_core._jit import jit
-from ems_core.mpc import milp
+from ems_core.dynamics import StageData
 from ems_core.policies import DECISION_TIE_RTOL, first_within_tolerance
 from ems_core.station import Station
 
@@ -55,49 +25,57 @@ ENVELOPE_PAD = 1e-9
 
 
 @jit
-def _ventilation_dp(A, B, lam, cost_low, cost_high, lo, hi, W, modes, c0, tie_rtol):
-    """Ŵ (T+1, n) on the per-step grids [lo_t, hi_t]; the forward schedule into ``modes``.
+def _grid_step(A, B, lam, cost_low, cost_high, lo, hi, W, t):
+    """Ŵ_t on the grid of step t from Ŵ_{t+1}.
 
-    Returns Ŵ_0 at c0 (interpolated on the grid of step 0, which holds c0). The
-    position of c' = A c_j + B on the next grid is affine in j, so each mode's
+    The position of c' = A c_j + B on the next grid is affine in j, so each mode's
     bracket index and weight come from one multiply-add (no branch in the loop).
     """
-    T = A.shape[0]
     n = W.shape[1]
-    for j in range(n):
-        W[T, j] = 0.0
     top = n - 1.0
-    for t in range(T - 1, -1, -1):
-        h0 = (hi[t] - lo[t]) / (n - 1)
-        h1 = (hi[t + 1] - lo[t + 1]) / (n - 1)
-        inv1 = 1.0 / h1 if h1 > 0.0 else 0.0
-        l1 = lo[t + 1]
-        nxt = W[t + 1]
-        cur = W[t]
-        c_lo0 = A[t, 0] * lo[t] + B[t, 0]  # c' of the grid's first point, low mode
-        c_lo1 = A[t, 1] * lo[t] + B[t, 1]
-        al0 = (c_lo0 - l1) * inv1  # its position on the next grid; + be * j for point j
-        al1 = (c_lo1 - l1) * inv1
-        be0 = A[t, 0] * h0 * inv1
-        be1 = A[t, 1] * h0 * inv1
-        g0 = lam * c_lo0 + cost_low[t]  # stage cost at point 0; + d * j for point j
-        g1 = lam * c_lo1 + cost_high[t]
-        d0 = lam * A[t, 0] * h0
-        d1 = lam * A[t, 1] * h0
-        for j in range(n):
-            p0 = min(max(al0 + be0 * j, 0.0), top)
-            q0 = min(int(p0), n - 2)
-            v0 = g0 + d0 * j + nxt[q0] + (p0 - q0) * (nxt[q0 + 1] - nxt[q0])
-            p1 = min(max(al1 + be1 * j, 0.0), top)
-            q1 = min(int(p1), n - 2)
-            v1 = g1 + d1 * j + nxt[q1] + (p1 - q1) * (nxt[q1 + 1] - nxt[q1])
-            cur[j] = min(v0, v1)
+    h0 = (hi[t] - lo[t]) / (n - 1)
+    h1 = (hi[t + 1] - lo[t + 1]) / (n - 1)
+    inv1 = 1.0 / h1 if h1 > 0.0 else 0.0
+    l1 = lo[t + 1]
+    nxt = W[t + 1]
+    cur = W[t]
+    c_lo0 = A[t, 0] * lo[t] + B[t, 0]  # c' of the grid's first point, low mode
+    c_lo1 = A[t, 1] * lo[t] + B[t, 1]
+    al0 = (c_lo0 - l1) * inv1  # its position on the next grid; + be * j for point j
+    al1 = (c_lo1 - l1) * inv1
+    be0 = A[t, 0] * h0 * inv1
+    be1 = A[t, 1] * h0 * inv1
+    g0 = lam * c_lo0 + cost_low[t]  # stage cost at point 0; + d * j for point j
+    g1 = lam * c_lo1 + cost_high[t]
+    d0 = lam * A[t, 0] * h0
+    d1 = lam * A[t, 1] * h0
+    for j in range(n):
+        p0 = min(max(al0 + be0 * j, 0.0), top)
+        q0 = min(int(p0), n - 2)
+        v0 = g0 + d0 * j + nxt[q0] + (p0 - q0) * (nxt[q0 + 1] - nxt[q0])
+        p1 = min(max(al1 + be1 * j, 0.0), top)
+        q1 = min(int(p1), n - 2)
+        v1 = g1 + d1 * j + nxt[q1] + (p1 - q1) * (nxt[q1 + 1] - nxt[q1])
+        cur[j] = min(v0, v1)
+
+
+@jit
+def _bound_at(W, lo, hi, c0):
+    """Ŵ_0(c0), interpolated on the grid of step 0 (which holds c0)."""
+    n = W.shape[1]
     h = (hi[0] - lo[0]) / (n - 1)
     pos = (c0 - lo[0]) / h if h > 0.0 else 0.0
     pos = min(max(pos, 0.0), n - 1.0)
     q = min(int(pos), n - 2)
     phi = pos - q
-    bound = W[0, q] + phi * (W[0, q + 1] - W[0, q])
+    return W[0, q] + phi * (W[0, q + 1] - W[0, q])
+
+
+@jit
+def _grid_forward(A, B, lam, cost_low, cost_high, lo, hi, W, modes, c0, tie_rtol):
+    """The forward schedule from the true c0 into ``modes``: each step's best mode on Ŵ_{t+1}, high on ties."""
+    T = A.shape[0]
+    n = W.shape[1]
     c = c0
     vm = np.empty(2)
     for t in range(T):
@@ -114,6 +92,18 @@ def _ventilation_dp(A, B, lam, cost_low, cost_high, lo, hi, W, modes, c0, tie_rt
         bm = 0 if first_within_tolerance(vm, tie_rtol) == 1 else 1  # high first (vm[0]): it wins ties (DECISION_TIE_RTOL)
         modes[t] = bm
         c = A[t, bm] * c + B[t, bm]
+
+
+@jit
+def _ventilation_dp(A, B, lam, cost_low, cost_high, lo, hi, W, modes, c0, tie_rtol):
+    """Ŵ (T+1, n) on the per-step grids [lo_t, hi_t] and the forward schedule into ``modes``; returns Ŵ_0(c0)."""
+    T = A.shape[0]
+    for j in range(W.shape[1]):
+        W[T, j] = 0.0
+    for t in range(T - 1, -1, -1):
+        _grid_step(A, B, lam, cost_low, cost_high, lo, hi, W, t)
+    bound = _bound_at(W, lo, hi, c0)
+    _grid_forward(A, B, lam, cost_low, cost_high, lo, hi, W, modes, c0, tie_rtol)
     return bound
 
 
@@ -131,31 +121,56 @@ def _pm10_cost(A, B, lam, modes, c0):
 
 @dataclass(frozen=True)
 class VentilationDay:
+    """The priced ventilation problem's lower bound and forward schedule."""
+
     mode: np.ndarray  # (T,) the forward schedule (0 low, 1 high)
     lower_bound_eur: float  # Ŵ_0(c_0) ≤ min over schedules of Σ λ c_{t+1} + k_t(m_t)
     cost_eur: float  # Σ λ c_{t+1} + k_t(m_t) of ``mode`` (≥ the true minimum)
 
 
 class VentilationGrid:
-    """The per-step PM10 grids of one station and initial PM10, and the solver on them."""
+    """The per-step PM10 grids of one station and initial PM10, and the solver on them.
 
-    def __init__(self, station: Station, n_points: int, *, pm10_0_ugm3: float | None = None):
+    Parameters
+    ----------
+    problem : Station or StageData
+        The station (its PM10 map, λ and c_0).
+    n_points : int
+        Grid points a step (≥ 2); the bound tightens as it grows.
+    pm10_0_ugm3 : float, optional
+        c_0 (µg/m³); the station's by default.
+    """
+
+    def __init__(self, problem: Station | StageData, n_points: int, *, pm10_0_ugm3: float | None = None):
         if int(n_points) != n_points or n_points < 2:
             raise ValueError(f"n_points must be an integer ≥ 2, got {n_points!r}")
-        A, B = dynamics.pm10_coefficients(station)
+        stage = dynamics.as_stage_data(problem)
+        A, B = stage.pm10_a, stage.pm10_b
         if np.any(A <= 0.0) or np.any(A >= 1.0):
             raise ValueError("the PM10 map needs 0 < A < 1 (concave value functions): reduce the time step")
-        self.T = station.n_steps
+        self.T = stage.n_steps
         self.A, self.B = np.ascontiguousarray(A), np.ascontiguousarray(B)
-        self.lam = float(station.objective.pm10_price_eur_m3_per_ug)
-        self.c0 = float(station.air.initial_pm10_ugm3 if pm10_0_ugm3 is None else pm10_0_ugm3)
-        lo, hi = milp.pm10_envelope(station, 0, self.T, self.c0)
+        self.lam = float(stage.pm10_price)
+        self.c0 = float(stage.pm10_0_ugm3 if pm10_0_ugm3 is None else pm10_0_ugm3)
+        lo, hi = np.empty(self.T + 1), np.empty(self.T + 1)
+        dynamics.pm10_reachable_steps(self.A, self.B, 0, self.c0, self.c0, lo, hi)  # the envelope from c_0
         pad = ENVELOPE_PAD * np.maximum(1.0, np.abs(hi))
         self.lo, self.hi = lo - pad, hi + pad
         self.n_points = int(n_points)
         self._W = np.empty((self.T + 1, self.n_points))
 
     def solve(self, cost_low_eur, cost_high_eur) -> VentilationDay:
+        """The lower bound and the forward schedule for the mode costs ``k_t(0)``, ``k_t(1)``.
+
+        Parameters
+        ----------
+        cost_low_eur, cost_high_eur : array_like, shape (T,)
+            k_t(m), € for running mode m on step t.
+
+        Returns
+        -------
+        VentilationDay
+        """
         k0 = np.ascontiguousarray(cost_low_eur, dtype=float)
         k1 = np.ascontiguousarray(cost_high_eur, dtype=float)
         if k0.shape != (self.T,) or k1.shape != (self.T,) or not (np.all(np.isfinite(k0)) and np.all(np.isfinite(k1))):
@@ -167,22 +182,62 @@ class VentilationGrid:
         return VentilationDay(modes, float(bound), float(cost))
 
     def pm10_cost(self, mode) -> float:
+        """λ Σ_{t=1}^{T} c_t of a schedule (€).
+
+        Parameters
+        ----------
+        mode : array_like, shape (T,)
+            0 (low) or 1 (high) a step.
+
+        Returns
+        -------
+        float
+        """
         m = np.ascontiguousarray(mode, dtype=np.int64)
         return float(_pm10_cost(self.A, self.B, self.lam, m, self.c0))
 
 
-def solve_ventilation(station: Station, cost_low_eur, cost_high_eur, *, n_points: int = 128,
+def solve_ventilation(problem: Station | StageData, cost_low_eur, cost_high_eur, *, n_points: int = 128,
                       pm10_0_ugm3: float | None = None) -> VentilationDay:
-    """The priced ventilation problem of the module doc: a lower bound and a schedule."""
-    return VentilationGrid(station, n_points, pm10_0_ugm3=pm10_0_ugm3).solve(cost_low_eur, cost_high_eur)
+    """The priced ventilation problem: a lower bound and a schedule.
+
+    Parameters
+    ----------
+    problem : Station or StageData
+    cost_low_eur, cost_high_eur : array_like, shape (T,)
+        k_t(m) (€).
+    n_points : int
+        PM10 grid points a step.
+    pm10_0_ugm3 : float, optional
+        c_0 (µg/m³).
+
+    Returns
+    -------
+    VentilationDay
+    """
+    return VentilationGrid(problem, n_points, pm10_0_ugm3=pm10_0_ugm3).solve(cost_low_eur, cost_high_eur)
 
 
-def schedule_pm10_cost(station: Station, mode, *, pm10_0_ugm3: float | None = None) -> float:
-    """λ Σ_{t=1}^{T} c_t of a ventilation schedule (the discomfort part of Σ L_t)."""
-    A, B = dynamics.pm10_coefficients(station)
-    c0 = station.air.initial_pm10_ugm3 if pm10_0_ugm3 is None else pm10_0_ugm3
+def schedule_pm10_cost(problem: Station | StageData, mode, *, pm10_0_ugm3: float | None = None) -> float:
+    """λ Σ_{t=1}^{T} c_t of a ventilation schedule: the discomfort part of Σ L_t.
+
+    Parameters
+    ----------
+    problem : Station or StageData
+    mode : array_like, shape (T,)
+        0 (low) or 1 (high) a step.
+    pm10_0_ugm3 : float, optional
+        c_0 (µg/m³).
+
+    Returns
+    -------
+    float
+        €.
+    """
+    stage = dynamics.as_stage_data(problem)
+    c0 = stage.pm10_0_ugm3 if pm10_0_ugm3 is None else pm10_0_ugm3
     m = np.ascontiguousarray(mode, dtype=np.int64)
-    if m.shape != (station.n_steps,) or not np.all((m == 0) | (m == 1)):
-        raise ValueError(f"a schedule is {station.n_steps} modes of 0 or 1")
-    return float(_pm10_cost(np.ascontiguousarray(A), np.ascontiguousarray(B),
-                            station.objective.pm10_price_eur_m3_per_ug, m, float(c0)))
+    if m.shape != (stage.n_steps,) or not np.all((m == 0) | (m == 1)):
+        raise ValueError(f"a schedule is {stage.n_steps} modes of 0 or 1")
+    return float(_pm10_cost(np.ascontiguousarray(stage.pm10_a), np.ascontiguousarray(stage.pm10_b),
+                            stage.pm10_price, m, float(c0)))
