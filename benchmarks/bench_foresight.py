@@ -33,7 +33,7 @@ import time
 import numpy as np
 
 from ems_core import paths, scenarios
-from ems_core.mpc import foresight_bracket, foresight_settings, solve_foresight_milp
+from ems_core.beyond.foresight import foresight_bracket, foresight_settings, solve_foresight_milp
 from ems_core.outputs import write_sections
 from ems_core.profiles import get_profile
 from ems_core.station import default_station

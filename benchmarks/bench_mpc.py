@@ -36,7 +36,8 @@ import time
 import numpy as np
 
 from ems_core import paths, policies, scenarios
-from ems_core.mpc import default_forecaster, foresight_bracket
+from ems_core.beyond.foresight import foresight_bracket
+from ems_core.mpc import default_forecaster
 from ems_core.outputs import write_sections
 from ems_core.profiles import get_profile
 from ems_core.station import default_station

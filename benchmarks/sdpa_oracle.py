@@ -11,7 +11,7 @@ of scenarios are compared, each with its own sealed pair of sets:
 
 * ``generator``: the station's generator (``ems_core.scenarios``), the profile's
   optimization set and ``--n`` assessment scenarios;
-* ``oracle``: the fitted law itself as a Markov chain in W (``ems_core.oracle``),
+* ``oracle``: the fitted law itself as a Markov chain in W (``ems_core.beyond.oracle``),
   an optimization set of the profile's size and ``--n`` assessment scenarios.
 
 On each, SDPO and SDPA are built on the optimization set (the profile's grids,
@@ -42,7 +42,7 @@ import argparse
 import sys
 import time
 
-from ems_core import oracle, paths
+from ems_core.beyond import oracle, paths
 from ems_core.outputs import markdown_table, read_json, write_json, write_table
 from ems_core.profiles import get_profile
 from ems_core.station import default_station
@@ -129,7 +129,7 @@ def main(argv=None) -> int:
     out = run(args.profile, args.n, settings, lam, log=lambda s: print(s, flush=True))
     command = "benchmarks/sdpa_oracle.py " + " ".join(sys.argv[1:] if argv is None else argv)
     d = paths.figures_dir(args.profile)
-    note = (f"SDPA against SDPO on the station's generator and on SDPA's own law (ems_core.oracle), "
+    note = (f"SDPA against SDPO on the station's generator and on SDPA's own law (ems_core.beyond.oracle), "
             f"profile {args.profile}, {args.n} assessment scenarios per row; λ = {lam} ({lam_source}). "
             f"Written by `{command}`.")
     if args.former_w_grid:

@@ -21,7 +21,7 @@ import sys
 import time
 from pathlib import Path
 
-from ems_core import oracle, paths
+from ems_core.beyond import oracle, paths
 from ems_core.outputs import markdown_table, write_json, write_table
 from ems_core.profiles import get_profile
 from ems_core.sdp import build_sdpa_policy, build_sdpo_policy

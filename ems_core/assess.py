@@ -44,8 +44,8 @@ STRATEGIES: dict[str, str | Callable[[Station, Profile], Policy]] = {
     "sdpo": "ems_core.sdp.build:build_sdpo_policy",
     "sdpa": "ems_core.sdp.build:build_sdpa_policy",
     "sdpl": "ems_core.sdp.level:build_sdpl_policy",
-    "perfect_foresight": "ems_core.mpc:build_foresight_bracket_policy",
-    "foresight_milp": "ems_core.mpc.foresight_check:build_foresight_milp_policy",
+    "perfect_foresight": "ems_core.beyond.foresight:build_foresight_bracket_policy",
+    "foresight_milp": "ems_core.beyond.foresight.check:build_foresight_milp_policy",
 }
 #: strategies that are checks of another, not decision rules: left out of the results table
 #: and the win counts (the exact MILP beside the clairvoyant bracket)

@@ -598,7 +598,7 @@ def station_command(args) -> int:
     int
         0 (a one-line summary) or 1 (every problem, one a line).
     """
-    from ems_core import station_file
+    from ems_core.beyond import station_file
 
     if args.station_cmd == "new":
         try:
@@ -629,7 +629,7 @@ def scenarios_import_command(args) -> int:
     int
         The exit status.
     """
-    from ems_core import traces
+    from ems_core.beyond import traces
     from ems_core.profiles import get_profile
     from ems_core.station import StationError, load_station
 

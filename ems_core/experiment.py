@@ -164,7 +164,7 @@ def run(
 def _assess_sealed(station: Station, profile: Profile, strategies: list[str], executor: str, n_workers: int | None,
                    scheduler: str | None):
     """Every strategy on every sealed scenario (the exact MILP check on a subsample): (opt, sealed, result, caps)."""
-    from ems_core.mpc import foresight_settings
+    from ems_core.beyond.foresight import foresight_settings
     from ems_core.scenarios import load_or_make_sets
 
     opt, sealed = load_or_make_sets(station, profile)

@@ -37,7 +37,7 @@ station = None  # papermill: a station TOML file; None: the shipped station
 #   functions (`ems_core.mpc.enumdp`). It needs no MILP solver and cannot time out.
 #
 # The *perfect-foresight* strategy knows the whole day in advance: the clairvoyant bracket
-# (`ems_core.mpc.foresight_bounds`, docs/foresight.md) gives a plan and a lower bound that
+# (`ems_core.beyond.foresight.bracket`, docs/foresight.md) gives a plan and a lower bound that
 # no non-anticipative strategy can beat on that day. Everything below runs on one sealed
 # assessment scenario.
 

@@ -161,7 +161,7 @@ if (FIG / "foresight_share.csv").is_file():
 #
 # Told the whole scenario, the best any strategy can do is the clairvoyant optimum. On every
 # scenario it is bracketed without a time limit: a Lagrangian lower bound and a feasible plan
-# (`ems_core.mpc.foresight_bounds`, `docs/foresight.md`); on a subsample the exact day-long MILP,
+# (`ems_core.beyond.foresight.bracket`, `docs/foresight.md`); on a subsample the exact day-long MILP,
 # solved to its stated gap and started from the plan, shows how tight the bracket is.
 
 # %%

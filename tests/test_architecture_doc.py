@@ -32,7 +32,7 @@ from ems_core import paths
 DOC = paths.PROJECT_DIR / "docs" / "architecture.md"
 PACKAGE = "ems_core"
 #: subpackages with one row a module; every other subpackage is one row
-PER_MODULE = ("plots", "studies")
+PER_MODULE = ("plots", "studies", "beyond")
 #: outside the core (as in tests/test_architecture.py), hence outside the diagram's layers
 OUTSIDE_CORE = ("plots", "studies", "cli", "__main__")
 #: an imports column that lists nothing
@@ -278,9 +278,19 @@ def test_every_module_of_ems_core_has_one_row(doc, graph):
 def test_the_diagrams_layers_name_the_core_and_import_only_downwards(doc, graph):
     layers = parse_layers(doc)
     named = [m for layer in layers for m in layer]
-    core = {m for m in graph if m.split(".")[0] not in OUTSIDE_CORE}
+    core = {m for m in graph if m.split(".")[0] not in OUTSIDE_CORE and m not in PER_MODULE}  # less beyond/__init__
     assert sorted(named) == sorted(core), (f"the diagram's layers: not named {sorted(core - set(named))}, "
                                            f"not core modules {sorted(set(named) - core)}, "
                                            f"named twice {sorted({m for m in named if named.count(m) > 1})}")
     upward = upward_imports(layers, graph)
     assert not upward, "docs/architecture.md's diagram: imports that do not go down:\n" + "\n".join(upward)
+
+
+#: the paper's machinery (docs/architecture.md, "The paper and beyond")
+PAPER = ("station", "dynamics", "scenarios", "laws", "sdp", "mpc", "policies", "assess", "report")
+
+
+def test_the_papers_machinery_never_imports_what_goes_beyond_it(graph):
+    beyond = {m: sorted(i for i in graph[m] if i.split(".")[0] == "beyond") for m in PAPER}
+    assert not any(beyond.values()), f"the paper's machinery imports ems_core.beyond: {beyond}"
+    assert any(m.startswith("beyond.") for m in graph)  # the package the check guards exists

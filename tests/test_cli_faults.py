@@ -23,7 +23,8 @@ from pathlib import Path
 
 import pytest
 
-from ems_core import outputs, paths, traces
+from ems_core import outputs, paths
+from ems_core.beyond import traces
 from ems_core.cli import main
 from ems_core.profiles import ScenarioSizes
 from ems_core.scenarios import make_sets

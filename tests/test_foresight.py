@@ -10,11 +10,11 @@ from scipy import sparse
 from scipy.optimize import linprog
 
 from ems_core import dynamics, policies, scenarios
-from ems_core.mpc import FORESIGHT_SETTINGS, ForesightBracketPolicy, build_foresight_bracket_policy
-from ems_core.mpc import foresight_ventilation as fv
+from ems_core.beyond.foresight import FORESIGHT_SETTINGS, ForesightBracketPolicy, build_foresight_bracket_policy
+from ems_core.beyond.foresight import ventilation as fv
 from ems_core.mpc.battery import BatteryChain
-from ems_core.mpc.foresight_bounds import BracketSettings, foresight_bracket
-from ems_core.mpc.foresight_milp import solve_foresight_milp
+from ems_core.beyond.foresight.bracket import BracketSettings, foresight_bracket
+from ems_core.beyond.foresight.milp import solve_foresight_milp
 from ems_core.station import default_station
 
 from _reference_battery import solve_battery_reference

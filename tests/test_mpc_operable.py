@@ -552,8 +552,8 @@ def tie_break_slack_eur(station) -> float:
 
 
 def test_bracket_refuses_a_station_with_costs(station):
-    from ems_core.mpc import ForesightBracketPolicy, foresight_bracket
-    from ems_core.mpc.foresight_bounds import UnsupportedStation
+    from ems_core.beyond.foresight import ForesightBracketPolicy, foresight_bracket
+    from ems_core.beyond.foresight.bracket import UnsupportedStation
 
     w = braking_scenario(station)
     for field, value in (("ventilation__switch_cost_eur", 0.01), ("ventilation__min_dwell_steps", 2),
@@ -570,9 +570,9 @@ def test_foresight_milp_with_costs_equals_brute_force(tiny_costly_station, seed)
     """The MILP check (started from the clairvoyant MPC), and its plan played by the simulator, find
     the clairvoyant optimum of every schedule enumerated, switching, dwell and wear included; and the
     costs matter (the optimum without them breaks the dwell or switches more)."""
-    from ems_core.mpc import solve_foresight_milp
-    from ems_core.mpc.foresight_check import ForesightMilpPolicy
-    from ems_core.mpc.foresight_milp import clairvoyant_mpc_start
+    from ems_core.beyond.foresight import solve_foresight_milp
+    from ems_core.beyond.foresight.check import ForesightMilpPolicy
+    from ems_core.beyond.foresight.milp import clairvoyant_mpc_start
 
     st = tiny_costly_station
     w = np.random.default_rng(seed).gamma(1.2, 2.5, size=st.n_steps + 1)
@@ -589,7 +589,7 @@ def test_foresight_milp_with_costs_equals_brute_force(tiny_costly_station, seed)
 
 
 def test_foresight_milp_policy_without_a_bracket(tiny_costly_station):
-    from ems_core.mpc.foresight_check import ForesightMilpPolicy
+    from ems_core.beyond.foresight.check import ForesightMilpPolicy
 
     st = tiny_costly_station
     w = np.random.default_rng(0).gamma(1.2, 2.5, size=st.n_steps + 1)

@@ -253,7 +253,7 @@ def test_policy_export_command_on_the_quick_profile(tmp_path, capsys):
 @pytest.mark.slow
 def test_policy_export_from_imported_traces(tmp_path, capsys):
     """Measured traces (here written from generated days) → scenarios import → policy export --scenarios."""
-    from ems_core import traces
+    from ems_core.beyond import traces
 
     st = default_station()
     opt, ass = make_sets(st, SIZES)
@@ -264,6 +264,6 @@ def test_policy_export_from_imported_traces(tmp_path, capsys):
                  "--scenarios", str(tmp_path / "sets"), "--out", str(out)]) == 0
     loaded = policy_file.load_policy(out, station=st)
     rec = loaded.header["built_from"]
-    assert rec["optimization_set"]["generator_rule"] == "measured braking traces (ems_core.traces)"
+    assert rec["optimization_set"]["generator_rule"] == "measured braking traces (ems_core.beyond.traces)"
     assert rec["pm10_price_rule"] == "set by the user" and loaded.header["pm10_price_eur_m3_per_ug"] == 2e-4
     assert loaded.header["law"]["n_scenarios"] == rec["optimization_set"]["n"] == SIZES.n_optimization // 2

@@ -3,11 +3,11 @@
 import subprocess
 import sys
 
-from ems_core.mpc.foresight_milp import quiet_highs
+from ems_core.beyond.foresight.milp import quiet_highs
 
 # HiGHS prints its banner once per process, at the first object it builds: each check
 # therefore runs in a fresh interpreter.
-_QUIET = "from ems_core.mpc.foresight_milp import quiet_highs; quiet_highs(); quiet_highs()"
+_QUIET = "from ems_core.beyond.foresight.milp import quiet_highs; quiet_highs(); quiet_highs()"
 _PLAIN = "import highspy; highspy.Highs()"
 
 

@@ -14,7 +14,8 @@ import numpy as np
 import pytest
 from scipy import stats
 
-from ems_core import laws, oracle
+from ems_core import laws
+from ems_core.beyond import oracle
 from ems_core.profiles import QUICK, ScenarioSizes
 from ems_core.scenarios import SealedSetError, make_sets
 from ems_core.station import default_station

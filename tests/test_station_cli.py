@@ -6,7 +6,8 @@ import re
 import numpy as np
 import pytest
 
-from ems_core import dynamics, paths, station_file
+from ems_core import dynamics, paths
+from ems_core.beyond import station_file
 from ems_core.cli import main
 from ems_core.station import (
     Station,

@@ -9,7 +9,8 @@ import math
 import numpy as np
 import pytest
 
-from ems_core import laws, traces
+from ems_core import laws
+from ems_core.beyond import traces
 from ems_core.cli import main
 from ems_core.profiles import ScenarioSizes
 from ems_core.scenarios import ScenarioSet, SealedSetError, make_sets

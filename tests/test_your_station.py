@@ -9,7 +9,8 @@ import dataclasses
 import numpy as np
 import pytest
 
-from ems_core import assess, experiment, paths, traces
+from ems_core import assess, experiment, paths
+from ems_core.beyond import traces
 from ems_core.cli import main
 from ems_core.profiles import QUICK, ScenarioSizes, with_imported_sets
 from ems_core.scenarios import ScenarioFileError, ScenarioSet, load_or_make_sets, make_sets

@@ -1,24 +1,19 @@
-"""Model predictive control (paper §IV-A, §V-B, appendix B) and the clairvoyant bracket.
+"""Model predictive control (paper §IV-A, §V-B, appendix B).
 
 * :mod:`~ems_core.mpc.milp`: one horizon's deterministic problem, as data and as the paper's MILP in PuLP.
 * :mod:`~ems_core.mpc.enumdp`: the same problem solved exactly without a MILP solver (``enum-dp``), on
-  :mod:`~ems_core.mpc.battery`, the exact battery chain that the bracket shares.
+  :mod:`~ems_core.mpc.battery`, the exact battery chain (which the clairvoyant bracket of
+  :mod:`ems_core.beyond.foresight` shares).
 * :mod:`~ems_core.mpc.forecast`: the forecasters; :mod:`~ems_core.mpc.controller`: :class:`MpcPolicy`.
-* :mod:`~ems_core.mpc.foresight_bounds`, :mod:`~ems_core.mpc.foresight`: the clairvoyant bracket and
-  :class:`ForesightBracketPolicy`; :mod:`~ems_core.mpc.foresight_milp`: its exact MILP check.
 
-docs/mpc.md and docs/foresight.md explain the methods.
+docs/mpc.md explains the method.
 """
 
 from __future__ import annotations
 
 import logging
-from dataclasses import dataclass
 
 from ems_core.mpc.controller import MpcPolicy
-from ems_core.mpc.foresight import ForesightBracketPolicy
-from ems_core.mpc.foresight_bounds import BracketSettings, ForesightBracket, UnsupportedStation, foresight_bracket
-from ems_core.mpc.foresight_milp import ForesightMilp, MilpCheckError, clairvoyant_mpc_start, solve_foresight_milp
 from ems_core.mpc.forecast import ExactForecast, PersistenceForecast, ProfileForecast, make_forecaster
 from ems_core.mpc.milp import horizon_data, pm10_envelope, pm10_upper_bound, solve_pulp
 
@@ -26,17 +21,6 @@ log = logging.getLogger(__name__)
 
 __all__ = [
     "MpcPolicy",
-    "ForesightBracketPolicy",
-    "BracketSettings",
-    "ForesightBracket",
-    "foresight_bracket",
-    "UnsupportedStation",
-    "clairvoyant_mpc_start",
-    "ForesightMilp",
-    "MilpCheckError",
-    "solve_foresight_milp",
-    "ForesightSettings",
-    "build_foresight_bracket_policy",
     "ExactForecast",
     "PersistenceForecast",
     "ProfileForecast",
@@ -47,51 +31,7 @@ __all__ = [
     "solve_pulp",
     "build_mpc_policy",
     "default_forecaster",
-    "FORESIGHT_SETTINGS",
-    "foresight_settings",
 ]
-
-
-@dataclass(frozen=True)
-class ForesightSettings:
-    """The clairvoyant bracket and its MILP check in one profile.
-
-    Parameters
-    ----------
-    bracket : BracketSettings
-        The search counts of :func:`foresight_bracket`, run on every assessment scenario.
-    milp_check_scenarios : int
-        :func:`solve_foresight_milp` (no time limit) runs on the first this-many assessment scenarios.
-    milp_check_gap : float
-        The relative gap that check proves.
-    """
-
-    bracket: BracketSettings
-    milp_check_scenarios: int
-    milp_check_gap: float
-
-
-#: Clairvoyant settings per profile.
-FORESIGHT_SETTINGS = {
-    "quick": ForesightSettings(bracket=BracketSettings(), milp_check_scenarios=5, milp_check_gap=1e-3),
-    "paper": ForesightSettings(bracket=BracketSettings(), milp_check_scenarios=200, milp_check_gap=1e-3),
-}
-
-
-def foresight_settings(profile) -> ForesightSettings:
-    """The clairvoyant settings of a profile.
-
-    Parameters
-    ----------
-    profile : Profile or str
-        A profile or its name; an unknown name gets the quick profile's settings.
-
-    Returns
-    -------
-    ForesightSettings
-    """
-    name = profile if isinstance(profile, str) else profile.name
-    return FORESIGHT_SETTINGS.get(name, FORESIGHT_SETTINGS["quick"])
 
 
 def default_forecaster(station, profile):
@@ -156,24 +96,3 @@ def build_mpc_policy(station, profile, forecaster=None, **overrides) -> MpcPolic
     if forecaster is None:
         forecaster = default_forecaster(station, profile)
     return MpcPolicy(station, forecaster, **kw)
-
-
-def build_foresight_bracket_policy(station, profile, **overrides) -> ForesightBracketPolicy:
-    """The bracket's plan player with the profile's bracket settings.
-
-    Parameters
-    ----------
-    station : Station
-        A station of the paper's model.
-    profile : Profile or str
-        Its :data:`FORESIGHT_SETTINGS` entry gives the bracket's settings.
-    **overrides
-        Keywords of :class:`ForesightBracketPolicy`, replacing the profile's.
-
-    Returns
-    -------
-    ForesightBracketPolicy
-    """
-    kw = dict(settings=foresight_settings(profile).bracket)
-    kw.update(overrides)
-    return ForesightBracketPolicy(station, **kw)

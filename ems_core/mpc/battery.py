@@ -1,7 +1,7 @@
 """The exact 1-D battery chain: one backward slope merge, one forward walk, and their duals.
 
 With the ventilation fixed, the MPC's horizon problem (:mod:`ems_core.mpc.enumdp`) and the
-clairvoyant bracket's day (:mod:`ems_core.mpc.foresight_bounds`) both leave one battery whose
+clairvoyant bracket's day (:mod:`ems_core.beyond.foresight.bracket`) both leave one battery whose
 stage costs are convex and piecewise linear in the SoC change. This module solves that chain
 exactly, without a grid: :func:`solve_battery` once, :class:`BatteryChain` many times on one
 horizon. The derivation, the tie rules and the duals: docs/mpc.md, "The battery chain".

@@ -15,9 +15,10 @@ from pathlib import Path
 import numpy as np
 
 from ems_core import dynamics, outputs, policies
-from ems_core.mpc import build_foresight_bracket_policy, build_mpc_policy, default_forecaster
+from ems_core.beyond.foresight import build_foresight_bracket_policy
+from ems_core.mpc import build_mpc_policy, default_forecaster
 from ems_core.mpc.controller import SOLVERS, MpcPolicy
-from ems_core.mpc.foresight import ForesightBracketPolicy
+from ems_core.beyond.foresight.policy import ForesightBracketPolicy
 from ems_core.mpc.milp import HorizonData, Plan
 from ems_core.profiles import Profile, get_profile
 from ems_core.station import Station

@@ -238,7 +238,7 @@ def solve_foresight_milp(
         Relative gap to prove, in (0, 1).
     start : object, optional
         Anything with ``battery_kw`` and ``mode`` for this scenario (a
-        :class:`~ems_core.mpc.foresight_bounds.ForesightBracket`, :func:`clairvoyant_mpc_start`):
+        :class:`~ems_core.beyond.foresight.bracket.ForesightBracket`, :func:`clairvoyant_mpc_start`):
         the MIP start and the objective cutoff.
     threads : int
         HiGHS's thread count (one everywhere in the project).

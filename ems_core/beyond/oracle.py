@@ -54,7 +54,7 @@ def law_parameters(law: LogAR1) -> dict[str, Any]:
     dict
     """
     return {
-        "rule": "oracle: Markov chain in W from the fitted log-AR(1) with its zero rule (ems_core.oracle)",
+        "rule": "oracle: Markov chain in W from the fitted log-AR(1) with its zero rule (ems_core.beyond.oracle)",
         "version": ORACLE_VERSION,
         "law_a": float(law.a),
         "law_centred": bool(law.centred),

@@ -1,7 +1,7 @@
 """The exact clairvoyant MILP beside the bracket, as a strategy the assessment can run.
 
 :class:`ForesightMilpPolicy` solves the day-long MILP
-(:func:`~ems_core.mpc.foresight_milp.solve_foresight_milp`) to its stated gap,
+(:func:`~ems_core.beyond.foresight.milp.solve_foresight_milp`) to its stated gap,
 with no time limit, started from the bracket's plan, and plays the MILP's
 incumbent. Its per-day figures (:meth:`day_summary`) put the MILP beside the
 bracket of the same scenario: the assessment runs it on the first
@@ -10,9 +10,9 @@ sample, since the sealed scenarios are independent draws) to show how tight
 the bracket is.
 
 A station with a switching cost, a dwell or a wear cost has no bracket
-(:func:`~ems_core.mpc.foresight_bounds.check_paper_model`): the MILP, which
+(:func:`~ems_core.beyond.foresight.bracket.check_paper_model`): the MILP, which
 carries those costs, then starts from
-:func:`~ems_core.mpc.foresight_milp.clairvoyant_mpc_start` and the bracket's
+:func:`~ems_core.beyond.foresight.milp.clairvoyant_mpc_start` and the bracket's
 figures are NaN.
 """
 
@@ -20,9 +20,9 @@ from __future__ import annotations
 
 from types import SimpleNamespace
 
-from ems_core.mpc.foresight import ForesightBracketPolicy
-from ems_core.mpc.foresight_bounds import UnsupportedStation, check_paper_model
-from ems_core.mpc.foresight_milp import clairvoyant_mpc_start, solve_foresight_milp
+from ems_core.beyond.foresight.policy import ForesightBracketPolicy
+from ems_core.beyond.foresight.bracket import UnsupportedStation, check_paper_model
+from ems_core.beyond.foresight.milp import clairvoyant_mpc_start, solve_foresight_milp
 
 _NAN = float("nan")
 
@@ -66,8 +66,8 @@ class ForesightMilpPolicy(ForesightBracketPolicy):
 
 
 def build_foresight_milp_policy(station, profile) -> ForesightMilpPolicy:
-    """The MILP check with the profile's :data:`~ems_core.mpc.FORESIGHT_SETTINGS`."""
-    from ems_core.mpc import foresight_settings
+    """The MILP check with the profile's :data:`~ems_core.beyond.foresight.FORESIGHT_SETTINGS`."""
+    from ems_core.beyond.foresight import foresight_settings
 
     fs = foresight_settings(profile)
     return ForesightMilpPolicy(station, settings=fs.bracket, mip_gap=fs.milp_check_gap)

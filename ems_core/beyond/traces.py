@@ -420,7 +420,7 @@ def import_traces(path: str | Path, station: Station, *, n_atoms: int, seed: int
     opt_rows, ass_rows = split_days(n, seed, assessment_share)
     key = fingerprint.digest(traces.sha256, traces.format, station.dt_h, station.n_steps, int(seed), float(assessment_share),
                              TRACES_VERSION, length=20)
-    common = {"rule": "measured braking traces (ems_core.traces)", "version": TRACES_VERSION, "source_file": traces.path.name,
+    common = {"rule": "measured braking traces (ems_core.beyond.traces)", "version": TRACES_VERSION, "source_file": traces.path.name,
               "source_sha256": traces.sha256, "format": traces.format, "dt_h": station.dt_h, "n_steps": station.n_steps,
               "split": {"rule": SPLIT_RULE, "seed": int(seed), "assessment_share": float(assessment_share), "n_days": n}}
     if traces.format == "long":
@@ -529,7 +529,7 @@ def write_traces(scenario_set: ScenarioSet, path: str | Path, format: Format = "
     path = Path(path)
     w = scenario_set.braking_kwh
     T = w.shape[1] - 1
-    out = [f"# braking energy (kWh per step), {scenario_set.n} days written by ems_core.traces.write_traces "
+    out = [f"# braking energy (kWh per step), {scenario_set.n} days written by ems_core.beyond.traces.write_traces "
            f"from a {scenario_set.role} set ({scenario_set.generator.get('rule', '')})"]
     if format == "wide":
         out.append(",".join(["day"] + [f"w_{k}" for k in range(T + 1)]))

@@ -6,7 +6,7 @@ docs/foresight.md explains the bracket, its bound and its MILP check.
 from __future__ import annotations
 
 from ems_core import dynamics
-from ems_core.mpc.foresight_bounds import BracketSettings, ForesightBracket, foresight_bracket
+from ems_core.beyond.foresight.bracket import BracketSettings, ForesightBracket, foresight_bracket
 from ems_core.policies import Policy
 from ems_core.station import Station
 
@@ -26,7 +26,7 @@ class ForesightBracketPolicy(Policy):
 
     Notes
     -----
-    ``result`` is the day's :class:`~ems_core.mpc.foresight_bounds.ForesightBracket`:
+    ``result`` is the day's :class:`~ems_core.beyond.foresight.bracket.ForesightBracket`:
     ``result.upper_eur`` is the Σ L_t (€) this policy achieves, ``result.lower_eur`` a
     valid lower bound of the clairvoyant optimum (€). ``clairvoyant = True``: the
     simulator hands :meth:`start_day` the scenario.

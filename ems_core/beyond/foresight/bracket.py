@@ -2,7 +2,7 @@
 
 :func:`foresight_bracket` returns ``lower ≤ J* ≤ upper`` for the paper's model in a fixed number
 of steps (nothing depends on the machine's speed): a Lagrangian bound that prices the grid energy
-(the ventilation DP of :mod:`ems_core.mpc.foresight_ventilation` plus the exact battery chain of
+(the ventilation DP of :mod:`ems_core.beyond.foresight.ventilation` plus the exact battery chain of
 :mod:`ems_core.mpc.battery`), and the best plan its search meets. The method: docs/foresight.md.
 """
 
@@ -16,7 +16,7 @@ import numpy as np
 
 from ems_core import dynamics
 from ems_core.mpc.battery import BatteryChain
-from ems_core.mpc.foresight_ventilation import VentilationGrid
+from ems_core.beyond.foresight.ventilation import VentilationGrid
 from ems_core.station import Station
 
 #: A plan replaces the incumbent only if it is cheaper by more than this (€): the
@@ -44,7 +44,7 @@ def check_paper_model(station: Station) -> None:
         raise UnsupportedStation(
             f"foresight_bracket bounds the paper's model only (no switching cost, a one-step dwell, no wear cost); "
             f"this station has {given}. Its clairvoyant optimum is the MILP's: "
-            f"ems_core.mpc.solve_foresight_milp (to a gap, no time limit).")
+            f"ems_core.beyond.foresight.solve_foresight_milp (to a gap, no time limit).")
 
 
 @dataclass(frozen=True)
