@@ -6,16 +6,8 @@ import numpy as np
 import pytest
 
 from ems_core import policies
-from ems_core.mpc import (
-    ExactForecast,
-    ForesightBracketPolicy,
-    MpcPolicy,
-    PersistenceForecast,
-    ProfileForecast,
-    build_mpc_policy,
-    foresight_bracket,
-    solve_foresight_milp,
-)
+from ems_core.beyond.foresight import ForesightBracketPolicy, foresight_bracket, solve_foresight_milp
+from ems_core.mpc import ExactForecast, MpcPolicy, PersistenceForecast, ProfileForecast, build_mpc_policy
 from ems_core.mpc import milp
 from ems_core.station import default_station
 
