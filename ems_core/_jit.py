@@ -20,15 +20,7 @@ _PACKAGE = Path(__file__).resolve().parent
 def kernel_sources_digest(package: Path = _PACKAGE) -> str:
     """A SHA-256 (16 hex digits) of the source of every ems_core module that uses this decorator.
 
-    Names the folder of Numba's cache, so that an edit of any kernel module compiles afresh.
-
-    Parameters
-    ----------
-    package : Path
-
-    Returns
-    -------
-    str
+    It names the folder of Numba's cache, so that an edit of any kernel module compiles afresh.
     """
     h = hashlib.sha256()
     for path in sorted(package.rglob("*.py")):
@@ -54,16 +46,11 @@ def jit(func=None, *, parallel: bool = False, inline: bool = False):
 
     Parameters
     ----------
-    func : callable, optional
     parallel : bool
         For ``prange`` kernels.
     inline : bool
-        Inline the function into each jitted caller (a short step of a kernel: a call that passes
-        arrays costs their reference counts, more than the step itself).
-
-    Returns
-    -------
-    callable
+        Inline into each jitted caller (a short step of a kernel: a call that passes arrays
+        costs their reference counts, more than the step itself).
     """
 
     def wrap(f):

@@ -66,18 +66,7 @@ class BrakingCalibration:
 
 
 def evaluation_braking(station: Station, profile: Profile, n: int) -> np.ndarray:
-    """The calibration's evaluation scenarios, from a stream independent of both sealed sets.
-
-    Parameters
-    ----------
-    station : Station
-    profile : Profile
-    n : int
-
-    Returns
-    -------
-    ndarray, (n, T+1), kWh per step
-    """
+    """``n`` evaluation scenarios (kWh per step, shape (n, T+1)), from a stream independent of both sealed sets."""
     from ems_core.scenarios import generate_braking
 
     seq = np.random.SeedSequence(profile.scenarios.seed, spawn_key=EVALUATION_SPAWN_KEY)
@@ -86,21 +75,7 @@ def evaluation_braking(station: Station, profile: Profile, n: int) -> np.ndarray
 
 def sdpo_figures(station: Station, profile: Profile, n_evaluation: int, *, executor: str = "process",
                  cache_root: Path | None = None) -> dict[str, float]:
-    """SDPO's money and energy savings against the reference on the evaluation scenarios.
-
-    Parameters
-    ----------
-    station : Station
-    profile : Profile
-    n_evaluation : int
-    executor : str
-    cache_root : Path, optional
-
-    Returns
-    -------
-    dict of str to float
-        Mean and standard deviation of the money (€) and energy (kWh) savings.
-    """
+    """SDPO's money (€) and energy (kWh) savings against the reference on the evaluation scenarios: mean and standard deviation."""
     w = evaluation_braking(station, profile, n_evaluation)
     res = assess.assess(station, profile, w, ["reference", "sdpo"], executor=executor, progress=False,
                         cache_root=cache_root)
@@ -111,20 +86,7 @@ def sdpo_figures(station: Station, profile: Profile, n_evaluation: int, *, execu
 
 
 def with_braking(station: Station, parameters: dict[str, float], source: str | None = None) -> Station:
-    """The station with some generator parameters set.
-
-    Parameters
-    ----------
-    station : Station
-    parameters : dict of str to float
-        ``braking`` fields and their values.
-    source : str, optional
-        Marks them "calibrated" from this source.
-
-    Returns
-    -------
-    Station
-    """
+    """The station with some ``braking`` fields set, marked "calibrated" from ``source`` if given."""
     st = station.replace(**{f"braking__{k}": float(v) for k, v in parameters.items()})
     if source is None:
         return st
@@ -140,17 +102,10 @@ def calibrate_braking(station: Station, profile: Profile, *, n_evaluation: int |
 
     Parameters
     ----------
-    station : Station
-    profile : Profile
     n_evaluation : int, optional
         Evaluation scenarios per trial; default :data:`N_EVALUATION` of the profile.
-    executor : str
     max_trials : int
         Solver iterations at most.
-
-    Returns
-    -------
-    BrakingCalibration
     """
     t0 = time.perf_counter()
     n_eval = n_evaluation or N_EVALUATION.get(profile.name, 100)
@@ -184,8 +139,7 @@ def calibrate_braking(station: Station, profile: Profile, *, n_evaluation: int |
 
 
 def _residual(tuned: Station, profile: Profile, n_eval: int, executor: str, tgt: dict[str, float], trials: list[dict]):
-    """The least squares' residuals: SDPO's four figures at parameters ``x`` less the targets, over their
-    magnitudes; each evaluation is appended to ``trials`` and noted on the terminal."""
+    """The residuals of SDPO's four figures at ``x`` against the targets, relative; each evaluation noted in ``trials``."""
     names = list(FREE)
     scale = np.array([abs(v) for v in tgt.values()])
 

@@ -39,16 +39,7 @@ class ReferenceFigures:
 
 
 def reference_figures(station: Station) -> ReferenceFigures:
-    """The four figures of the station's reference day (:func:`ems_core.dynamics.reference_case`).
-
-    Parameters
-    ----------
-    station : Station
-
-    Returns
-    -------
-    ReferenceFigures
-    """
+    """The four figures of the station's reference day (:func:`ems_core.dynamics.reference_case`)."""
     tr = dynamics.reference_case(station)
     return ReferenceFigures(
         float(tr.mean_pm10_ugm3), float(tr.max_pm10_ugm3), float(tr.energy_kwh), float(tr.cost_eur)
@@ -85,18 +76,7 @@ CALIBRATED = (
 
 
 def round_significant(x: float, digits: int | None) -> float:
-    """``x`` to ``digits`` significant digits: the nearest float to the decimal.
-
-    Parameters
-    ----------
-    x : float
-    digits : int or None
-        None leaves ``x`` unchanged.
-
-    Returns
-    -------
-    float
-    """
+    """``x`` to ``digits`` significant digits (None: unchanged), the nearest float to the decimal."""
     return float(x) if digits is None else float(f"{float(x):.{digits - 1}e}")
 
 
@@ -174,17 +154,11 @@ def calibrate(
 
     Parameters
     ----------
-    station : Station
-    targets : ReferenceTargets
     significant_digits : int or None
         Round the six values and solve again until they reproduce themselves, so that
         calibrating a calibrated station changes nothing; None: the unrounded solution.
     pm10_start : tuple of float
         (α, β) where the PM10 solve starts, which decides the root.
-
-    Returns
-    -------
-    CalibrationResult
 
     Raises
     ------
@@ -221,15 +195,5 @@ def calibrate(
 
 
 def within_tolerance(fig: ReferenceFigures, targets: ReferenceTargets = ReferenceTargets(), tol: ReferenceTargets = ACCEPTED_TOLERANCE) -> dict[str, bool]:
-    """Which figures lie within their tolerance of the targets.
-
-    Parameters
-    ----------
-    fig : ReferenceFigures
-    targets, tol : ReferenceTargets
-
-    Returns
-    -------
-    dict of str to bool
-    """
+    """Which figures lie within their tolerance ``tol`` of the targets, by field name."""
     return {k: abs(getattr(fig, k) - getattr(targets, k)) <= getattr(tol, k) for k in asdict(fig)}

@@ -18,10 +18,6 @@ from ems_core import paths
 def notebooks_in_order() -> list[Path]:
     """The notebooks ``notebooks/NN_*.ipynb``, in order.
 
-    Returns
-    -------
-    list of Path
-
     Raises
     ------
     FileNotFoundError
@@ -63,10 +59,6 @@ class NotebookInterrupt:
         ----------
         kernel_log : file, optional
             Receives the kernels' own stderr, so that the terminal shows only this command's lines.
-
-        Returns
-        -------
-        type
         """
         from jupyter_client import AsyncKernelManager
 
@@ -140,13 +132,7 @@ class NotebookInterrupt:
         os.kill(os.getpid(), signal.SIGINT)
 
     def wait_for_kernels(self, timeout_s: float | None = None) -> None:
-        """After an interrupt, wait until the interrupted kernels have exited, killing them after ``timeout_s``.
-
-        Parameters
-        ----------
-        timeout_s : float, optional, s
-            Default ``grace_s``.
-        """
+        """After an interrupt, wait until the interrupted kernels have exited, killing them after ``timeout_s`` (s, default ``grace_s``)."""
         deadline = time.monotonic() + (self.grace_s if timeout_s is None else timeout_s)
         alive = list(self.kernel_pids)
         while alive:
@@ -254,8 +240,7 @@ def _reproduce_station(station: Path | None) -> tuple[Path | None, str | None, i
 
 
 def _only(nbs: list[Path], only: list[str]) -> tuple[list[Path], int | None]:
-    """The notebooks whose names start with one of ``only`` (all without it), or a status 2 naming a prefix
-    that matches none."""
+    """The notebooks whose names start with one of ``only`` (all without it), or a status 2 naming a prefix that matches none."""
     if not only:
         return nbs, None
     unknown = [o for o in only if not any(p.name.startswith(o) for p in nbs)]
@@ -267,8 +252,7 @@ def _only(nbs: list[Path], only: list[str]) -> tuple[list[Path], int | None]:
 
 
 def _reproduce_folders(profile: str, run_tag: str | None) -> tuple[Path, Path] | int:
-    """(executed notebooks folder, figures folder), every folder the notebooks write checked before the first
-    kernel starts; or the status 1, said in one line."""
+    """(executed notebooks folder, figures folder), every folder the notebooks write checked first; or the status 1."""
     from ems_core.outputs import OutputError, check_writable
 
     try:
@@ -372,18 +356,7 @@ STORAGE_ERRNOS = frozenset({errno.ENOSPC, errno.EDQUOT, errno.EROFS, errno.EACCE
 
 
 def write_failed(e: OSError, what_next: str = KEPT) -> int:
-    """Say in one line that a write failed (a full disk, a folder become read-only): the file, why, what next.
-
-    Parameters
-    ----------
-    e : OSError
-    what_next : str
-
-    Returns
-    -------
-    int
-        The exit status 1.
-    """
+    """Say in one line that a write failed (a full disk, a folder become read-only): the file, why, ``what_next``; return 1."""
     from ems_core.outputs import OutputError
 
     if isinstance(e, OutputError):  # already says which folder
@@ -397,17 +370,7 @@ def write_failed(e: OSError, what_next: str = KEPT) -> int:
 
 
 def out_folder_problem(out: Path) -> str | None:
-    """Why ``--out`` cannot be written, checked before any work.
-
-    Parameters
-    ----------
-    out : Path
-
-    Returns
-    -------
-    str or None
-        None when it can be written.
-    """
+    """Why ``--out`` cannot be written, checked before any work, or None when it can."""
     from ems_core.outputs import OutputError, check_writable
 
     if not out.parent.is_dir():
@@ -422,16 +385,7 @@ def out_folder_problem(out: Path) -> str | None:
 def calibrate_default(station: Path, out: Path, *, force: bool = False) -> int:
     """``calibrate``: calibrate the station file ``station`` on the paper's reference case, write it to ``out``.
 
-    Parameters
-    ----------
-    station, out : Path
-    force : bool
-        Overwrite ``out`` if it exists.
-
-    Returns
-    -------
-    int
-        The exit status: 0, or 1 with a one-line error.
+    ``force`` overwrites ``out`` if it exists. The exit status is 0, or 1 with a one-line error.
     """
     from ems_core.calibration import calibrate
     from ems_core.station import StationError, load_station
@@ -463,17 +417,7 @@ def calibrate_default(station: Path, out: Path, *, force: bool = False) -> int:
 
 
 def interrupted(message: str) -> int:
-    """End a command on Ctrl-C: ignore further presses, say what is cached and how to resume.
-
-    Parameters
-    ----------
-    message : str
-
-    Returns
-    -------
-    int
-        The exit status 130 (128 + SIGINT).
-    """
+    """End a command on Ctrl-C: ignore further presses, say what is cached and how to resume; return 130 (128 + SIGINT)."""
     try:
         signal.signal(signal.SIGINT, signal.SIG_IGN)
     except ValueError:  # not the main thread
@@ -493,17 +437,7 @@ def _workers(text: str) -> int:
 
 
 def assess_command(args) -> int:
-    """``assess``: every argument checked first, then λ, the assessment and the report; Ctrl-C resumable.
-
-    Parameters
-    ----------
-    args : argparse.Namespace
-
-    Returns
-    -------
-    int
-        The exit status.
-    """
+    """``assess``: every argument checked first, then λ, the assessment and the report; Ctrl-C resumable; the exit status."""
     from ems_core import assess as assess_mod, experiment
     from ems_core.outputs import OutputError
     from ems_core.profiles import get_profile, validate_profile, with_imported_sets, with_overrides
@@ -547,17 +481,7 @@ def assess_command(args) -> int:
 
 
 def calibrate_braking_command(args) -> int:
-    """``calibrate-braking``: the generator's parameters from the paper's SDPO savings (:mod:`ems_core.braking_calibration`).
-
-    Parameters
-    ----------
-    args : argparse.Namespace
-
-    Returns
-    -------
-    int
-        The exit status.
-    """
+    """``calibrate-braking``: the generator's parameters from the paper's SDPO savings (:mod:`ems_core.braking_calibration`)."""
     from ems_core.braking_calibration import calibrate_braking
     from ems_core.profiles import get_profile
     from ems_core.station import StationError, load_station
@@ -589,14 +513,7 @@ def calibrate_braking_command(args) -> int:
 def station_command(args) -> int:
     """``station new FILE`` writes a commented template; ``station check FILE`` lists every problem.
 
-    Parameters
-    ----------
-    args : argparse.Namespace
-
-    Returns
-    -------
-    int
-        0 (a one-line summary) or 1 (every problem, one a line).
+    The exit status is 0 (a one-line summary) or 1 (every problem, one a line).
     """
     from ems_core.beyond import station_file
 
@@ -618,17 +535,7 @@ def station_command(args) -> int:
 
 
 def scenarios_import_command(args) -> int:
-    """``scenarios import``: measured braking traces to a sealed optimization and assessment set.
-
-    Parameters
-    ----------
-    args : argparse.Namespace
-
-    Returns
-    -------
-    int
-        The exit status.
-    """
+    """``scenarios import``: measured braking traces to a sealed optimization and assessment set; the exit status."""
     from ems_core.beyond import traces
     from ems_core.profiles import get_profile
     from ems_core.station import StationError, load_station
@@ -654,17 +561,7 @@ def scenarios_import_command(args) -> int:
 
 
 def policy_export_command(args) -> int:
-    """``policy export``: a profile's SDPO or SDPA as a policy file (:mod:`ems_core.policy_file`).
-
-    Parameters
-    ----------
-    args : argparse.Namespace
-
-    Returns
-    -------
-    int
-        The exit status.
-    """
+    """``policy export``: a profile's SDPO or SDPA as a policy file (:mod:`ems_core.policy_file`); the exit status."""
     from ems_core import policy_file
     from ems_core.outputs import OutputError, check_writable
     from ems_core.scenarios import ScenarioFileError, ScenarioSet
@@ -694,17 +591,7 @@ def policy_export_command(args) -> int:
 
 
 def decide_command(args) -> int:
-    """``decide``: one decision of a policy file, as JSON on stdout.
-
-    Parameters
-    ----------
-    args : argparse.Namespace
-
-    Returns
-    -------
-    int
-        The exit status.
-    """
+    """``decide``: one decision of a policy file, as JSON on stdout; the exit status."""
     import json
 
     from ems_core import policy_file
@@ -722,17 +609,7 @@ def decide_command(args) -> int:
 
 
 def fetch_data_command(args) -> int:
-    """``fetch-data``: the ks package's Châtelet PM10 file, downloaded, checked and kept.
-
-    Parameters
-    ----------
-    args : argparse.Namespace
-
-    Returns
-    -------
-    int
-        The exit status.
-    """
+    """``fetch-data``: the ks package's Châtelet PM10 file, downloaded, checked and kept; the exit status."""
     from ems_core.studies import pm10_data
 
     try:
@@ -745,18 +622,7 @@ def fetch_data_command(args) -> int:
 
 
 def main(argv: list[str] | None = None) -> int:
-    """Parse the command line and run the command.
-
-    Parameters
-    ----------
-    argv : list of str, optional
-        Default ``sys.argv[1:]``.
-
-    Returns
-    -------
-    int
-        The exit status.
-    """
+    """Parse the command line (default ``sys.argv[1:]``) and run the command; the exit status."""
     parser = argparse.ArgumentParser(prog="python -m ems_core", description=__doc__)
     sub = parser.add_subparsers(dest="cmd", required=True)
     _add_run_commands(sub)

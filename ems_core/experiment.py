@@ -23,18 +23,7 @@ from ems_core.tuning import (  # noqa: F401  (re-exported: the λ rule's public 
 
 
 def is_canonical(profile: Profile, station: Station | None, strategies) -> bool:
-    """True for the run whose report is the profile's published one.
-
-    Parameters
-    ----------
-    profile : Profile
-    station : Station or None
-    strategies : iterable of str
-
-    Returns
-    -------
-    bool
-    """
+    """True for the run whose report is the profile's published one."""
     from ems_core.profiles import PROFILES
 
     return (PROFILES.get(profile.name) == profile and list(strategies) == list(assess.STRATEGIES)
@@ -42,18 +31,7 @@ def is_canonical(profile: Profile, station: Station | None, strategies) -> bool:
 
 
 def output_dirs(profile: Profile, station: Station | None, strategies) -> tuple[Path, Path]:
-    """The figures and exports folders of a run: the profile's own for a whole run, else a folder of its own.
-
-    Parameters
-    ----------
-    profile : Profile
-    station : Station or None
-    strategies : iterable of str
-
-    Returns
-    -------
-    (figures, exports) : tuple of Path
-    """
+    """The figures and exports folders of a run: the profile's own for a whole run, else a folder of its own."""
     from ems_core.profiles import PROFILES
 
     st = station or default_station()
@@ -76,12 +54,6 @@ CACHE_KINDS = ("scenarios", "tuning", "sdp", "assess")
 
 def check_output_folders(profile: Profile, station: Station | None, strategies) -> tuple[Path, Path]:
     """Check every folder the run writes, before any work: the caches of :data:`CACHE_KINDS`, then the report's.
-
-    Parameters
-    ----------
-    profile : Profile
-    station : Station or None
-    strategies : iterable of str
 
     Returns
     -------
@@ -122,10 +94,7 @@ def run(
 
     Parameters
     ----------
-    profile : str or Profile
-    strategies : iterable of str
     executor : {"serial", "process", "dask"}
-    n_workers : int, optional
     scheduler : str, optional
         A dask scheduler's address (implies ``executor="dask"``).
     station : Station, optional
@@ -179,8 +148,10 @@ def _assess_sealed(station: Station, profile: Profile, strategies: list[str], ex
 
 def _checked_strategies(station: Station | None, strategies, executor: str, n_workers: int | None,
                         scheduler: str | None) -> tuple[list[str], bool]:
-    """The strategies to assess (the reference added, those the station cannot run left out), and whether
-    the reference was added; the executor and the scheduler checked, before any work."""
+    """The strategies to assess (reference added, those the station cannot run left out) and whether it was added.
+
+    The executor and the scheduler are checked too, before any work.
+    """
     strategies, reference_added = assess.with_reference(assess.validate_strategies(strategies))
     if reference_added:
         progress.note("adding the reference to the strategies: every saving is measured against it")

@@ -19,19 +19,7 @@ PACKAGE = "ems_core"
 
 
 def digest(*parts, length: int = 16) -> str:
-    """A SHA-256 of JSON-able parts and arrays, in order.
-
-    Parameters
-    ----------
-    *parts
-        JSON-able values or arrays (their bytes, dtype and shape).
-    length : int
-        Hex digits kept.
-
-    Returns
-    -------
-    str
-    """
+    """A SHA-256 of JSON-able parts and arrays (their bytes, dtype and shape), in order, cut to ``length`` hex digits."""
     h = hashlib.sha256()
     for p in parts:
         if isinstance(p, np.ndarray):
@@ -71,16 +59,7 @@ def _imports_of(file: Path, name: str) -> set[str]:
 
 @lru_cache(maxsize=None)
 def module_closure(name: str) -> tuple[str, ...]:
-    """Every ``ems_core`` module that importing and running ``name`` can execute, parent packages included.
-
-    Parameters
-    ----------
-    name : str
-        A dotted module name.
-
-    Returns
-    -------
-    tuple of str, sorted
+    """Every ``ems_core`` module that importing and running module ``name`` can execute, parent packages included, sorted.
 
     Raises
     ------
@@ -104,16 +83,7 @@ def module_closure(name: str) -> tuple[str, ...]:
 
 
 def code_digest(*names: str) -> str:
-    """A SHA-256 of the source of every module in the closures of ``names``.
-
-    Parameters
-    ----------
-    *names : str
-
-    Returns
-    -------
-    str
-    """
+    """A SHA-256 of the source of every module in the closures of the dotted module ``names``."""
     h = hashlib.sha256()
     for m in sorted(set().union(*(module_closure(n) for n in names))):
         h.update(m.encode() + b"\x00" + _module_file(m).read_bytes() + b"\x00")
@@ -124,13 +94,7 @@ def code_digest(*names: str) -> str:
 
 
 class DamagedFile(ValueError):
-    """A cache file that exists but cannot be read back as it was written.
-
-    Parameters
-    ----------
-    path : Path
-    reason : str
-    """
+    """A cache file that exists but cannot be read back as it was written (``path``, and the ``reason``)."""
 
     def __init__(self, path: Path, reason: str):
         super().__init__(f"{path}: {reason}")
@@ -140,18 +104,10 @@ class DamagedFile(ValueError):
 def read_npz(path: str | Path) -> dict[str, np.ndarray]:
     """Every array of an ``.npz`` file, read in full without pickle (every member's CRC-32 checked).
 
-    Parameters
-    ----------
-    path : str or Path
-
-    Returns
-    -------
-    dict of str to ndarray
-
     Raises
     ------
     DamagedFile
-        Whatever the read raised, but ``MemoryError``.
+        Whatever the read raised, but ``MemoryError``: any failure to parse is damage.
     """
     path = Path(path)
     try:

@@ -29,18 +29,7 @@ import ems_core
 
 
 def run_metadata(profile: str, **extra: Any) -> dict[str, Any]:
-    """What every generated JSON file records about the run: the profile, versions, machine, time.
-
-    Parameters
-    ----------
-    profile : str
-    **extra
-        Scenario counts, seeds, λ, ...
-
-    Returns
-    -------
-    dict
-    """
+    """What every generated JSON file records about the run: the profile, versions, machine, time, and ``extra`` (counts, seeds, λ)."""
     import numba
     import numpy
     import scipy
@@ -110,16 +99,7 @@ _OLD_TEMPORARIES = (re.compile(r"\.(?P<pid>\d+)\.tmp\.(npz|json)$"), re.compile(
 
 
 def temporary_path(path: str | Path) -> Path:
-    """This process's temporary for ``path``, beside it: ``NAME.tmp-HOST-PID.SUFFIX``.
-
-    Parameters
-    ----------
-    path : str or Path
-
-    Returns
-    -------
-    Path
-    """
+    """This process's temporary for ``path``, beside it: ``NAME.tmp-HOST-PID.SUFFIX``."""
     path = Path(path)
     return path.with_name(f"{path.stem}.tmp-{HOST}-{os.getpid()}{path.suffix}")
 
@@ -148,19 +128,9 @@ def _writer_of(name: str) -> tuple[str, int] | None:
 
 
 def clean_stale_temporaries(folder: str | Path, *, max_age_s: float = STALE_AFTER_S) -> list[Path]:
-    """Remove from ``folder`` the temporaries of dead processes (or older than ``max_age_s``).
+    """Remove from ``folder`` the temporaries of dead processes (or older than ``max_age_s``, s), and list them.
 
     A temporary of a live process, or of another host's younger than ``max_age_s``, is never touched.
-
-    Parameters
-    ----------
-    folder : str or Path
-    max_age_s : float, s
-
-    Returns
-    -------
-    list of Path
-        The files removed.
     """
     folder = Path(folder)
     removed: list[Path] = []
@@ -190,7 +160,6 @@ def atomic_file(path: str | Path, mode: str = "w", *, encoding: str | None = "ut
 
     Parameters
     ----------
-    path : str or Path
     mode : {"w", "wb"}
     encoding, newline : str, optional
         For text.
@@ -231,18 +200,7 @@ def atomic_file(path: str | Path, mode: str = "w", *, encoding: str | None = "ut
 
 
 def write_text(path: str | Path, text: str, *, encoding: str = "utf-8") -> Path:
-    """``Path.write_text`` through :func:`atomic_file`: the old file stays whole if the write fails.
-
-    Parameters
-    ----------
-    path : str or Path
-    text : str
-    encoding : str
-
-    Returns
-    -------
-    Path
-    """
+    """``Path.write_text`` through :func:`atomic_file`: the old file stays whole if the write fails."""
     path = Path(path)
     with atomic_file(path, "w", encoding=encoding) as f:
         f.write(text)
@@ -252,16 +210,10 @@ def write_text(path: str | Path, text: str, *, encoding: str = "utf-8") -> Path:
 def check_writable(*folders: str | Path, hint: str = "make it writable, or point EMS_SUBWAY_BUILD_DIR elsewhere") -> None:
     """Refuse, before any work, a run whose output folders cannot be written (each created if missing, then probed).
 
-    Parameters
-    ----------
-    *folders : str or Path
-    hint : str
-        What the user can do, ending the message.
-
     Raises
     ------
     OutputError
-        One line naming the folder, the reason and ``hint``.
+        One line naming the folder, the reason and ``hint`` (what the user can do).
     """
     for folder in folders:
         folder = Path(folder)
@@ -278,19 +230,7 @@ def check_writable(*folders: str | Path, hint: str = "make it writable, or point
 
 
 def write_json(path: str | Path, data: Mapping[str, Any], *, profile: str, **meta: Any) -> Path:
-    """Write ``data`` and a ``meta`` block (:func:`run_metadata`).
-
-    Parameters
-    ----------
-    path : str or Path
-    data : mapping
-    profile : str
-    **meta
-
-    Returns
-    -------
-    Path
-    """
+    """Write ``data`` and a ``meta`` block (:func:`run_metadata` of ``profile`` and ``meta``)."""
     path = Path(path)
     payload = dict(_plain(data))
     payload["meta"] = _plain(run_metadata(profile, **meta))
@@ -299,14 +239,6 @@ def write_json(path: str | Path, data: Mapping[str, Any], *, profile: str, **met
 
 def read_json(path: str | Path) -> dict[str, Any]:
     """Read a generated JSON file.
-
-    Parameters
-    ----------
-    path : str or Path
-
-    Returns
-    -------
-    dict
 
     Raises
     ------
@@ -340,15 +272,10 @@ def markdown_table(rows: Sequence[Mapping[str, Any]], columns: Sequence[str] | N
 
     Parameters
     ----------
-    rows : sequence of mapping
     columns : sequence of str, optional
         Default every key, in the order of first appearance.
     digits : int
         Significant digits below 10**digits; larger numbers without decimals.
-
-    Returns
-    -------
-    str
     """
     columns = list(columns or _columns(rows))
     head = "| " + " | ".join(columns) + " |"
@@ -362,14 +289,8 @@ def write_csv(path: str | Path, rows: Iterable[Mapping[str, Any] | Sequence[Any]
 
     Parameters
     ----------
-    path : str or Path
     rows : iterable of mapping or sequence
         Mappings (missing cells empty), or sequences in the order of ``columns``, then streamed.
-    columns : sequence of str, optional
-
-    Returns
-    -------
-    Path
     """
     import gzip
 
@@ -397,10 +318,8 @@ def write_table(stem: str | Path, rows: Iterable[Mapping[str, Any]], *, columns:
 
     Parameters
     ----------
-    stem : str or Path
-    rows : iterable of mapping
-    columns : sequence of str, optional
-    digits : int
+    columns, digits
+        As in :func:`markdown_table`.
     preamble : str
         Text above the Markdown table.
     markdown : str, optional
@@ -426,12 +345,9 @@ def write_sections(stem: str | Path, sections: Sequence[tuple[str, Sequence[Mapp
 
     Parameters
     ----------
-    stem : str or Path
     sections : sequence of (name, rows, columns)
-    title : str
     meta : mapping
         Written as a JSON block at the end of the Markdown.
-    digits : int
 
     Returns
     -------
@@ -451,16 +367,7 @@ def write_sections(stem: str | Path, sections: Sequence[tuple[str, Sequence[Mapp
 
 
 def fill_marked_sections(text: str, sections: Mapping[str, str]) -> str:
-    """Replace what stands between ``<!-- BEGIN name -->`` and ``<!-- END name -->``.
-
-    Parameters
-    ----------
-    text : str
-    sections : mapping of str to str
-
-    Returns
-    -------
-    str
+    """Replace what stands between ``<!-- BEGIN name -->`` and ``<!-- END name -->``, for each name of ``sections``.
 
     Raises
     ------
@@ -478,17 +385,7 @@ def fill_marked_sections(text: str, sections: Mapping[str, str]) -> str:
 
 
 def update_readme(readme: str | Path, figures_dir: str | Path) -> list[str]:
-    """Fill every marked README section from ``figures_dir/<name>.md`` that exists.
-
-    Parameters
-    ----------
-    readme, figures_dir : str or Path
-
-    Returns
-    -------
-    list of str
-        The sections filled.
-    """
+    """Fill every marked README section from ``figures_dir/<name>.md`` that exists, and list those filled."""
     import re
 
     readme, figures_dir = Path(readme), Path(figures_dir)
@@ -502,10 +399,6 @@ def update_readme(readme: str | Path, figures_dir: str | Path) -> list[str]:
 @contextmanager
 def staged(*targets: str | Path):
     """Write a set of files into ``targets`` as one set: all of them, or none.
-
-    Parameters
-    ----------
-    *targets : str or Path
 
     Yields
     ------

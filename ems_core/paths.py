@@ -27,18 +27,13 @@ def _checked(profile: str) -> str:
 
 
 def run_dir(profile: str, run_tag: str | None) -> Path:
-    """The base folder of the outputs of a station other than the shipped one.
+    """The base folder ``build/<profile>/runs/<run_tag>/`` of the outputs of a station other than the shipped one.
 
     Parameters
     ----------
     profile : {"quick", "paper"}
     run_tag : str
         :attr:`ems_core.station.Station.run_tag`.
-
-    Returns
-    -------
-    Path
-        ``build/<profile>/runs/<run_tag>/``.
     """
     if not run_tag or "/" in run_tag or run_tag.startswith("."):
         raise ValueError(f"run_dir: expected a station's run tag such as 'small-1a2b3c4d', got {run_tag!r}")
@@ -54,10 +49,6 @@ def figures_dir(profile: str, run_tag: str | None = None) -> Path:
     run_tag : str, optional
         None for the shipped station: ``figures/`` (paper) or ``build/quick/figures/``; else
         ``build/<profile>/runs/<run_tag>/figures/``.
-
-    Returns
-    -------
-    Path
     """
     if run_tag is not None:
         d = run_dir(profile, run_tag) / "figures"
@@ -68,50 +59,21 @@ def figures_dir(profile: str, run_tag: str | None = None) -> Path:
 
 
 def cache_dir(profile: str, kind: str = "") -> Path:
-    """The cache folder of one profile and kind (value functions, assessments), created on demand.
-
-    Parameters
-    ----------
-    profile : {"quick", "paper"}
-    kind : str
-
-    Returns
-    -------
-    Path
-    """
+    """The cache folder of one profile (``"quick"`` or ``"paper"``) and kind (value functions, assessments), created on demand."""
     d = BUILD_DIR / "cache" / _checked(profile) / kind
     d.mkdir(parents=True, exist_ok=True)
     return d
 
 
 def executed_notebooks_dir(profile: str, run_tag: str | None = None) -> Path:
-    """The folder of the executed copies of the notebooks, kept out of git.
-
-    Parameters
-    ----------
-    profile : {"quick", "paper"}
-    run_tag : str, optional
-
-    Returns
-    -------
-    Path
-    """
+    """The folder of the executed copies of the notebooks of a profile and run tag, kept out of git."""
     d = (run_dir(profile, run_tag) if run_tag is not None else BUILD_DIR / _checked(profile)) / "notebooks"
     d.mkdir(parents=True, exist_ok=True)
     return d
 
 
 def relative_to_project(path: str | Path) -> str:
-    """``path`` relative to the project when it lies inside it (what generated files record), else as given.
-
-    Parameters
-    ----------
-    path : str or Path
-
-    Returns
-    -------
-    str
-    """
+    """``path`` relative to the project when it lies inside it (what generated files record), else as given."""
     try:
         return str(Path(path).resolve().relative_to(PROJECT_DIR))
     except ValueError:
@@ -120,16 +82,7 @@ def relative_to_project(path: str | Path) -> str:
 
 @contextmanager
 def temporary_build_dir(path: str | Path):
-    """Within the block, every cache and output of this process and its workers goes under ``path``.
-
-    Parameters
-    ----------
-    path : str or Path
-
-    Yields
-    ------
-    Path
-    """
+    """Within the block, every cache and output of this process and its workers goes under ``path`` (yielded)."""
     global BUILD_DIR
     old_dir, old_env = BUILD_DIR, os.environ.get("EMS_SUBWAY_BUILD_DIR")
     BUILD_DIR = Path(path).resolve()

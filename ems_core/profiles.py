@@ -97,15 +97,7 @@ PROFILES = {p.name: p for p in (QUICK, PAPER)}
 
 
 def get_profile(name: str) -> Profile:
-    """The profile of a name.
-
-    Parameters
-    ----------
-    name : {"quick", "paper"}
-
-    Returns
-    -------
-    Profile
+    """The profile of a name, ``"quick"`` or ``"paper"``.
 
     Raises
     ------
@@ -122,15 +114,6 @@ def with_imported_sets(profile: Profile, folder: str | Path) -> Profile:
     """The profile whose two scenario sets are those that ``scenarios import`` wrote into ``folder``.
 
     The counts become the imported ones; the section records the folder and both sets' checksums.
-
-    Parameters
-    ----------
-    profile : Profile
-    folder : str or Path
-
-    Returns
-    -------
-    Profile
 
     Raises
     ------
@@ -184,10 +167,6 @@ NOT_SET_HERE = {"scenarios.imported_dir": "--scenarios DIR", "scenarios.imported
 def profile_problems(profile: Profile) -> list[str]:
     """Every setting of ``profile`` outside what it may be (:data:`RULES`, and the settings that bound one another).
 
-    Parameters
-    ----------
-    profile : Profile
-
     Returns
     -------
     list of str
@@ -212,14 +191,6 @@ def profile_problems(profile: Profile) -> list[str]:
 def validate_profile(profile: Profile) -> Profile:
     """The profile itself if every setting is allowed.
 
-    Parameters
-    ----------
-    profile : Profile
-
-    Returns
-    -------
-    Profile
-
     Raises
     ------
     ValueError
@@ -233,15 +204,6 @@ def validate_profile(profile: Profile) -> Profile:
 
 def with_overrides(profile: Profile, overrides: list[str] | tuple[str, ...] = ()) -> Profile:
     """The profile with settings changed by ``"section.field=value"`` strings (the command line's ``--set``).
-
-    Parameters
-    ----------
-    profile : Profile
-    overrides : sequence of str
-
-    Returns
-    -------
-    Profile
 
     Raises
     ------

@@ -15,17 +15,7 @@ def stream():
 
 
 def bar(**kwargs):
-    """A tqdm bar on the terminal.
-
-    Parameters
-    ----------
-    **kwargs
-        tqdm's; ``disable=True`` gives a silent bar with the same methods.
-
-    Returns
-    -------
-    tqdm.tqdm
-    """
+    """A tqdm bar on the terminal; ``disable=True`` among tqdm's ``kwargs`` gives a silent bar with the same methods."""
     from tqdm import tqdm
 
     out = stream()
@@ -36,10 +26,5 @@ def bar(**kwargs):
 
 
 def note(message: str) -> None:
-    """One line on the terminal, with the clock time.
-
-    Parameters
-    ----------
-    message : str
-    """
+    """One line on the terminal, with the clock time."""
     print(f"[{time.strftime('%H:%M:%S')}] {message}", file=stream(), flush=True)

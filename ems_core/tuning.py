@@ -45,17 +45,7 @@ class LambdaChoice:
 
 
 def with_pm10_price(station: Station, lam: float) -> Station:
-    """The station with λ set, its provenance saying how it was chosen.
-
-    Parameters
-    ----------
-    station : Station
-    lam : float, €·m³/µg per step
-
-    Returns
-    -------
-    Station
-    """
+    """The station with λ = ``lam`` (€·m³/µg per step), its provenance saying how it was chosen."""
     s = station.replace(objective__pm10_price_eur_m3_per_ug=float(lam))
     prov = dict(s.provenance)
     prov["objective.pm10_price_eur_m3_per_ug"] = Provenance(
@@ -81,19 +71,10 @@ def choose_pm10_price(
 
     Parameters
     ----------
-    station : Station
-    profile : Profile
     optimization_braking : ndarray, (n, T+1), kWh per step
         The first :data:`N_TUNING` of the profile are swept.
-    strategy : str
-    executor : str
-    n_workers : int, optional
-    scheduler : str, optional
-    cache_root : Path, optional
-
-    Returns
-    -------
-    LambdaChoice
+    strategy, executor, n_workers, scheduler, cache_root
+        As in :func:`ems_core.assess.assess`.
 
     Raises
     ------
@@ -138,8 +119,7 @@ def _sweep_row(station: Station, profile: Profile, w: np.ndarray, lam: float, st
 def _first_meeting(mean_pm10, target: float) -> int:
     """The index of the first λ of the grid whose ``mean_pm10(i)`` meets the target, by bisection.
 
-    Mean PM10 decreases with λ (a dearer PM10 never buys less airflow), so the grid is bisected:
-    log2(len(grid)) + 2 solves, not len(grid).
+    Mean PM10 decreases with λ (a dearer PM10 never buys less airflow): log2(len(grid)) + 2 solves.
     """
     lo, hi = 0, len(LAMBDA_GRID) - 1
     if mean_pm10(hi) > target:
@@ -156,18 +136,7 @@ def _first_meeting(mean_pm10, target: float) -> int:
 
 
 def choice_key(station: Station, profile: Profile, strategy: str = STRATEGY) -> str:
-    """A digest of everything the λ choice depends on: station, settings, the rule, the code.
-
-    Parameters
-    ----------
-    station : Station
-    profile : Profile
-    strategy : str
-
-    Returns
-    -------
-    str
-    """
+    """A digest of everything the λ choice depends on: station, settings, the rule, the code."""
     d = profile.describe()
     return fingerprint.digest(station.to_dict(), profile.name, d["scenarios"], d["sdp"], LAMBDA_GRID,
                               PM10_TOLERANCE_UGM3, N_TUNING, strategy, fingerprint.code_digest("ems_core.tuning"),
@@ -221,20 +190,10 @@ def _write_choice(path: Path, choice: LambdaChoice) -> None:
 
 def tuned_station(profile: str | Profile, station: Station | None = None, *, executor: str = "process",
                   n_workers: int | None = None, scheduler: str | None = None) -> tuple[Station, LambdaChoice]:
-    """The station with λ chosen by :func:`choose_pm10_price`, from the cache when it holds a valid choice.
+    """The station (default the shipped one) with λ chosen by :func:`choose_pm10_price`, and the choice.
 
-    Parameters
-    ----------
-    profile : str or Profile
-    station : Station, optional
-        Default the shipped station.
-    executor : str
-    n_workers : int, optional
-    scheduler : str, optional
-
-    Returns
-    -------
-    (station, choice) : tuple of (Station, LambdaChoice)
+    The choice comes from the cache when it holds a valid one; ``executor``, ``n_workers`` and
+    ``scheduler`` are :func:`ems_core.assess.assess`'s.
     """
     from ems_core.scenarios import load_or_make_sets
 

@@ -17,16 +17,12 @@ CROSS_MACHINE_ULPS = 16
 def ulps_apart(a, b, scale: float = 0.0) -> np.ndarray:
     """The distance of ``a`` and ``b`` in ulps of the largest of their magnitudes and ``scale``, elementwise.
 
+    Equal values are 0 apart, NaN against NaN included.
+
     Parameters
     ----------
-    a, b : array_like
     scale : float
         The quantity's natural scale, where it may cancel to near zero.
-
-    Returns
-    -------
-    ndarray
-        0 where both are equal, NaN against NaN included.
     """
     a, b = np.asarray(a, dtype=float), np.asarray(b, dtype=float)
     same = (a == b) | (np.isnan(a) & np.isnan(b))
@@ -36,16 +32,7 @@ def ulps_apart(a, b, scale: float = 0.0) -> np.ndarray:
 
 
 def power_scale_kw(station) -> float:
-    """The natural scale of a battery power: the SoC window's top over one step and the lower efficiency.
-
-    Parameters
-    ----------
-    station : Station
-
-    Returns
-    -------
-    float, kW
-    """
+    """The natural scale of a battery power (kW): the SoC window's top over one step and the lower efficiency."""
     b = station.battery
     return float(b.soc_max_kwh / station.dt_h / min(b.charge_efficiency, b.discharge_efficiency))
 
@@ -55,16 +42,10 @@ def disagreement(actual, desired, *, scale: float = 0.0, ulps: float = CROSS_MAC
 
     Parameters
     ----------
-    actual, desired : array_like
-    scale : float
-        As in :func:`ulps_apart`.
-    ulps : float
+    scale, ulps : float
+        As in :func:`ulps_apart`, and the ulps allowed.
     exact : bool
         Require equality (decisions, counts).
-
-    Returns
-    -------
-    str or None
     """
     actual, desired = np.asarray(actual), np.asarray(desired)
     if actual.shape != desired.shape:
