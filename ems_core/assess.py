@@ -68,18 +68,7 @@ _PROFILE_SECTIONS = ("scenarios", "sdp", "mpc", "assess")
 
 
 def builder_of(strategy: str) -> Callable[[Station, Profile], Policy]:
-    """The builder of a strategy, imported from its dotted path.
-
-    Parameters
-    ----------
-    strategy : str
-        A key of :data:`STRATEGIES`.
-
-    Returns
-    -------
-    callable
-        ``(station, profile) -> Policy``.
-    """
+    """The builder ``(station, profile) -> Policy`` of a strategy (a key of :data:`STRATEGIES`), imported from its dotted path."""
     b = STRATEGIES[strategy]
     if callable(b):
         return b
@@ -90,14 +79,7 @@ def builder_of(strategy: str) -> Callable[[Station, Profile], Policy]:
 def strategy_code(strategy: str) -> str:
     """A digest of the code a strategy's chunks can run: its builder's and the runner's import closures.
 
-    Parameters
-    ----------
-    strategy : str
-
-    Returns
-    -------
-    str
-        A builder from outside the package contributes its own source.
+    A builder from outside the package contributes its own source.
     """
     b = STRATEGIES[strategy]
     module = b.partition(":")[0] if isinstance(b, str) else getattr(b, "__module__", "")
@@ -111,35 +93,13 @@ def strategy_code(strategy: str) -> str:
 
 
 def profile_for(strategy: str, profile: Profile) -> Profile:
-    """The profile with only the sections ``strategy`` reads, the others None.
-
-    Parameters
-    ----------
-    strategy : str
-    profile : Profile
-
-    Returns
-    -------
-    Profile
-    """
+    """The profile with only the sections ``strategy`` reads, the others None."""
     keep = STRATEGY_SECTIONS.get(strategy, _PROFILE_SECTIONS)
     return dataclasses.replace(profile, **{sec: None for sec in _PROFILE_SECTIONS if sec not in keep})
 
 
 def chunk_key(strategy: str, station_dict: dict, profile: Profile) -> str:
-    """Everything a chunk's numbers depend on but the scenarios: station, settings read, code.
-
-    Parameters
-    ----------
-    strategy : str
-    station_dict : dict
-        :meth:`Station.to_dict`.
-    profile : Profile
-
-    Returns
-    -------
-    str, 64 hex digits
-    """
+    """Everything a chunk's numbers depend on but the scenarios (station as :meth:`Station.to_dict`, settings read, code): 64 hex digits."""
     view = profile_for(strategy, profile)
     settings = {sec: getattr(view, sec) for sec in _PROFILE_SECTIONS if getattr(view, sec) is not None}
     return fingerprint.digest(CHUNK_FORMAT, strategy, station_dict, profile.name,
@@ -181,11 +141,6 @@ CHUNK_FORMAT = 4
 def savings_split(station: Station, tr: dynamics.Trajectory) -> dict[str, np.ndarray]:
     """The money saved against the reference case, split into three exact parts (docs/assessment.md).
 
-    Parameters
-    ----------
-    station : Station
-    tr : Trajectory
-
     Returns
     -------
     dict of str to ndarray, €
@@ -202,17 +157,7 @@ def savings_split(station: Station, tr: dynamics.Trajectory) -> dict[str, np.nda
 
 
 def metrics_of(station: Station, tr: dynamics.Trajectory) -> dict[str, np.ndarray]:
-    """The per-scenario metrics of simulated days (:data:`METRICS` less the decision times and counts).
-
-    Parameters
-    ----------
-    station : Station
-    tr : Trajectory
-
-    Returns
-    -------
-    dict of str to ndarray
-    """
+    """The per-scenario metrics of simulated days (:data:`METRICS` less the decision times and counts)."""
     out = {
         "cost_eur": tr.cost_eur,
         "energy_kwh": tr.energy_kwh,
@@ -291,16 +236,7 @@ def _arrays_checksum(arrays: dict[str, np.ndarray]) -> str:
 
 
 def run_chunk(task: ChunkTask) -> str:
-    """Run one strategy on a range of scenarios and write the chunk file.
-
-    Parameters
-    ----------
-    task : ChunkTask
-
-    Returns
-    -------
-    str
-        The chunk's path.
+    """Run one strategy on a range of scenarios, write the chunk file and return its path.
 
     Raises
     ------
@@ -340,28 +276,13 @@ def run_chunk(task: ChunkTask) -> str:
 
 
 def write_chunk(path: Path, header: dict, arrays: dict) -> None:
-    """Write a chunk file whole or not at all (:func:`ems_core.outputs.atomic_file`).
-
-    Parameters
-    ----------
-    path : Path
-    header : dict
-    arrays : dict of str to ndarray
-    """
+    """Write a chunk file (a header dict and named arrays) whole or not at all (:func:`ems_core.outputs.atomic_file`)."""
     with outputs.atomic_file(path, "wb") as f:
         np.savez_compressed(f, header=np.array(json.dumps(header, sort_keys=True)), **arrays)
 
 
 def read_chunk(spec: ChunkSpec) -> dict[str, np.ndarray]:
     """The arrays of a chunk file, after checking that it is the chunk ``spec`` asks for.
-
-    Parameters
-    ----------
-    spec : ChunkSpec
-
-    Returns
-    -------
-    dict of str to ndarray
 
     Raises
     ------
@@ -406,12 +327,7 @@ def _watch_parent(parent_pid: int, period_s: float = 1.0) -> None:
 
 
 def worker_init(parent_pid: int) -> None:
-    """Set up a pool worker: Ctrl-C is the parent's to handle, and the worker dies with its parent.
-
-    Parameters
-    ----------
-    parent_pid : int
-    """
+    """Set up a pool worker: Ctrl-C is the parent's to handle, and the worker dies with its parent."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     threading.Thread(target=_watch_parent, args=(parent_pid,), daemon=True).start()
 
@@ -424,9 +340,10 @@ def _interrupt_once(signum, frame):
 
 @contextlib.contextmanager
 def _one_interrupt():
-    """Within the block, Ctrl-C raises ``KeyboardInterrupt`` once and is then ignored until the block
-    has cleaned up (a second press, however soon, cannot interrupt the shutdown). Outside the main
-    thread, or where SIGINT is ignored (a background job), nothing changes."""
+    """Within the block, Ctrl-C raises ``KeyboardInterrupt`` once, then is ignored until the block has cleaned up.
+
+    Outside the main thread, or where SIGINT is ignored (a background job), nothing changes.
+    """
     try:
         previous = signal.getsignal(signal.SIGINT)
         if previous is not signal.default_int_handler:
@@ -448,12 +365,7 @@ def _run_serial(tasks):
 
 
 def stop_pool(pool: ProcessPoolExecutor) -> None:
-    """Cancel what is queued and end the workers now, never waiting on them; a second Ctrl-C is ignored meanwhile.
-
-    Parameters
-    ----------
-    pool : concurrent.futures.ProcessPoolExecutor
-    """
+    """Cancel what is queued and end the workers now, never waiting on them; a second Ctrl-C is ignored meanwhile."""
     try:
         previous = signal.signal(signal.SIGINT, signal.SIG_IGN)
     except ValueError:  # not the main thread: nothing to guard
@@ -493,15 +405,12 @@ def _run_processes(tasks, n_workers):
 
 
 def connect_dask(scheduler: str | None, n_workers: int, timeout_s: float = 10.0):
-    """A dask client, to a scheduler or to a new LocalCluster.
+    """A dask client, to a scheduler's address or (None) to a new LocalCluster.
 
     Parameters
     ----------
-    scheduler : str or None
-        An address, or None for a LocalCluster.
-    n_workers : int
     timeout_s : float
-        How long the scheduler has to answer.
+        How long the scheduler has to answer (s).
 
     Returns
     -------
@@ -555,17 +464,7 @@ class AssessmentInterrupted(KeyboardInterrupt):
 
 
 def validate_executor(executor: str, n_workers: int | None) -> None:
-    """Refuse an unknown executor or a worker count below one.
-
-    Parameters
-    ----------
-    executor : str
-    n_workers : int or None
-
-    Raises
-    ------
-    ValueError
-    """
+    """Refuse (``ValueError``) an executor other than serial, process or dask, or a worker count below one."""
     if executor not in ("serial", "process", "dask"):
         raise ValueError(f"executor must be 'serial', 'process' or 'dask', got {executor!r}")
     if n_workers is not None and (isinstance(n_workers, bool) or not isinstance(n_workers, int) or n_workers < 1):
@@ -573,20 +472,7 @@ def validate_executor(executor: str, n_workers: int | None) -> None:
 
 
 def validate_strategies(strategies: Iterable[str]) -> list[str]:
-    """The strategies asked for, if they are known and not none.
-
-    Parameters
-    ----------
-    strategies : iterable of str
-
-    Returns
-    -------
-    list of str
-
-    Raises
-    ------
-    ValueError
-    """
+    """The strategies asked for, if they are known and not none; else ``ValueError``."""
     strategies = list(strategies)
     unknown = [s for s in strategies if s not in STRATEGIES]
     if unknown:
@@ -601,16 +487,7 @@ BASELINE = "reference"
 
 
 def with_reference(strategies: Iterable[str]) -> tuple[list[str], bool]:
-    """The strategies with the reference first if it is missing: every saving is measured against it.
-
-    Parameters
-    ----------
-    strategies : iterable of str
-
-    Returns
-    -------
-    (strategies, added) : tuple of (list of str, bool)
-    """
+    """The strategies with the reference first if it is missing (every saving is measured against it), and whether it was added."""
     strategies = list(strategies)
     if BASELINE in strategies:
         return strategies, False
@@ -623,18 +500,7 @@ PAPER_MODEL_ONLY = ("perfect_foresight", "foresight_milp")
 
 
 def applicable_strategies(station: Station, strategies: Iterable[str] = tuple(STRATEGIES)) -> tuple[list[str], str]:
-    """The strategies that can run on ``station``, and why the others cannot.
-
-    Parameters
-    ----------
-    station : Station
-    strategies : iterable of str
-
-    Returns
-    -------
-    (strategies, why) : tuple of (list of str, str)
-        ``why`` is "" when none is left out.
-    """
+    """The strategies that can run on ``station``, and why the others cannot ("" when none is left out)."""
     strategies = list(strategies)
     extra = station.operating_costs
     dropped = [s for s in strategies if s in PAPER_MODEL_ONLY]
@@ -661,16 +527,7 @@ class AssessmentResult:
     n_chunks: dict[str, int] = dataclasses.field(default_factory=dict)
 
     def n_scenarios(self, strategy: str) -> int:
-        """The scenarios ``strategy`` ran on.
-
-        Parameters
-        ----------
-        strategy : str
-
-        Returns
-        -------
-        int
-        """
+        """The number of scenarios ``strategy`` ran on."""
         return len(self.metrics[strategy]["cost_eur"])
 
 
@@ -681,19 +538,11 @@ def plan_chunks(station: Station, profile: Profile, braking_kwh: np.ndarray, str
 
     Parameters
     ----------
-    station : Station
-    profile : Profile
     braking_kwh : ndarray, (n, T+1), kWh per step
-    strategies : list of str
-    chunk_size : int
     n_scenarios : dict of str to int, optional
         A cap on the scenarios of some strategies.
     cache_root : Path, optional
         Default ``paths.cache_dir(profile.name, "assess")``.
-
-    Returns
-    -------
-    dict of str to list of ChunkSpec
     """
     w = braking_kwh
     sdict = station.to_dict()
@@ -734,27 +583,18 @@ def assess(
 
     Parameters
     ----------
-    station : Station
-    profile : Profile
     braking_kwh : ndarray, (n, T+1), kWh per step
-    strategies : iterable of str
     executor : {"serial", "process", "dask"}
-    n_workers : int, optional
     scheduler : str, optional
         A dask scheduler's address.
     chunk_size : int, optional
         Default the profile's.
     n_scenarios : dict of str to int, optional
         A cap on the scenarios of some strategies.
-    cache_root : Path, optional
     max_chunks : int, optional
         Stop after that many new chunks (an interruption, for tests).
     progress : bool
         Show a progress bar.
-
-    Returns
-    -------
-    AssessmentResult
 
     Raises
     ------
@@ -842,24 +682,9 @@ def _run_tasks(tasks: list[ChunkTask], specs: dict[str, list[ChunkSpec]], strate
 
 def load_result(profile: str, strategies: list[str], specs: dict[str, list[ChunkSpec]], w: np.ndarray,
                 wall: float = 0.0) -> AssessmentResult:
-    """Read and check every chunk of a run (:func:`read_chunk`).
+    """Read and check (:func:`read_chunk`) every chunk of a run on the assessment scenarios ``w`` (n, T+1).
 
-    Parameters
-    ----------
-    profile : str
-    strategies : list of str
-    specs : dict of str to list of ChunkSpec
-    w : ndarray, (n, T+1)
-        The assessment scenarios.
-    wall : float, s
-
-    Returns
-    -------
-    AssessmentResult
-
-    Raises
-    ------
-    ChunkError
+    ``wall`` is the run's wall time (s). A bad chunk raises :class:`ChunkError`.
     """
     metrics, controls, offline, compute = {}, {}, {}, {}
     idx = None

@@ -39,35 +39,20 @@ class InfeasibleControl(ValueError):
 
 @jit
 def soc_change_kwh(ub_kw, dt_h, charge_efficiency, discharge_efficiency):
-    """The SoC change of one step, s_{t+1} − s_t = Δ (ρ_c (u^b)^+ + (u^b)^- / ρ_d).
+    """The SoC change of one step (kWh), s_{t+1} − s_t = Δ (ρ_c (u^b)^+ + (u^b)^- / ρ_d).
 
     Parameters
     ----------
     ub_kw : float or ndarray, kW
     dt_h, charge_efficiency, discharge_efficiency : float
         Δ (h), ρ_c and ρ_d.
-
-    Returns
-    -------
-    float or ndarray, kWh
     """
     return dt_h * (charge_efficiency * np.maximum(ub_kw, 0.0) + np.minimum(ub_kw, 0.0) / discharge_efficiency)
 
 
 @jit
 def power_for_soc_change_kw(soc_change, dt_h, charge_efficiency, discharge_efficiency):
-    """The battery power that moves the SoC by ``soc_change`` in one step: :func:`soc_change_kwh` inverted.
-
-    Parameters
-    ----------
-    soc_change : float, kWh
-    dt_h, charge_efficiency, discharge_efficiency : float
-        Δ (h), ρ_c and ρ_d.
-
-    Returns
-    -------
-    float, kW
-    """
+    """The battery power (kW) that moves the SoC by ``soc_change`` (kWh) in one step: :func:`soc_change_kwh` inverted."""
     if soc_change >= 0.0:
         return soc_change / (dt_h * charge_efficiency)
     return soc_change * discharge_efficiency / dt_h
@@ -76,7 +61,7 @@ def power_for_soc_change_kw(soc_change, dt_h, charge_efficiency, discharge_effic
 @jit
 def power_range_kw(soc_kwh, dt_h, charge_efficiency, discharge_efficiency, soc_min_kwh, soc_max_kwh,
                    power_min_kw, power_max_kw):
-    """The battery powers within their bounds that keep the next SoC in its window.
+    """The battery powers (kW) within their bounds that keep the next SoC in its window.
 
     Parameters
     ----------
@@ -96,18 +81,7 @@ def power_range_kw(soc_kwh, dt_h, charge_efficiency, discharge_efficiency, soc_m
 
 
 def soc_next(station: Station, soc_kwh, ub_kw):
-    """The next state of charge f^s_t.
-
-    Parameters
-    ----------
-    station : Station
-    soc_kwh : float or ndarray, kWh
-    ub_kw : float or ndarray, kW (> 0 charges)
-
-    Returns
-    -------
-    float or ndarray, kWh
-    """
+    """The next state of charge f^s_t (kWh) from ``soc_kwh`` (kWh) and ``ub_kw`` (kW, > 0 charges)."""
     b = station.battery
     ub = np.asarray(ub_kw, dtype=float)
     return soc_kwh + soc_change_kwh(float(ub) if ub.ndim == 0 else ub, station.dt_h, b.charge_efficiency,
@@ -115,17 +89,7 @@ def soc_next(station: Station, soc_kwh, ub_kw):
 
 
 def feasible_power_range(station: Station, soc_kwh: float) -> tuple[float, float]:
-    """The battery powers that keep s_{t+1} in the SoC window (:func:`power_range_kw`).
-
-    Parameters
-    ----------
-    station : Station
-    soc_kwh : float, kWh
-
-    Returns
-    -------
-    (u_lo, u_hi) : tuple of float, kW
-    """
+    """The battery powers (u_lo, u_hi), kW, that keep s_{t+1} in the SoC window (:func:`power_range_kw`)."""
     b = station.battery
     return power_range_kw(float(soc_kwh), station.dt_h, b.charge_efficiency, b.discharge_efficiency, b.soc_min_kwh,
                           b.soc_max_kwh, b.power_min_kw, b.power_max_kw)
@@ -134,10 +98,6 @@ def feasible_power_range(station: Station, soc_kwh: float) -> tuple[float, float
 @lru_cache(maxsize=32)
 def pm10_coefficients(station: Station) -> tuple[np.ndarray, np.ndarray]:
     """The PM10 step c_{t+1} = A[t, m] c_t + B[t, m] of forward Euler, cached per station (read-only).
-
-    Parameters
-    ----------
-    station : Station
 
     Returns
     -------
@@ -157,19 +117,7 @@ def pm10_coefficients(station: Station) -> tuple[np.ndarray, np.ndarray]:
 
 
 def pm10_next(station: Station, t: int, pm10_ugm3, mode):
-    """The next PM10 concentration f^c_t.
-
-    Parameters
-    ----------
-    station : Station
-    t : int, the step 0..T−1
-    pm10_ugm3 : float or ndarray, µg/m³
-    mode : int or ndarray, 0 low or 1 high
-
-    Returns
-    -------
-    float or ndarray, µg/m³
-    """
+    """The next PM10 concentration f^c_t (µg/m³) at step ``t`` from ``pm10_ugm3`` (µg/m³) under ``mode`` (0 low, 1 high)."""
     A, B = pm10_coefficients(station)
     m = np.asarray(mode, dtype=int)
     return A[t, m] * pm10_ugm3 + B[t, m]
@@ -183,7 +131,6 @@ def pm10_reachable_steps(A, B, t0, pm10_lo_ugm3, pm10_hi_ugm3, lo_out, hi_out):
     ----------
     A, B : ndarray, (T, 2)
         The PM10 coefficients (:func:`pm10_coefficients`).
-    t0 : int
     pm10_lo_ugm3, pm10_hi_ugm3 : float, µg/m³
         The range of c_{t0}.
     lo_out, hi_out : ndarray, (n + 1,), µg/m³
@@ -203,19 +150,14 @@ def pm10_reachable_steps(A, B, t0, pm10_lo_ugm3, pm10_hi_ugm3, lo_out, hi_out):
 
 
 def grid_energy_kwh(station: Station, t: int, ub_kw, mode, braking_kwh_next):
-    """The signed grid energy E^r_{t+1} = Δ (d_{t+1} + u^v_t + u^b_t) − b_{t+1}: > 0 drawn, < 0 wasted.
+    """The signed grid energy E^r_{t+1} = Δ (d_{t+1} + u^v_t + u^b_t) − b_{t+1} (kWh): > 0 drawn, < 0 wasted.
 
     Parameters
     ----------
-    station : Station
     t : int, the step 0..T−1
     ub_kw : float or ndarray, kW
     mode : int or ndarray, 0 low or 1 high
     braking_kwh_next : float or ndarray, kWh
-
-    Returns
-    -------
-    float or ndarray, kWh
     """
     uv = np.asarray(station.ventilation.powers_kw)[np.asarray(mode, dtype=int)]
     return station.dt_h * (station.inputs.demand_kw[t + 1] + uv + ub_kw) - braking_kwh_next
@@ -226,7 +168,6 @@ def stage_cost(station: Station, t: int, ub_kw, mode, braking_kwh_next, pm10_nex
 
     Parameters
     ----------
-    station : Station
     t, ub_kw, mode, braking_kwh_next
         As in :func:`grid_energy_kwh`.
     pm10_next_ugm3 : float or ndarray, µg/m³
@@ -244,19 +185,13 @@ def stage_cost(station: Station, t: int, ub_kw, mode, braking_kwh_next, pm10_nex
 
 
 def operating_cost(station: Station, ub_kw, mode, prev_mode):
-    """The switching and wear charges of one step, K_sw [m ≠ m_prev] + κ |u^b| Δ.
+    """The switching and wear charges of one step (€), K_sw [m ≠ m_prev] + κ |u^b| Δ.
 
     Parameters
     ----------
-    station : Station
     ub_kw : float or ndarray, kW
-    mode : int or ndarray
     prev_mode : int, ndarray or None
         The previous step's mode; None at t = 0 (no switch).
-
-    Returns
-    -------
-    float or ndarray, €
     """
     wear = station.battery.wear_cost_eur_per_kwh * np.abs(np.asarray(ub_kw, dtype=float)) * station.dt_h
     if prev_mode is None:
@@ -347,13 +282,7 @@ class Trajectory:
 
 
 def check_controls(station: Station, ub_kw: np.ndarray, mode: np.ndarray) -> None:
-    """Check battery powers and modes against their bounds and the minimum dwell.
-
-    Parameters
-    ----------
-    station : Station
-    ub_kw : ndarray, (..., T), kW
-    mode : ndarray, (..., T)
+    """Check battery powers (kW, shape (..., T)) and modes against their bounds and the minimum dwell.
 
     Raises
     ------
@@ -374,16 +303,7 @@ def check_controls(station: Station, ub_kw: np.ndarray, mode: np.ndarray) -> Non
 
 
 def mode_switches(mode: np.ndarray) -> np.ndarray:
-    """Where the ventilation mode changes: m_t ≠ m_{t−1}, False at t = 0.
-
-    Parameters
-    ----------
-    mode : ndarray, (..., T)
-
-    Returns
-    -------
-    ndarray of bool, (..., T)
-    """
+    """Where the ventilation mode (shape (..., T)) changes: m_t ≠ m_{t−1}, False at t = 0."""
     m = np.asarray(mode)
     out = np.zeros(m.shape, dtype=bool)
     out[..., 1:] = m[..., 1:] != m[..., :-1]
@@ -392,11 +312,6 @@ def mode_switches(mode: np.ndarray) -> np.ndarray:
 
 def check_dwell(station: Station, mode: np.ndarray) -> None:
     """Check that no mode set at a step t ≥ 1 is left before step t + ``min_dwell_steps``.
-
-    Parameters
-    ----------
-    station : Station
-    mode : ndarray, (..., T)
 
     Raises
     ------
@@ -433,7 +348,6 @@ def simulate(
 
     Parameters
     ----------
-    station : Station
     battery_kw : array_like, (..., T), kW (> 0 charges)
     mode : array_like, (..., T), 0 low or 1 high
     braking_kwh : array_like, (..., T+1), kWh per step
@@ -442,10 +356,6 @@ def simulate(
         The initial state (kWh, µg/m³); default the station's.
     check : bool
         Check every bound and the dwell: the simulator checks, it does not trust.
-
-    Returns
-    -------
-    Trajectory
 
     Raises
     ------
@@ -534,31 +444,15 @@ def _pm10_path(station: Station, m: np.ndarray, c0: float) -> np.ndarray:
 
 
 def reference_case(station: Station) -> Trajectory:
-    """The paper's reference case (§V-A): high airflow all day, no battery, no braking recovered.
-
-    Parameters
-    ----------
-    station : Station
-
-    Returns
-    -------
-    Trajectory
-    """
+    """The paper's reference case (§V-A): high airflow all day, no battery, no braking recovered."""
     T = station.n_steps
     return simulate(station, np.zeros(T), np.ones(T, dtype=int), np.zeros(T + 1))
 
 
 def periodic_pm10(station: Station, mode) -> float:
-    """The initial PM10 that one day brings back, c_T = c_0 (the fixed point of the day's affine map).
+    """The initial PM10 (µg/m³) that one day under ``mode`` (int or (T,)) brings back, c_T = c_0.
 
-    Parameters
-    ----------
-    station : Station
-    mode : int or array_like, (T,)
-
-    Returns
-    -------
-    float, µg/m³
+    It is the fixed point of the day's affine map.
     """
     A, B = pm10_coefficients(station)
     m = np.broadcast_to(np.asarray(mode, dtype=int), (station.n_steps,))
@@ -574,19 +468,12 @@ def periodic_pm10(station: Station, mode) -> float:
 def pm10_ode_reference(
     station: Station, mode, *, pm10_0_ugm3: float | None = None, method: str = "DOP853", rtol: float = 1e-10, atol: float = 1e-10
 ) -> np.ndarray:
-    """PM10 at t = 0..T from the PM10 ODE, integrated by an adaptive solver restarted at every step.
+    """PM10 at t = 0..T (µg/m³) from the PM10 ODE, integrated by an adaptive solver restarted at every step.
 
     Parameters
     ----------
-    station : Station
     mode : int or array_like, (T,)
-    pm10_0_ugm3 : float, optional, µg/m³
     method : str, a ``scipy.integrate.solve_ivp`` method
-    rtol, atol : float
-
-    Returns
-    -------
-    ndarray, (T+1,), µg/m³
 
     Raises
     ------
@@ -612,18 +499,7 @@ def pm10_ode_reference(
 
 
 def pm10_exact(station: Station, mode, *, pm10_0_ugm3: float | None = None) -> np.ndarray:
-    """PM10 at t = 0..T from the closed form of the PM10 ODE, with inputs constant on each step.
-
-    Parameters
-    ----------
-    station : Station
-    mode : int or array_like, (T,)
-    pm10_0_ugm3 : float, optional, µg/m³
-
-    Returns
-    -------
-    ndarray, (T+1,), µg/m³
-    """
+    """PM10 at t = 0..T (µg/m³) from the closed form of the PM10 ODE, with inputs constant on each step."""
     air, vent, inp, dt = station.air, station.ventilation, station.inputs, station.dt_h
     m = np.broadcast_to(np.asarray(mode, dtype=int), (station.n_steps,))
     kv = vent.efficiency_m3_per_kwh / air.volume_m3
@@ -649,18 +525,7 @@ class EulerError:
 
 
 def euler_error(station: Station, mode=1, *, method: str = "DOP853") -> EulerError:
-    """The relative error of forward Euler against the adaptive solver (paper §II-D).
-
-    Parameters
-    ----------
-    station : Station
-    mode : int or array_like, (T,)
-    method : str, the reference solver's method
-
-    Returns
-    -------
-    EulerError
-    """
+    """The relative error of forward Euler against the adaptive solver ``method`` (paper §II-D)."""
     T = station.n_steps
     m = np.broadcast_to(np.asarray(mode, dtype=int), (T,))
     euler = simulate(station, np.zeros(T), m, np.zeros(T + 1)).pm10_ugm3

@@ -41,18 +41,9 @@ DECISION_TIE_RTOL = 1e-9
 
 @jit
 def first_within_tolerance(values, rtol):
-    """The first of ``values`` within ``rtol`` of their minimum: the decision rule of every search.
+    """The index of the first of ``values`` within ``rtol`` of their minimum (−1 when none is finite).
 
-    Parameters
-    ----------
-    values : ndarray, (n,)
-    rtol : float
-        Relative tolerance (:data:`DECISION_TIE_RTOL`).
-
-    Returns
-    -------
-    int
-        The index, or −1 when no value is finite.
+    This is the decision rule of every search; ``rtol`` is :data:`DECISION_TIE_RTOL`.
     """
     n = values.size
     vmin = np.inf
@@ -85,26 +76,15 @@ class Policy(ABC):
         self.stats = DecisionStats()
 
     def observe_mode(self, prev_mode: int | None, steps_in_mode: int) -> None:
-        """Be told the previous step's mode and how long it has been held (before each :meth:`decide`).
+        """Be told the mode of step t−1 (None at t = 0) and for how many steps up to t−1 it has been held.
 
-        Parameters
-        ----------
-        prev_mode : int or None
-            The mode of step t−1; None at t = 0.
-        steps_in_mode : int
-            Consecutive steps up to t−1 that mode has been held.
+        Called before each :meth:`decide`.
         """
         self.prev_mode = prev_mode
         self.steps_in_mode = steps_in_mode
 
     def start_day(self, braking_kwh: np.ndarray | None = None) -> None:
-        """Prepare a day, before step 0.
-
-        Parameters
-        ----------
-        braking_kwh : ndarray, (T+1,), kWh, optional
-            The whole day's braking, given to clairvoyant policies only.
-        """
+        """Prepare a day, before step 0; clairvoyant policies only are given the day's ``braking_kwh`` (T+1,)."""
 
     def day_summary(self) -> dict[str, float]:
         """The policy's own figures of the day just played (a bound, say), recorded by the assessment."""
@@ -117,8 +97,8 @@ class Policy(ABC):
         Parameters
         ----------
         t : int, the step 0..T−1
-        soc_kwh : float, kWh
-        pm10_ugm3 : float, µg/m³
+        soc_kwh, pm10_ugm3 : float
+            The state: kWh, µg/m³.
         last_braking_kwh : float, kWh
             w_t, the braking on [(t−1)Δ, tΔ).
 
@@ -130,37 +110,14 @@ class Policy(ABC):
 
 
 def locked_mode(min_dwell_steps: int, prev_mode: int | None, steps_in_mode: int) -> int | None:
-    """The mode that step t must keep under the minimum dwell, or None when it may choose.
-
-    Parameters
-    ----------
-    min_dwell_steps : int
-    prev_mode : int or None
-    steps_in_mode : int
-
-    Returns
-    -------
-    int or None
-    """
+    """The mode that step t must keep under the minimum dwell, or None when it may choose."""
     if prev_mode is None or steps_in_mode >= min_dwell_steps:
         return None
     return prev_mode
 
 
 def next_mode_state(min_dwell_steps: int, prev_mode: int | None, steps_in_mode: int, mode: int) -> tuple[int, int]:
-    """The ventilation state (prev_mode, steps_in_mode) of step t+1 after ``mode`` at step t.
-
-    Parameters
-    ----------
-    min_dwell_steps : int
-    prev_mode : int or None
-    steps_in_mode : int
-    mode : int
-
-    Returns
-    -------
-    tuple of int
-    """
+    """The ventilation state (prev_mode, steps_in_mode) of step t+1 after ``mode`` at step t."""
     if prev_mode is None:  # the day's first mode, credited min_dwell_steps − 1 steps before the day
         return mode, min_dwell_steps
     if mode != prev_mode:
@@ -180,11 +137,7 @@ class ReferencePolicy(Policy):
 class GreedyPolicy(Policy):
     """The greedy baseline: store the braking surplus forecast by persistence, discharge to cover the load.
 
-    Parameters
-    ----------
-    station : Station
-    mode : int
-        The ventilation mode, kept all day.
+    ``mode`` is the ventilation mode, kept all day.
     """
 
     name = "greedy"
@@ -203,34 +156,12 @@ class GreedyPolicy(Policy):
 
 
 def build_reference_policy(station: Station, profile) -> Policy:
-    """The reference case's policy (the assessment runs it with no braking recovered).
-
-    Parameters
-    ----------
-    station : Station
-    profile : Profile
-        Unused.
-
-    Returns
-    -------
-    ReferencePolicy
-    """
+    """The reference case's policy (the assessment runs it with no braking recovered); ``profile`` is unused."""
     return ReferencePolicy()
 
 
 def build_greedy_policy(station: Station, profile) -> Policy:
-    """The greedy baseline.
-
-    Parameters
-    ----------
-    station : Station
-    profile : Profile
-        Unused.
-
-    Returns
-    -------
-    GreedyPolicy
-    """
+    """The greedy baseline; ``profile`` is unused."""
     return GreedyPolicy(station)
 
 
@@ -252,20 +183,13 @@ def run_day(
     *,
     recover_braking: bool = True,
 ) -> DayResult:
-    """Play ``policy`` in closed loop on one braking scenario.
+    """Play ``policy`` in closed loop on one braking scenario, its controls re-simulated by :func:`~ems_core.dynamics.simulate`.
 
     Parameters
     ----------
-    station : Station
-    policy : Policy
     braking_kwh : ndarray, (T+1,), kWh per step
     recover_braking : bool
         False sets the braking to zero (the paper's reference case).
-
-    Returns
-    -------
-    DayResult
-        Its controls re-simulated by :func:`ems_core.dynamics.simulate`.
 
     Raises
     ------

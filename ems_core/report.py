@@ -33,18 +33,7 @@ BRACKET_TOL_EUR = 1e-6
 
 
 def paired(res: AssessmentResult, a: str, b: str, metric: str = "cost_eur") -> tuple[np.ndarray, np.ndarray]:
-    """A metric of two strategies on the scenarios both ran (the first n of each).
-
-    Parameters
-    ----------
-    res : AssessmentResult
-    a, b : str
-    metric : str
-
-    Returns
-    -------
-    (xa, xb) : tuple of ndarray
-    """
+    """A metric of strategies ``a`` and ``b`` on the scenarios both ran (the first n of each): (xa, xb)."""
     n = min(res.n_scenarios(a), res.n_scenarios(b))
     return res.metrics[a][metric][:n], res.metrics[b][metric][:n]
 
@@ -60,14 +49,7 @@ def _fmt_duration(s: float) -> str:
 def results_rows(res: AssessmentResult) -> list[dict]:
     """One row per strategy: the paper's Table I with our counts, faults and operating figures.
 
-    Parameters
-    ----------
-    res : AssessmentResult
-
-    Returns
-    -------
-    list of dict
-        The columns of docs/exports.md; savings in € and kWh against the reference.
+    The columns are those of docs/exports.md; savings in € and kWh against the reference.
     """
     return [_results_row(res, s) for s in res.strategies if s not in CHECKS]
 
@@ -110,7 +92,7 @@ def _results_row(res: AssessmentResult, s: str) -> dict:
 
 
 def table_markdown(rows: list[dict], meta: dict) -> str:
-    """The paper-style table, ± one standard deviation, the paper's figures beside ours where it has them.
+    """The paper-style Markdown table, ± one standard deviation, the paper's figures beside ours where it has them.
 
     Parameters
     ----------
@@ -118,10 +100,6 @@ def table_markdown(rows: list[dict], meta: dict) -> str:
         :func:`results_rows`.
     meta : dict
         The run's profile, counts, seed and λ.
-
-    Returns
-    -------
-    str, Markdown
     """
     inv = {v: k for k, v in LABELS.items()}
     cells = [_table_cell(r, inv.get(r["strategy"], r["strategy"])) for r in rows]
@@ -183,14 +161,9 @@ def win_counts(res: AssessmentResult, metrics: tuple[str, ...] = ("objective", "
 
     Parameters
     ----------
-    res : AssessmentResult
     metrics : tuple of str
         ``objective`` (money + λ c, what every strategy minimizes) and ``cost_eur`` (money,
         the paper's comparison).
-
-    Returns
-    -------
-    list of dict
     """
     names = [s for s in res.strategies if s != "reference" and s not in CHECKS]
     rows = []
@@ -225,16 +198,7 @@ def _win_counts(res: AssessmentResult, names: list[str], metric: str) -> list[di
 
 
 def paired_t_interval(d: np.ndarray) -> tuple[float, float, float]:
-    """The mean of paired differences and its Student 95 % interval.
-
-    Parameters
-    ----------
-    d : ndarray
-
-    Returns
-    -------
-    (mean, low, high) : tuple of float
-    """
+    """The mean of paired differences ``d`` and its Student 95 % interval: (mean, low, high)."""
     n = len(d)
     half = stats.t.ppf(0.975, n - 1) * d.std(ddof=1) / np.sqrt(n) if n > 1 else np.nan
     return float(d.mean()), float(d.mean() - half), float(d.mean() + half)
@@ -247,14 +211,7 @@ def _paper_money(s: str) -> float:
 def claims_rows(res: AssessmentResult) -> list[dict]:
     """Each claim of :data:`ems_core.paper.CLAIMS`: the paper's figure, ours, and whether it holds.
 
-    Parameters
-    ----------
-    res : AssessmentResult
-
-    Returns
-    -------
-    list of dict
-        A claim about strategies absent from the run is left out.
+    A claim about strategies absent from the run is left out.
     """
     rows = []
     have = set(res.strategies)
@@ -329,14 +286,7 @@ def _spread_claim(res: AssessmentResult, opt: list[str], row: dict) -> None:
 def foresight_share(res: AssessmentResult) -> list[dict]:
     """The share of the clairvoyant savings each strategy captures on the daily criterion, bounded on both sides.
 
-    Parameters
-    ----------
-    res : AssessmentResult
-
-    Returns
-    -------
-    list of dict
-        ``share_vs_lower`` and ``share_vs_plan`` per strategy; empty without the bracket.
+    The rows hold ``share_vs_lower`` and ``share_vs_plan`` per strategy; empty without the bracket.
     """
     pf = res.metrics.get("perfect_foresight")
     if pf is None or "lower_eur" not in pf or "reference" not in res.strategies:
@@ -355,16 +305,7 @@ def foresight_share(res: AssessmentResult) -> list[dict]:
 
 
 def foresight_bracket_rows(res: AssessmentResult) -> list[dict]:
-    """The clairvoyant bracket over every scenario, and the exact MILP beside it on its subsample.
-
-    Parameters
-    ----------
-    res : AssessmentResult
-
-    Returns
-    -------
-    list of dict, €
-    """
+    """The clairvoyant bracket over every scenario (€), and the exact MILP beside it on its subsample."""
     pf = res.metrics.get("perfect_foresight")
     if pf is None or "lower_eur" not in pf:
         return []
@@ -395,16 +336,7 @@ def foresight_bracket_rows(res: AssessmentResult) -> list[dict]:
 
 
 def assessment_times(res: AssessmentResult) -> list[dict]:
-    """Per strategy: its chunks, scenarios, and the compute time of its chunks when they were computed.
-
-    Parameters
-    ----------
-    res : AssessmentResult
-
-    Returns
-    -------
-    list of dict
-    """
+    """Per strategy: its chunks, scenarios, and the compute time of its chunks when they were computed."""
     return [
         {"strategy": LABELS.get(s, s), "chunks": res.n_chunks.get(s, 0), "scenarios": res.n_scenarios(s),
          "compute_s": res.compute_time_s.get(s, float("nan")),
@@ -414,17 +346,7 @@ def assessment_times(res: AssessmentResult) -> list[dict]:
 
 
 def fault_warnings(rows: list[dict]) -> list[str]:
-    """One sentence per strategy whose run had solver faults.
-
-    Parameters
-    ----------
-    rows : list of dict
-        :func:`results_rows`.
-
-    Returns
-    -------
-    list of str
-    """
+    """One sentence per strategy whose run had solver faults, from :func:`results_rows`."""
     return [
         f"{r['strategy']}: {r['failed_solves']:,} failed solves, {r['fallback_decisions']:,} fallback decisions "
         f"and {r['clipped_decisions']:,} clipped decisions, on {r['scenarios_with_faults']:,} of {r['scenarios']:,} scenarios"
@@ -439,9 +361,6 @@ def write_all(station: Station, res: AssessmentResult, out_dir: Path, meta: dict
 
     Parameters
     ----------
-    station : Station
-    res : AssessmentResult
-    out_dir : Path
     meta : dict
         Recorded in every JSON file.
     export_dir : Path, optional
@@ -526,17 +445,7 @@ def _paper_share_range(strategies) -> str:
 
 
 def conclusions(results: dict) -> str:
-    """Sentences comparing our results with the paper's.
-
-    Parameters
-    ----------
-    results : dict
-        The contents of results.json.
-
-    Returns
-    -------
-    str, a Markdown list
-    """
+    """Sentences, as a Markdown list, comparing our results (the contents of results.json) with the paper's."""
     S = results["strategies"]
     lines = []
     opt = [k for k in ("SDPA", "SDPO", "MPC") if k in S]

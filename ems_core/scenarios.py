@@ -43,16 +43,7 @@ class ScenarioFileError(ValueError):
 
 
 def generator_parameters(station: Station) -> dict[str, Any]:
-    """Everything :func:`generate_braking` reads from the station, as plain JSON values.
-
-    Parameters
-    ----------
-    station : Station
-
-    Returns
-    -------
-    dict
-    """
+    """Everything :func:`generate_braking` reads from the station, as plain JSON values."""
     br = station.braking
     return {
         "rule": "Poisson(n_k·Δ) events × lognormal energy × exp(AR(1) receptivity)",
@@ -68,17 +59,9 @@ def generator_parameters(station: Station) -> dict[str, Any]:
 
 
 def generate_braking(station: Station, n_scenarios: int, rng: np.random.Generator) -> np.ndarray:
-    """Draw braking scenarios from the station's generator (docs/braking.md, "The rule").
+    """Draw braking scenarios, shape (n_scenarios, T+1) in kWh per step, from the station's generator.
 
-    Parameters
-    ----------
-    station : Station
-    n_scenarios : int
-    rng : numpy.random.Generator
-
-    Returns
-    -------
-    ndarray, (n_scenarios, T+1), kWh per step
+    The rule: docs/braking.md, "The rule".
     """
     if not isinstance(rng, np.random.Generator):
         raise TypeError(f"rng must be a numpy.random.Generator, got {type(rng).__name__}")
@@ -109,12 +92,7 @@ def generate_braking(station: Station, n_scenarios: int, rng: np.random.Generato
 
 
 def check_braking_array(braking_kwh: np.ndarray, n_steps: int | None = None) -> np.ndarray:
-    """Check a braking array: 2-D, real, finite, non-negative, and T+1 columns if ``n_steps`` is given.
-
-    Parameters
-    ----------
-    braking_kwh : array_like, (n, T+1), kWh per step
-    n_steps : int, optional
+    """Check a braking array (kWh per step): 2-D, real, finite, non-negative, and T+1 columns if ``n_steps`` is given.
 
     Returns
     -------
@@ -198,25 +176,11 @@ class ScenarioSet:
             Default "optimization": wrapping an array is a deliberate act, and the seal protects sets.
         description : str
             Recorded as the generator's rule.
-
-        Returns
-        -------
-        ScenarioSet
         """
         return cls(np.asarray(braking_kwh), role, None, (), {"rule": description}, "")
 
     def subset(self, rows) -> "ScenarioSet":
-        """Some scenarios of this set, with its role and provenance (for a hold-out split).
-
-        Parameters
-        ----------
-        rows : slice or array_like
-            Which scenarios.
-
-        Returns
-        -------
-        ScenarioSet
-        """
+        """Some scenarios (``rows``, a slice or indices) of this set, with its role and provenance (for a hold-out split)."""
         idx = np.arange(self.n)[rows]
         gen = dict(self.generator, subset_of_n=self.n, subset_rows=f"{idx[:1].tolist()}..{idx[-1:].tolist()} ({idx.size})")
         return ScenarioSet(self.braking_kwh[idx], self.role, self.seed_entropy, self.spawn_key, gen, self.station_name, "")
@@ -241,16 +205,7 @@ class ScenarioSet:
         }
 
     def save(self, path: str | Path) -> Path:
-        """Write a compressed ``.npz`` without pickle, whole or not at all: the array and a JSON record.
-
-        Parameters
-        ----------
-        path : str or Path
-
-        Returns
-        -------
-        Path
-        """
+        """Write a compressed ``.npz`` without pickle, whole or not at all: the array and a JSON record."""
         path = Path(path)
         path.parent.mkdir(parents=True, exist_ok=True)
         with outputs.atomic_file(path, "wb") as f:
@@ -259,19 +214,7 @@ class ScenarioSet:
 
     @classmethod
     def load(cls, path: str | Path, *, role: Role | None = None, key: str | None = None) -> "ScenarioSet":
-        """Read a set written by :meth:`save`, checking its format, shape and checksum.
-
-        Parameters
-        ----------
-        path : str or Path
-        role : {"optimization", "assessment"}, optional
-            The role expected.
-        key : str, optional
-            The key expected.
-
-        Returns
-        -------
-        ScenarioSet
+        """Read a set written by :meth:`save`, checking its format, shape and checksum, and the ``role`` and ``key`` if given.
 
         Raises
         ------
@@ -310,15 +253,10 @@ class ScenarioSet:
 def check_one_split(optimization: ScenarioSet, assessment: ScenarioSet, where: str | Path) -> None:
     """Check that two sets are the two sides of one split: the same key, and no day in both.
 
-    Parameters
-    ----------
-    optimization, assessment : ScenarioSet
-    where : str or Path
-        Named in the error.
-
     Raises
     ------
     ScenarioFileError
+        Naming ``where``.
     """
     if not optimization.key or optimization.key != assessment.key:
         raise ScenarioFileError(
@@ -334,14 +272,6 @@ def check_one_split(optimization: ScenarioSet, assessment: ScenarioSet, where: s
 
 def require_optimization(sset: ScenarioSet) -> ScenarioSet:
     """The set itself if it is an optimization set: every fitting function's seal.
-
-    Parameters
-    ----------
-    sset : ScenarioSet
-
-    Returns
-    -------
-    ScenarioSet
 
     Raises
     ------
@@ -362,16 +292,7 @@ def require_optimization(sset: ScenarioSet) -> ScenarioSet:
 def make_sets(station: Station, sizes, *, key: str = "") -> tuple[ScenarioSet, ScenarioSet]:
     """The optimization and assessment sets, drawn from two independent children of one ``SeedSequence``.
 
-    Parameters
-    ----------
-    station : Station
-    sizes : ems_core.profiles.ScenarioSizes
-    key : str
-        Recorded in both sets.
-
-    Returns
-    -------
-    (optimization, assessment) : tuple of ScenarioSet
+    ``sizes`` is a :class:`~ems_core.profiles.ScenarioSizes`; ``key`` is recorded in both sets.
     """
     root = np.random.SeedSequence(sizes.seed)
     children = root.spawn(2)
@@ -384,17 +305,7 @@ def make_sets(station: Station, sizes, *, key: str = "") -> tuple[ScenarioSet, S
 
 
 def sets_key(station: Station, sizes) -> str:
-    """A hash of everything the sets depend on: the generator's parameters and code, the sizes, the seed.
-
-    Parameters
-    ----------
-    station : Station
-    sizes : ems_core.profiles.ScenarioSizes
-
-    Returns
-    -------
-    str
-    """
+    """A hash of everything the sets depend on: the generator's parameters and code, the ``sizes``, the seed."""
     from ems_core.fingerprint import code_digest
 
     payload = {"generator": generator_parameters(station), "n_optimization": sizes.n_optimization,
@@ -403,17 +314,7 @@ def sets_key(station: Station, sizes) -> str:
 
 
 def load_or_make_sets(station: Station, profile) -> tuple[ScenarioSet, ScenarioSet]:
-    """The profile's two sets, from the cache or freshly made (a damaged file is made again).
-
-    Parameters
-    ----------
-    station : Station
-    profile : Profile
-
-    Returns
-    -------
-    (optimization, assessment) : tuple of ScenarioSet
-    """
+    """The profile's (optimization, assessment) sets, from the cache or freshly made (a damaged file is made again)."""
     sizes = profile.scenarios
     if sizes.imported_dir:
         return _load_imported(station, sizes)
@@ -454,13 +355,8 @@ def summary(sset: ScenarioSet, trains_per_h: np.ndarray | None = None) -> dict[s
 
     Parameters
     ----------
-    sset : ScenarioSet
     trains_per_h : ndarray, (T+1,), optional
         Also gives the share among service steps.
-
-    Returns
-    -------
-    dict
     """
     w = sset.braking_kwh[:, 1:]
     daily = w.sum(axis=1)

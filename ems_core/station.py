@@ -30,7 +30,6 @@ class StationError(ValueError):
 
     Parameters
     ----------
-    message : str
     problems : sequence of StationProblem
         Every problem :func:`validate` found (empty for an error found while reading a file).
     """
@@ -64,12 +63,7 @@ class TimeGrid:
         return int(round(self.horizon_h / self.dt_h))
 
     def interval_midpoints_h(self) -> np.ndarray:
-        """The midpoint of the interval that each entry of a daily array covers.
-
-        Returns
-        -------
-        ndarray, (T+1,), h in [0, T0)
-        """
+        """The midpoint (h, in [0, T0)) of the interval that each entry of a daily array covers, shape (T+1,)."""
         k = np.arange(self.n_steps + 1)
         return np.mod((k - 0.5) * self.dt_h, self.horizon_h)
 
@@ -267,10 +261,6 @@ class Station:
             ``section__field=value`` (``battery__capacity_kwh=100``), or a whole section
             (``battery=Battery(...)``), ``name``, ``provenance`` or ``calibration``.
 
-        Returns
-        -------
-        Station
-
         Raises
         ------
         StationError
@@ -338,16 +328,7 @@ class Station:
         return out
 
     def to_toml(self, path: str | Path) -> Path:
-        """Write a complete station file, whole or not at all (:func:`ems_core.outputs.write_text`).
-
-        Parameters
-        ----------
-        path : str or Path
-
-        Returns
-        -------
-        Path
-        """
+        """Write a complete station file, whole or not at all (:func:`ems_core.outputs.write_text`)."""
         import tomli_w
 
         from ems_core import outputs
@@ -463,10 +444,6 @@ def from_dict(d: Mapping[str, Any], *, source: str | Path | None = None) -> Stat
         Complete, unless ``d["extends"] == "default"``.
     source : str or Path, optional
         The file, named in every error.
-
-    Returns
-    -------
-    Station
 
     Raises
     ------
@@ -590,14 +567,6 @@ def _provenance_entry(key: str, entry: Any) -> Provenance:
 def load_station(path: str | Path) -> Station:
     """Read a station file.
 
-    Parameters
-    ----------
-    path : str or Path
-
-    Returns
-    -------
-    Station
-
     Raises
     ------
     FileNotFoundError
@@ -630,17 +599,7 @@ def _default_values() -> dict[str, Any]:
 
 
 def station_from(station: "str | Path | Station | None") -> Station:
-    """The station a notebook or a command was given.
-
-    Parameters
-    ----------
-    station : Station, str, Path or None
-        A station, a station file, or None (or "") for the shipped station.
-
-    Returns
-    -------
-    Station
-    """
+    """The station a notebook or a command was given: a station, a station file, or None (or "") for the shipped one."""
     if station is None or (isinstance(station, str) and not station.strip()):
         return default_station()
     if isinstance(station, Station):
@@ -664,16 +623,7 @@ class StationProblem:
 
 
 def format_problems(problems: list[StationProblem]) -> str:
-    """Problems as one message: a single one as it is, several as ``N problems:`` and one line each.
-
-    Parameters
-    ----------
-    problems : list of StationProblem
-
-    Returns
-    -------
-    str
-    """
+    """Problems as one message: a single one as it is, several as ``N problems:`` and one line each."""
     if len(problems) == 1:
         return problems[0].message
     return f"{len(problems)} problems:\n" + "\n".join(f"  - {p.message}" for p in problems)
@@ -690,8 +640,7 @@ class _Problems:
         self.items.append(StationProblem((fields,) if isinstance(fields, str) else tuple(fields), message, optimizers_only))
 
     def typed(self, *fields: str) -> bool:
-        """True when every one of ``fields`` (a dotted name, or ``"section."`` for all of a
-        section) has its declared type: range checks run only then."""
+        """True when every one of ``fields`` (dotted, or ``"section."`` for a whole section) has its declared type."""
         for f in fields:
             if f.partition(".")[0] in self.mistyped:
                 return False
@@ -908,8 +857,7 @@ def _check_daily_profiles(s: Station, p: _Problems) -> None:
 
 
 def _check_optimizer_needs(s: Station, p: _Problems) -> None:
-    """What the SDP needs beyond a valid station: forward Euler on PM10, c' = A c + B, with A > 0
-    (``ems_core.sdp.grids.stage_data`` refuses A <= 0; A as in ``ems_core.dynamics.pm10_coefficients``)."""
+    """What the SDP needs beyond a valid station: a PM10 step c' = A c + B with A > 0 (``dynamics.pm10_coefficients``)."""
     fields = (*_TRAINS, "ventilation.", "air.")
     if not (p.clean(*fields) and p.typed(*fields)):
         return
@@ -933,22 +881,16 @@ def _check_optimizer_needs(s: Station, p: _Problems) -> None:
 
 
 def problems(s: Station, *, optimizers: bool = False) -> list[StationProblem]:
-    """Every problem of ``s``, each naming its dotted field(s) and saying why, in a fixed order.
+    """Every problem of ``s``, each naming its dotted field(s) and saying why, in a fixed order (empty: valid).
 
     Types first, then provenance, then ranges section by section, then the checks across
     fields (docs/station.md, "Checks"). Nothing is clipped.
 
     Parameters
     ----------
-    s : Station
     optimizers : bool
         Add what the optimizers need beyond a valid station: a PM10 step ``c' = A c + B`` with
         A > 0 at every step.
-
-    Returns
-    -------
-    list of StationProblem
-        Empty for a valid station.
     """
     p = _Problems()
     _check_types(s, p)
@@ -967,10 +909,6 @@ def problems(s: Station, *, optimizers: bool = False) -> list[StationProblem]:
 def validate(s: Station) -> None:
     """Refuse a station that has a problem of its own.
 
-    Parameters
-    ----------
-    s : Station
-
     Raises
     ------
     StationError
@@ -982,7 +920,7 @@ def validate(s: Station) -> None:
 
 
 def wear_cost_from_pack(pack_price_eur_per_kwh: float, cycle_life: float, depth_of_discharge: float) -> float:
-    """The battery wear cost per kWh of throughput from a pack price and a rated cycle life.
+    """The battery wear cost (€ per kWh of throughput) from a pack price and a rated cycle life.
 
     ``pack_price / (2 · cycle_life · depth_of_discharge)``; docs/station.md, "Operating costs".
 
@@ -991,10 +929,6 @@ def wear_cost_from_pack(pack_price_eur_per_kwh: float, cycle_life: float, depth_
     pack_price_eur_per_kwh : float, € per kWh of capacity
     cycle_life : float, full cycles
     depth_of_discharge : float, in (0, 1]
-
-    Returns
-    -------
-    float, € per kWh of throughput
 
     Raises
     ------
@@ -1015,17 +949,7 @@ def wear_cost_from_pack(pack_price_eur_per_kwh: float, cycle_life: float, depth_
 
 
 def daily_inputs(s: Station) -> DailyInputs:
-    """The exogenous arrays of one day (entry k: the interval [(k−1)Δ, kΔ)).
-
-    Parameters
-    ----------
-    s : Station
-
-    Returns
-    -------
-    DailyInputs
-        Read-only arrays of length T + 1.
-    """
+    """The exogenous arrays of one day, read-only, of length T + 1 (entry k: the interval [(k−1)Δ, kΔ))."""
     tt = s.timetable
     mid = s.time.interval_midpoints_h()
     idx = np.searchsorted(np.asarray(tt.trains_breaks_h), mid, side="right") - 1

@@ -45,30 +45,12 @@ class Ar1Estimate:
         return self.p_on.size - 1
 
     def residuals(self, t: int) -> np.ndarray:
-        """The residual samples z_t: the law of Z_t given on after on.
-
-        Parameters
-        ----------
-        t : int, 1..T
-
-        Returns
-        -------
-        ndarray
-        """
+        """The residual samples z_t, t = 1..T: the law of Z_t given on after on."""
         o = self.residual_offsets
         return self.residual_values[o[t] : o[t + 1]]
 
     def positives(self, t: int) -> np.ndarray:
-        """The positive values of W_t in the optimization set: the law of W_t given on after off.
-
-        Parameters
-        ----------
-        t : int, 0..T
-
-        Returns
-        -------
-        ndarray, kWh
-        """
+        """The positive values (kWh) of W_t, t = 0..T, in the optimization set: the law of W_t given on after off."""
         o = self.positive_offsets
         return self.positive_values[o[t] : o[t + 1]]
 
@@ -88,7 +70,6 @@ def estimate_log_ar1(opt_set: ScenarioSet, centred: bool = False, *, prior_count
 
     Parameters
     ----------
-    opt_set : ScenarioSet
     centred : bool
         False: least squares through the origin, as the paper writes the equation; True: on
         log W centred on its per-step mean.
@@ -96,10 +77,6 @@ def estimate_log_ar1(opt_set: ScenarioSet, centred: bool = False, *, prior_count
         Pseudo-counts shrinking the on/off probabilities towards the step's marginal share.
     min_pairs : int
         Fewer positive pairs at a step: its residuals forget w.
-
-    Returns
-    -------
-    Ar1Estimate
 
     Raises
     ------
@@ -177,8 +154,7 @@ def _fit_a(logW: np.ndarray, pair: np.ndarray, mean_log: np.ndarray, centred: bo
 
 
 def _residual_samples(logW, pos, pair, cnt, a: float, mean_log_all: float, min_pairs: int):
-    """(flat residuals z_t, their offsets, the fallback steps): per step (row t: W_t), the steps with fewer
-    than ``min_pairs`` pairs falling back to z_t = log y − a·μ̄."""
+    """(flat residuals z_t, offsets, fallback steps); a step with fewer than ``min_pairs`` pairs has z_t = log y − a·μ̄."""
     n, T1 = logW.shape
     zfull = np.full((n, T1), np.nan)
     zfull[:, 1:] = logW[:, 1:] - a * logW[:, :-1]

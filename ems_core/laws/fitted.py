@@ -39,8 +39,7 @@ class LogAR1(Ar1Estimate):
 
     # -- the law of Z_t and f^w ---------------------------------------------------------
     def _sample_law(self, kind: str, t: int, x: np.ndarray, n_atoms: int | None) -> tuple[np.ndarray, np.ndarray]:
-        """The empirical law of samples ``x`` (equal weights), or its mean-preserving
-        quantization to ``n_atoms`` (cached per kind, t and n_atoms)."""
+        """The empirical law of samples ``x``, or its mean-preserving quantization to ``n_atoms`` (cached)."""
         if x.size == 0:
             return x, x
         if n_atoms is None:
@@ -63,11 +62,10 @@ class LogAR1(Ar1Estimate):
         return self._sample_law("pos", t, self.positives(t), n_atoms)
 
     def z_law(self, t: int, n_atoms: int | None = None) -> tuple[np.ndarray, np.ndarray]:
-        """The law of Z_t = (Z⁺_t, Z⁰_t), stagewise independent, for SDPA (docs/laws.md, "SDPA's noise").
+        """The law of Z_t = (Z⁺_t, Z⁰_t), t = 1..T, stagewise independent, for SDPA (docs/laws.md, "SDPA's noise").
 
         Parameters
         ----------
-        t : int, 1..T
         n_atoms : int, optional
             Quantize each marginal into that many atoms; None: every sample.
 
@@ -85,7 +83,7 @@ class LogAR1(Ar1Estimate):
         return _comonotone((zr, pr, self.p_on_after_on[t]), (np.log(y), py, self.p_on_after_off[t]))
 
     def f_w(self, w, z):
-        """SDPA's dynamics W_{t+1} = f^w(W_t, Z_{t+1}): w^a e^{z⁺} if w > 0, else e^{z⁰}.
+        """SDPA's dynamics W_{t+1} = f^w(W_t, Z_{t+1}) (kWh): w^a e^{z⁺} if w > 0, else e^{z⁰}.
 
         Parameters
         ----------
@@ -106,22 +104,16 @@ class LogAR1(Ar1Estimate):
 
     # -- μ_on ---------------------------------------------------------------------------
     def conditional(self, t: int, w_prev_kwh, n_atoms: int | None = None) -> ConditionalLaw:
-        """μ_on: the law of W_t given W_{t−1} = w_prev, for each w_prev.
+        """μ_on: the law of W_t (t = 1..T) given W_{t−1} = w_prev (kWh, float or (n,)), for each w_prev.
 
         Row i: an atom at 0 first, then w_prev[i]^a e^z over the residual law of step t
         (w_prev > 0), or the positive values of step t (w_prev = 0).
 
         Parameters
         ----------
-        t : int, 1..T
-        w_prev_kwh : float or array_like, (n,), kWh
         n_atoms : int, optional
             Quantize each law by k-means into that many atoms (the residual law on e^z, so that
             the conditional mean is exact); None: every sample, the paper's μ_on.
-
-        Returns
-        -------
-        ConditionalLaw
         """
         t = self._check_t(t)
         w = np.atleast_1d(np.asarray(w_prev_kwh, dtype=float))
@@ -203,20 +195,13 @@ class LogAR1(Ar1Estimate):
         return int(t), min(int(horizon), self.n_steps - int(t))
 
     def forecast(self, t: int, w_t_kwh: float, horizon: int, statistic: str = "mean") -> np.ndarray:
-        """Forecast of W_{t+1..t+horizon} given W_t = w_t, truncated at T.
+        """Forecast of W_{t+1..t+horizon} (kWh per step) given W_t = w_t (t = 0..T), truncated at T.
 
         Parameters
         ----------
-        t : int, 0..T
-        w_t_kwh : float, kWh
-        horizon : int
         statistic : {"mean", "median"}
             The conditional mean, exact (docs/laws.md, "Forecasts"), or the median of
             :data:`MEDIAN_PATHS` paths with the seed :data:`MEDIAN_SEED`.
-
-        Returns
-        -------
-        ndarray, (h,), kWh per step
         """
         t, h = self._check_start(t, horizon)
         w = float(w_t_kwh)
@@ -233,18 +218,7 @@ class LogAR1(Ar1Estimate):
         raise ValueError(f"statistic must be 'mean' or 'median', got {statistic!r}")
 
     def forecast_mean(self, t: int, w_t_kwh, horizon: int) -> np.ndarray:
-        """The mean forecast of :meth:`forecast` for many starts w_t.
-
-        Parameters
-        ----------
-        t : int, 0..T
-        w_t_kwh : float or array_like, (n,), kWh
-        horizon : int
-
-        Returns
-        -------
-        ndarray, (n, h), kWh per step
-        """
+        """The mean forecast of :meth:`forecast` for many starts w_t (kWh, (n,)): shape (n, h), kWh per step."""
         t, h = self._check_start(t, horizon)
         w = np.atleast_1d(np.asarray(w_t_kwh, dtype=float))
         if w.ndim != 1 or not np.all(np.isfinite(w)) or np.any(w < 0):
@@ -256,16 +230,7 @@ class LogAR1(Ar1Estimate):
         return np.where(pos, A * np.where(pos, w[:, None], 1.0) ** b + B, C)
 
     def one_step_mean(self, w_prev: np.ndarray) -> np.ndarray:
-        """E[W_t | W_{t−1}] for every t = 1..T of some scenarios.
-
-        Parameters
-        ----------
-        w_prev : ndarray, (n, T+1), kWh per step
-
-        Returns
-        -------
-        ndarray, (n, T), kWh
-        """
+        """E[W_t | W_{t−1}] (kWh, shape (n, T)) for every t = 1..T of scenarios ``w_prev`` (n, T+1)."""
         Mz, My, _ = self._moments()
         w = np.asarray(w_prev, dtype=float)[:, :-1]
         pos = w > 0
@@ -275,14 +240,7 @@ class LogAR1(Ar1Estimate):
         return np.where(pos, on, off)
 
     def simulate_paths(self, t: int, w_t_kwh: np.ndarray, horizon: int, n_paths: int, rng: np.random.Generator) -> np.ndarray:
-        """Paths of W_{t+1..t+h} from the fitted law, truncated at T, for each start w_t.
-
-        Parameters
-        ----------
-        t : int, 0..T
-        w_t_kwh : ndarray, kWh
-        horizon, n_paths : int
-        rng : numpy.random.Generator
+        """Paths of W_{t+1..t+h} from the fitted law, truncated at T, for each start w_t (kWh).
 
         Returns
         -------
@@ -361,30 +319,16 @@ def fit_log_ar1(opt_set: ScenarioSet, centred: bool = False, *, prior_count: flo
 
     Parameters
     ----------
-    opt_set : ScenarioSet
     centred : bool
         False: the paper's equation as written; True: the within-step estimator, the
         optimizers' form (:data:`OPTIMIZER_CENTRED`).
-    prior_count : float
-    min_pairs : int
-
-    Returns
-    -------
-    LogAR1
+    prior_count, min_pairs
+        As in :func:`~ems_core.laws.ar1.estimate_log_ar1`.
     """
     est = estimate_log_ar1(opt_set, centred, prior_count=prior_count, min_pairs=min_pairs)
     return LogAR1(**{f.name: getattr(est, f.name) for f in fields(Ar1Estimate)})
 
 
 def fit_for_optimizers(opt_set: ScenarioSet) -> LogAR1:
-    """The log-AR(1) the optimizers use: :func:`fit_log_ar1` with ``centred=OPTIMIZER_CENTRED``.
-
-    Parameters
-    ----------
-    opt_set : ScenarioSet
-
-    Returns
-    -------
-    LogAR1
-    """
+    """The log-AR(1) the optimizers use: :func:`fit_log_ar1` with ``centred=OPTIMIZER_CENTRED``."""
     return fit_log_ar1(opt_set, centred=OPTIMIZER_CENTRED)

@@ -9,17 +9,7 @@ from ems_core.scenarios import ScenarioSet, require_optimization
 
 
 def holdout_split(opt_set: ScenarioSet, holdout_fraction: float = 0.2) -> tuple[ScenarioSet, ScenarioSet]:
-    """The fit part and the held-out part of the optimization set: its last ``holdout_fraction`` of scenarios.
-
-    Parameters
-    ----------
-    opt_set : ScenarioSet
-    holdout_fraction : float, in (0, 1)
-
-    Returns
-    -------
-    (fit, held_out) : tuple of ScenarioSet
-    """
+    """The (fit, held-out) parts of the optimization set: the held-out part its last ``holdout_fraction`` (in (0, 1)) of scenarios."""
     require_optimization(opt_set)
     if not (0 < holdout_fraction < 1):
         raise ValueError(f"holdout_fraction must lie in (0, 1), got {holdout_fraction}")

@@ -82,16 +82,7 @@ def _check_n_atoms(n_atoms, n_samples: int, what: str) -> int:
 def kmeans_law(opt_set: ScenarioSet, n_atoms: int, random_state: int = 0, n_init: int = N_INIT) -> DiscreteLaw:
     """μ_of: the per-step k-means quantization of the optimization set (docs/laws.md, "μ_of").
 
-    Parameters
-    ----------
-    opt_set : ScenarioSet
-    n_atoms : int
-    random_state, n_init : int
-        Of :func:`~ems_core.laws.quantize.quantize_1d`.
-
-    Returns
-    -------
-    DiscreteLaw
+    ``random_state`` and ``n_init`` are :func:`~ems_core.laws.quantize.quantize_1d`'s.
 
     Raises
     ------

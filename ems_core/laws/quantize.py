@@ -15,9 +15,8 @@ N_INIT = 4
 def _lloyd_1d(xs: np.ndarray, csum: np.ndarray, centres: np.ndarray, max_iter: int) -> tuple[np.ndarray, np.ndarray, float]:
     """Lloyd's iterations on sorted 1-D data, to a fixed point: (centres, counts, inertia).
 
-    In 1-D the nearest-centre cells are intervals between the midpoints of
-    sorted centres, so one iteration is a ``searchsorted`` and cumulative
-    sums: O(K log n) after the sort, exact (no tolerance).
+    In 1-D the nearest-centre cells are intervals between the midpoints of sorted centres, so one
+    iteration is a ``searchsorted`` and cumulative sums: O(K log n) after the sort, exact.
     """
     n = xs.size
     c = np.sort(centres)
@@ -60,8 +59,6 @@ def quantize_1d(x: np.ndarray, n_atoms: int, random_state: int = 0, n_init: int 
 
     Parameters
     ----------
-    x : array_like
-    n_atoms : int
     random_state : int
         Seeds the k-means++ seedings.
     n_init : int

@@ -35,20 +35,10 @@ __all__ = [
 
 
 def default_forecaster(station, profile):
-    """The profile's forecaster, fitted on its optimization set.
+    """The profile's forecaster, fitted on the optimization set of the station's scenario sets (loaded or made).
 
-    Parameters
-    ----------
-    station : Station
-        The station whose scenario sets are loaded (or made).
-    profile : Profile or str
-        The profile whose optimization set is fitted.
-
-    Returns
-    -------
-    object
-        The log-AR(1) of :mod:`ems_core.laws` (paper §V-B), or the per-step mean profile
-        (:class:`ProfileForecast`, logged) where the laws cannot give it.
+    It is the log-AR(1) of :mod:`ems_core.laws` (paper §V-B), or the per-step mean profile
+    (:class:`ProfileForecast`, logged) where the laws cannot give it.
     """
     from ems_core import scenarios
     from ems_core.profiles import get_profile
@@ -62,22 +52,14 @@ def default_forecaster(station, profile):
 
 
 def build_mpc_policy(station, profile, forecaster=None, **overrides) -> MpcPolicy:
-    """The MPC with the profile's settings.
+    """The MPC with the profile's ``mpc`` settings: horizon, re-planning step, solver, time limit, gap and blocks.
 
     Parameters
     ----------
-    station : Station
-        The station to control.
-    profile : Profile or str
-        Its ``mpc`` settings give the horizon, re-planning step, solver, time limit, gap and blocks.
     forecaster : object, optional
         Anything with ``forecast``; :func:`default_forecaster` if omitted.
     **overrides
         Any keyword of :class:`MpcPolicy`, replacing the profile's.
-
-    Returns
-    -------
-    MpcPolicy
     """
     if isinstance(profile, str):
         from ems_core.profiles import get_profile

@@ -1,10 +1,9 @@
 """The exact 1-D battery chain: one backward slope merge, one forward walk, and their duals.
 
-With the ventilation fixed, the MPC's horizon problem (:mod:`ems_core.mpc.enumdp`) and the
-clairvoyant bracket's day (:mod:`ems_core.beyond.foresight.bracket`) both leave one battery whose
-stage costs are convex and piecewise linear in the SoC change. This module solves that chain
-exactly, without a grid: :func:`solve_battery` once, :class:`BatteryChain` many times on one
-horizon. The derivation, the tie rules and the duals: docs/mpc.md, "The battery chain".
+With the ventilation fixed, the MPC's horizon (:mod:`ems_core.mpc.enumdp`) and the clairvoyant
+bracket's day (:mod:`ems_core.beyond.foresight.bracket`) leave one battery whose stage costs are
+convex and piecewise linear in the SoC change: :func:`solve_battery` solves it once, :class:`BatteryChain`
+many times on one horizon. The derivation, the tie rules and the duals: docs/mpc.md, "The battery chain".
 """
 
 from __future__ import annotations
@@ -56,17 +55,7 @@ class ChainWork(NamedTuple):
 
 
 def chain_work(h: int) -> ChainWork:
-    """Work arrays for chains of ``h`` steps.
-
-    Parameters
-    ----------
-    h : int
-        Steps of the chain (V_j has at most 1 + 3 (h − j) segments).
-
-    Returns
-    -------
-    ChainWork
-    """
+    """Work arrays for chains of ``h`` steps (V_j has at most 1 + 3 (h − j) segments)."""
     n = (h + 1) * (2 + 3 * h) // 2  # Σ_j 1 + 3 (h − j): room for the longest V_j of every j
     m = 4 + 3 * h
     return ChainWork(np.zeros(h + 1, dtype=np.int64), np.empty(n), np.empty(n), np.zeros(h + 1, dtype=np.int64),
@@ -140,10 +129,7 @@ def _pieces(kind, p, L, eps, xlo, xhi, rc, rd, bx, bs):
 
 @jit(inline=True)
 def _merge(lens, slopes, on, nv, bx, bs, n, tl, ts):
-    """V_{j+1} (nv segments from on) and w ↦ f_j(−w) (n pieces in bx, bs) merged by slope into (tl, ts).
-
-    Returns the number of merged segments.
-    """
+    """V_{j+1} (nv segments from on) and w ↦ f_j(−w) (n pieces) merged by slope into (tl, ts); returns the count."""
     a = 0
     b = 0
     m = 0
@@ -248,12 +234,7 @@ def _value_at(s, smin, ws, j):
 
 @jit(inline=True)
 def _minimizer(bx, bs, n, lens, slopes, on, nv, s, smin, xa, xb, tie):
-    """The minimizer of φ = f_j + V(s + ·) on [xa, xb] (xa < xb) that the tie rule picks.
-
-    f_j: n pieces (bx, bs); V: nv segments (lens, slopes) from on. A walk over φ's pieces
-    (piece i of f_j, segment k of V ending at zend): to the first point where φ's right slope
-    is ≥ 0, then, for nearest-idle and highest-soc, along its flat part.
-    """
+    """The minimizer of φ = f_j + V(s + ·) on [xa, xb] that the tie rule picks, by a walk over φ's pieces."""
     inf = np.inf
     i = 0
     while i < n - 1 and bx[i + 1] <= xa:
@@ -336,10 +317,7 @@ def _controls(bat, stage, x, u_out, e_out):
 
 @jit(inline=True)
 def _subgradient(z, lens, slopes, start, count):
-    """[left, right] slopes at z (from the domain's start) of a convex piecewise-linear function.
-
-    At the domain's ends the missing side is −inf / +inf: the normal cone of the bound.
-    """
+    """[left, right] slopes at z of a convex piecewise-linear function; −inf / +inf at the domain's ends."""
     left = -np.inf
     right = np.inf
     acc = 0.0
@@ -431,17 +409,7 @@ class BatteryPlan:
 
 
 def tie_code(tie_break: str) -> int:
-    """The kernel code of a tie rule.
-
-    Parameters
-    ----------
-    tie_break : str
-        A key of :data:`TIE_BREAKS`.
-
-    Returns
-    -------
-    int
-    """
+    """The kernel code of a tie rule, a key of :data:`TIE_BREAKS`."""
     try:
         return TIE_BREAKS[tie_break]
     except KeyError:
@@ -449,17 +417,9 @@ def tie_code(tie_break: str) -> int:
 
 
 def check_battery(battery: BatteryParams | StageData) -> BatteryParams:
-    """The battery record of a chain, checked.
+    """The battery record (h, kWh, kW) of a chain, from itself or the :class:`StageData` that holds it, checked.
 
-    Parameters
-    ----------
-    battery : BatteryParams or StageData
-        The battery (h, kWh, kW), or the station record that holds it.
-
-    Returns
-    -------
-    BatteryParams
-        Finite, ``Δ > 0``, ``s_min ≤ s_max``, ``u_ ≤ 0 ≤ ū``, efficiencies in (0, 1].
+    It must be finite, with ``Δ > 0``, ``s_min ≤ s_max``, ``u_ ≤ 0 ≤ ū`` and efficiencies in (0, 1].
     """
     bat = battery.battery if isinstance(battery, StageData) else battery
     if not isinstance(bat, BatteryParams):
@@ -479,17 +439,9 @@ def check_battery(battery: BatteryParams | StageData) -> BatteryParams:
 
 
 def initial_soc(bat: BatteryParams, soc0_kwh: float) -> float:
-    """The chain's first SoC: ``soc0_kwh`` clipped into the window if only rounding puts it outside.
+    """The chain's first SoC (kWh): ``soc0_kwh`` clipped into the window if only rounding puts it outside.
 
-    Parameters
-    ----------
-    bat : BatteryParams
-    soc0_kwh : float
-        s_0 (kWh); more than :data:`ems_core.dynamics.SOC_ROUNDING_TOL_KWH` outside the window is an error.
-
-    Returns
-    -------
-    float
+    More than :data:`ems_core.dynamics.SOC_ROUNDING_TOL_KWH` outside the window is an error.
     """
     s0 = float(soc0_kwh)
     if not bat.soc_min_kwh - SOC_ROUNDING_TOL_KWH <= s0 <= bat.soc_max_kwh + SOC_ROUNDING_TOL_KWH:
@@ -544,18 +496,12 @@ class BatteryChain:
         return float(_value_at(self.soc0_kwh, self.battery.soc_min_kwh, self._ws, 0))
 
     def plan(self, net_load_kwh, *, duals: bool = False) -> BatteryPlan:
-        """The optimal schedule for one net load.
+        """The optimal schedule for one net load, with the energy and SoC prices if ``duals``.
 
         Parameters
         ----------
         net_load_kwh : array_like, shape (h,)
             L_j, the grid energy of step j with the battery idle (kWh, either sign).
-        duals : bool
-            Also read the energy and SoC prices off the plan.
-
-        Returns
-        -------
-        BatteryPlan
         """
         stage = self._money(net_load_kwh)
         value = self._value(stage)
@@ -571,32 +517,19 @@ class BatteryChain:
         return BatteryPlan(u, soc, e, float(money), float(obj), value, mu, nu)
 
     def value(self, net_load_kwh) -> float:
-        """The optimal objective ``V_0(s_0)`` for one net load (backward pass only, no plan).
+        """The optimal objective ``V_0(s_0)`` (€, money plus ε × throughput) for one net load L_j (kWh, (h,)).
 
-        Parameters
-        ----------
-        net_load_kwh : array_like, shape (h,)
-            L_j (kWh).
-
-        Returns
-        -------
-        float
-            € (money plus ε × throughput).
+        It runs the backward pass only, no plan.
         """
         return self._value(self._money(net_load_kwh))
 
     def linear_value(self, energy_price_eur_per_kwh) -> float:
-        """``min Σ_j μ_j Δ u_j`` over the battery's feasible schedules: the battery part of the Lagrangian bound.
+        """``min Σ_j μ_j Δ u_j`` (€) over the battery's feasible schedules: the battery part of the Lagrangian bound.
 
         Parameters
         ----------
         energy_price_eur_per_kwh : array_like, shape (h,)
             μ_j ≥ 0 (€/kWh).
-
-        Returns
-        -------
-        float
-            €.
         """
         mu = np.ascontiguousarray(energy_price_eur_per_kwh, dtype=float)
         if mu.shape != self.price.shape or not np.all(np.isfinite(mu)) or np.any(mu < 0):
@@ -617,18 +550,12 @@ def solve_battery(price_eur_per_kwh, net_load_kwh, soc0_kwh: float, battery, *,
         L_j, the grid energy of step j with the battery idle (kWh, either sign).
     soc0_kwh : float
         s_0 (kWh).
-    battery : BatteryParams or StageData
-        The battery.
     throughput_penalty_eur_per_kwh : float
         ε ≥ 0 (€ per kWh through the battery).
     tie_break : str
         Which optimal schedule (:data:`TIE_BREAKS`).
     duals : bool
         Also return the energy and SoC prices.
-
-    Returns
-    -------
-    BatteryPlan
     """
     chain = BatteryChain(battery, price_eur_per_kwh, soc0_kwh,
                          throughput_penalty_eur_per_kwh=throughput_penalty_eur_per_kwh, tie_break=tie_break)

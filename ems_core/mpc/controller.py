@@ -25,24 +25,19 @@ SOLVERS = MPC_SOLVERS  # one list, in ems_core.profiles: `--set mpc.solver=...` 
 
 
 def make_solver(name: str, *, time_limit_s: float | None, mip_gap: float | None, tie_break: str = "nearest-idle"):
-    """The solve function of one of :data:`SOLVERS`.
+    """The solve function ``solve(data: HorizonData) -> Plan`` of one of :data:`SOLVERS`.
+
+    enum-dp hands a horizon of more than :data:`~ems_core.mpc.enumdp.ENUM_DP_MAX_BLOCKS`
+    ventilation blocks to PuLP's HiGHS.
 
     Parameters
     ----------
     name : str
         ``"enum-dp"``, ``"pulp-highs"`` or ``"cbc"``.
-    time_limit_s : float or None
-        A MILP solve's time limit (s); None for none.
-    mip_gap : float or None
-        A MILP solve's relative gap; None for the solver's own.
+    time_limit_s, mip_gap : float or None
+        A MILP solve's time limit (s) and relative gap; None for none and the solver's own.
     tie_break : str
         Which of enum-dp's optimal battery plans (:data:`ems_core.mpc.battery.TIE_BREAKS`).
-
-    Returns
-    -------
-    callable
-        ``solve(data: HorizonData) -> Plan``. enum-dp hands a horizon of more than
-        :data:`~ems_core.mpc.enumdp.ENUM_DP_MAX_BLOCKS` ventilation blocks to PuLP's HiGHS.
     """
     if name not in SOLVERS:
         raise ValueError(f"unknown solver {name!r}: expected one of {SOLVERS}")
@@ -80,8 +75,6 @@ class MpcPolicy(Policy):
 
     Parameters
     ----------
-    station : Station
-        The station to control.
     forecaster : object
         Anything with ``forecast(t, w_t_kwh, horizon, statistic) -> array`` (kWh a step).
     horizon_steps : int
@@ -94,10 +87,10 @@ class MpcPolicy(Policy):
         A MILP solve's time limit (s) and relative gap.
     block_steps : int or tuple of int
         The ventilation blocks (:func:`ems_core.mpc.milp.block_map`).
-    statistic : str
-        The forecast's statistic, ``"mean"`` or ``"median"``.
-    bounds : str
-        ``"envelope"`` (McCormick on the PM10 envelope) or ``"bigm"`` (the paper's rows).
+    statistic : {"mean", "median"}
+        The forecast's statistic.
+    bounds : {"envelope", "bigm"}
+        McCormick on the PM10 envelope, or the paper's big-M rows.
     tie_break : str
         Which of enum-dp's optimal battery plans is played.
     """
@@ -173,10 +166,7 @@ class MpcPolicy(Policy):
     def decide(self, t, soc_kwh, pm10_ugm3, last_braking_kwh):
         """The control of step ``t``: the plan's, re-planned every N_mpc steps, or the safe control.
 
-        Returns
-        -------
-        tuple of (float, int)
-            The battery power (kW, clipped to the SoC's feasible range) and the ventilation mode.
+        The battery power (kW) is clipped to the SoC's feasible range.
         """
         if t - self._plan_t >= self.replan_steps:
             self._replan(t, soc_kwh, pm10_ugm3, last_braking_kwh)

@@ -157,10 +157,7 @@ def _outputs(h: int, n_blocks: int) -> EnumOutputs:
 class EnumDpSolver:
     """The exact block problem: ``solve(data) -> Plan``; it cannot time out.
 
-    Parameters
-    ----------
-    tie_break : str
-        Which optimal battery plan (:data:`ems_core.mpc.battery.TIE_BREAKS`).
+    ``tie_break`` picks the optimal battery plan (:data:`ems_core.mpc.battery.TIE_BREAKS`).
     """
 
     label = LABEL
@@ -181,17 +178,9 @@ class EnumDpSolver:
         return out
 
     def solve(self, d: HorizonData) -> Plan:
-        """The optimal plan of one horizon.
+        """The optimal plan of one horizon (at most :data:`ENUM_DP_MAX_BLOCKS` blocks, prices ≥ 0).
 
-        Parameters
-        ----------
-        d : HorizonData
-            At most :data:`ENUM_DP_MAX_BLOCKS` blocks, prices ≥ 0.
-
-        Returns
-        -------
-        Plan
-            Status optimal, gap 0; ``dual_bound`` is the best schedule's total with ε.
+        The plan's status is optimal, its gap 0; ``dual_bound`` is the best schedule's total with ε.
         """
         t_build = time.perf_counter()
         if d.n_blocks > ENUM_DP_MAX_BLOCKS:
@@ -225,16 +214,5 @@ class EnumDpSolver:
 
 
 def solve_enum_dp(d: HorizonData, *, tie_break: str = "nearest-idle") -> Plan:
-    """One-off exact solve of the block problem.
-
-    Parameters
-    ----------
-    d : HorizonData
-    tie_break : str
-        :data:`ems_core.mpc.battery.TIE_BREAKS`.
-
-    Returns
-    -------
-    Plan
-    """
+    """One-off exact solve of the block problem, ``tie_break`` one of :data:`ems_core.mpc.battery.TIE_BREAKS`."""
     return EnumDpSolver(tie_break).solve(d)

@@ -10,13 +10,7 @@ import numpy as np
 
 
 class ExactForecast:
-    """The true scenario as the forecast: an oracle for tests, which breaks the information structure.
-
-    Parameters
-    ----------
-    braking_kwh : array_like, shape (T+1,)
-        The scenario (kWh a step).
-    """
+    """The true scenario (kWh a step, shape (T+1,)) as the forecast: an oracle for tests, which breaks the information structure."""
 
     def __init__(self, braking_kwh):
         self.braking_kwh = np.asarray(braking_kwh, dtype=float)
@@ -27,15 +21,8 @@ class ExactForecast:
 
 
 class ProfileForecast:
-    """The per-step mean (or median) of a set of scenarios, whatever w_t.
+    """The per-step mean (or median) of a set of scenarios (kWh a step, shape (n, T+1)), whatever w_t.
 
-    Parameters
-    ----------
-    braking_kwh_set : array_like, shape (n, T+1)
-        The scenarios (kWh a step).
-
-    Notes
-    -----
     It is the forecast a log-AR(1) with a = 0 would give, and the stand-in where no AR(1) fit is at hand.
     """
 
@@ -53,13 +40,7 @@ class ProfileForecast:
 
 
 class PersistenceForecast:
-    """W̃_{t+k} = w_t for every k: the greedy rule's forecast.
-
-    Parameters
-    ----------
-    n_steps : int
-        T, where the forecast is truncated.
-    """
+    """W̃_{t+k} = w_t for every k, truncated at T = ``n_steps``: the greedy rule's forecast."""
 
     def __init__(self, n_steps: int):
         self.n_steps = n_steps
@@ -70,20 +51,14 @@ class PersistenceForecast:
 
 
 def make_forecaster(opt_set, *, prefer: str = "ar1"):
-    """The MPC's forecaster, fitted on the optimization set.
+    """The MPC's forecaster, anything with ``forecast(t, w_t_kwh, horizon, statistic)``, fitted on the optimization set.
 
     Parameters
     ----------
     opt_set : ScenarioSet or array_like, shape (n, T+1)
         The optimization scenarios (kWh a step); a sealed assessment set is refused.
-    prefer : str
-        ``"ar1"``, the log-AR(1) of :mod:`ems_core.laws` (paper §V-B), or ``"profile"``,
-        :class:`ProfileForecast`.
-
-    Returns
-    -------
-    object
-        A forecaster: anything with ``forecast(t, w_t_kwh, horizon, statistic)``.
+    prefer : {"ar1", "profile"}
+        The log-AR(1) of :mod:`ems_core.laws` (paper §V-B), or :class:`ProfileForecast`.
     """
     from ems_core import scenarios
 

@@ -1,10 +1,8 @@
 """One horizon's deterministic problem (the paper's equation detproblem) and its MILP in PuLP.
 
-:func:`horizon_data` gathers the numbers of the problem from a state and a forecast into a
-:class:`HorizonData`; :func:`build_pulp` writes the paper's MILP of appendix B (McCormick rows on
-the PM10 envelope, the battery split with a tie-break, and the switching and dwell rows of a
-station that has them) and :func:`solve_pulp` solves it with CBC or HiGHS through PuLP into a
-:class:`Plan`. docs/mpc.md gives the model, its linearizations and why.
+:func:`horizon_data` gathers its numbers into a :class:`HorizonData`; :func:`build_pulp` writes
+the paper's MILP of appendix B and :func:`solve_pulp` solves it with CBC or HiGHS through PuLP
+into a :class:`Plan`. The model, its linearizations and why: docs/mpc.md.
 """
 
 from __future__ import annotations
@@ -33,7 +31,7 @@ FAILED = "failed"  # no solution: the controller falls back
 
 
 def pm10_upper_bound(station: Station, pm10_0_ugm3: float | None = None) -> float:
-    """C̄ (µg/m³): a bound on c_t valid for every control and step (module doc)."""
+    """C̄ (µg/m³): a bound on c_t valid for every control and step (docs/mpc.md, "The problem of one re-planning step")."""
     A, B = dynamics.pm10_coefficients(station)
     if np.any(A <= 0) or np.any(A >= 1):
         raise ValueError("the PM10 Euler map needs 0 < A < 1 for C̄ (Δ too large for the air change rate?)")
@@ -131,26 +129,20 @@ def horizon_data(station: Station, t0: int, h: int, soc0_kwh: float, pm10_0_ugm3
     ----------
     station : Station
         Its record :func:`ems_core.dynamics.stage_data` is sliced, not copied.
-    t0, h : int
-        First decision step and horizon (steps).
     soc0_kwh, pm10_0_ugm3 : float
         The state at ``t0`` (kWh, µg/m³).
     braking_kwh : array_like
         At least ``min(h, T − t0)`` forecast values b̃_{t0+1}, ... (kWh, ≥ 0).
     block_steps : int or tuple of int
         Ventilation block lengths, the last repeated (:func:`block_map`).
-    bounds : str
-        ``"envelope"`` (per-step McCormick bounds) or ``"bigm"`` (the paper's 0 ≤ c ≤ C̄).
+    bounds : {"envelope", "bigm"}
+        Per-step McCormick bounds, or the paper's 0 ≤ c ≤ C̄.
     throughput_penalty : float
         ε (€ per kWh through the battery).
     prev_mode, steps_in_mode : int or None
         The mode played at ``t0 − 1`` (``None`` at the day's first step) and how many steps it has
         been held (``None``: long enough for any dwell), as :meth:`ems_core.policies.Policy.observe_mode`
         gives them; ignored when the station charges and constrains no switch.
-
-    Returns
-    -------
-    HorizonData
     """
     stage = dynamics.stage_data(station)
     T = stage.n_steps
@@ -249,7 +241,7 @@ class ModeRows:
 
 
 def mode_rows(data: HorizonData) -> ModeRows:
-    """The rows of the module doc for ``data`` (cached on the block map, σ > 0, v_{-1} known and d)."""
+    """The switching and dwell rows of docs/mpc.md for ``data`` (cached on the block map, σ > 0, v_{-1} known and d)."""
     return _mode_rows(data.h, tuple(int(b) for b in data.block), data.stage.switch_cost_eur > 0.0, data.prev_mode >= 0,
                       int(data.stage.min_dwell_steps))
 
@@ -306,53 +298,25 @@ def switch_count(data: HorizonData, mode) -> int:
 
 @dataclass(frozen=True)
 class Plan:
-    """A solution of one horizon's problem: controls and predicted states.
+    """A solution of one horizon's problem: controls and predicted states."""
 
-    Parameters
-    ----------
-    status : str
-        :data:`OPTIMAL`, :data:`FEASIBLE` (stopped with an incumbent) or :data:`FAILED`.
-    solver : str
-        The solver's name (one of :data:`ems_core.mpc.controller.SOLVERS`).
-    t0 : int
-        The horizon's first step.
-    objective : float
-        Predicted Σ L_t on the forecast (€): money, λ c, and the switching and wear costs; NaN if failed.
-    battery_kw, charge_kw, discharge_kw : ndarray, shape (h,)
-        Net power u⁺ + u⁻, u⁺ ≥ 0 and u⁻ ≤ 0 (kW).
-    mode : ndarray, shape (h,)
-        Ventilation, 0 low and 1 high.
-    soc_kwh, pm10_ugm3 : ndarray, shape (h+1,)
-        Predicted SoC (kWh) and PM10 (µg/m³), from the observed state.
-    product : ndarray, shape (h,)
-        a_j = y_j c_j of the linearization (µg/m³).
-    grid_kwh : ndarray, shape (h,)
-        e_j, the energy bought (kWh).
-    solve_time_s, build_time_s : float
-        Wall time of the solve and of building the model (s).
-    mip_gap : float
-        Relative gap reached; 0 for enum-dp, NaN where PuLP does not say.
-    switch_cost_eur, wear_cost_eur : float
-        σ × the mode changes and w × the battery throughput (€), both in ``objective``.
-    """
-
-    status: str
-    solver: str
-    t0: int
-    objective: float
-    battery_kw: np.ndarray
-    charge_kw: np.ndarray
-    discharge_kw: np.ndarray
-    mode: np.ndarray
-    soc_kwh: np.ndarray
-    pm10_ugm3: np.ndarray
-    product: np.ndarray
-    grid_kwh: np.ndarray
-    solve_time_s: float
-    build_time_s: float
-    mip_gap: float
-    switch_cost_eur: float = 0.0
-    wear_cost_eur: float = 0.0
+    status: str  # OPTIMAL, FEASIBLE (stopped with an incumbent) or FAILED
+    solver: str  # one of ems_core.mpc.controller.SOLVERS
+    t0: int  # the horizon's first step
+    objective: float  # predicted Σ L_t on the forecast (€): money, λ c, switching and wear; NaN if failed
+    battery_kw: np.ndarray  # (h,) net power u⁺ + u⁻ (kW)
+    charge_kw: np.ndarray  # (h,) u⁺ ≥ 0 (kW)
+    discharge_kw: np.ndarray  # (h,) u⁻ ≤ 0 (kW)
+    mode: np.ndarray  # (h,) ventilation, 0 low and 1 high
+    soc_kwh: np.ndarray  # (h+1,) predicted SoC (kWh), from the observed state
+    pm10_ugm3: np.ndarray  # (h+1,) predicted PM10 (µg/m³), from the observed state
+    product: np.ndarray  # (h,) a_j = y_j c_j of the linearization (µg/m³)
+    grid_kwh: np.ndarray  # (h,) e_j, the energy bought (kWh)
+    solve_time_s: float  # wall time of the solve (s)
+    build_time_s: float  # wall time of building the model (s)
+    mip_gap: float  # relative gap reached; 0 for enum-dp, NaN where PuLP does not say
+    switch_cost_eur: float = 0.0  # σ × the mode changes (€), in objective
+    wear_cost_eur: float = 0.0  # w × the battery throughput (€), in objective
 
     @property
     def ok(self) -> bool:
@@ -391,21 +355,11 @@ PULP_BACKENDS = ("cbc", "pulp-highs")
 
 
 def build_pulp(data: HorizonData, *, relax: bool = False):
-    """The paper's MILP of one horizon as a PuLP problem.
+    """The paper's MILP of one horizon as a PuLP problem, and its variables by name.
 
-    Parameters
-    ----------
-    data : HorizonData
-        The horizon's numbers.
-    relax : bool
-        True for the LP relaxation (the ventilation binaries continuous in [0, 1]).
-
-    Returns
-    -------
-    tuple of (pulp.LpProblem, dict)
-        The problem, and its variables by name: lists ``ubp``, ``ubm``, ``soc`` (s_1..s_h),
-        ``c`` (c_1..c_h), ``e``, ``y`` (one a block), ``z`` (the switch columns) and the dict
-        ``a`` of a_j, j = 1..h-1.
+    The variables are the lists ``ubp``, ``ubm``, ``soc`` (s_1..s_h), ``c`` (c_1..c_h), ``e``,
+    ``y`` (one a block), ``z`` (the switch columns) and the dict ``a`` of a_j, j = 1..h-1.
+    ``relax`` makes the ventilation binaries continuous in [0, 1] (the LP relaxation).
     """
     import pulp
 
@@ -491,18 +445,12 @@ def pulp_solver(name: str, *, time_limit_s: float | None, mip_gap: float | None,
 
     Parameters
     ----------
-    name : str
-        ``"cbc"`` (PuLP's bundled CBC) or ``"pulp-highs"`` (PuLP's HiGHS interface).
-    time_limit_s : float or None
-        Time limit (s); None for none.
-    mip_gap : float or None
-        Relative gap; None for the solver's own.
+    name : {"cbc", "pulp-highs"}
+        PuLP's bundled CBC, or PuLP's HiGHS interface.
+    time_limit_s, mip_gap : float or None
+        Time limit (s) and relative gap; None for none and the solver's own.
     relax : bool
         Solve as an LP, whatever the variables' categories.
-
-    Returns
-    -------
-    pulp.LpSolver
     """
     import pulp
 
@@ -519,25 +467,10 @@ def pulp_solver(name: str, *, time_limit_s: float | None, mip_gap: float | None,
 
 def solve_pulp(data: HorizonData, solver: str = "cbc", *, time_limit_s: float | None = 5.0,
                mip_gap: float | None = 1e-3, relax: bool = False) -> Plan:
-    """Build the PuLP model of one horizon and solve it.
+    """Build the PuLP model of one horizon and solve it with ``solver`` (``"cbc"`` or ``"pulp-highs"``).
 
-    Parameters
-    ----------
-    data : HorizonData
-        The horizon's numbers.
-    solver : str
-        ``"cbc"`` or ``"pulp-highs"``.
-    time_limit_s : float or None
-        Time limit (s); None for none.
-    mip_gap : float or None
-        Relative gap; None for the solver's own.
-    relax : bool
-        Solve the LP relaxation instead.
-
-    Returns
-    -------
-    Plan
-        Its status says whether the solver proved the gap, stopped with an incumbent or found nothing.
+    ``time_limit_s``, ``mip_gap`` and ``relax`` are :func:`pulp_solver`'s. The plan's status says
+    whether the solver proved the gap, stopped with an incumbent or found nothing.
     """
     import pulp
 
