@@ -21,16 +21,7 @@ ORACLE_VERSION = 1
 
 
 def law_digest(law: LogAR1) -> str:
-    """A SHA-256 of every array and number of ``law`` that the draws read.
-
-    Parameters
-    ----------
-    law : LogAR1
-
-    Returns
-    -------
-    str
-    """
+    """A SHA-256 of every array and number of the :class:`~ems_core.laws.fitted.LogAR1` ``law`` that the draws read."""
     h = hashlib.sha256()
     h.update(np.array([law.a], dtype=float).tobytes())
     for arr in (law.p_on, law.p_on_after_on, law.p_on_after_off, law.residual_values, law.positive_values):
@@ -43,16 +34,7 @@ def law_digest(law: LogAR1) -> str:
 
 
 def law_parameters(law: LogAR1) -> dict[str, Any]:
-    """The provenance of oracle sets: which law generated them, as plain JSON values.
-
-    Parameters
-    ----------
-    law : LogAR1
-
-    Returns
-    -------
-    dict
-    """
+    """The provenance of oracle sets: which law generated them, as plain JSON values."""
     return {
         "rule": "oracle: Markov chain in W from the fitted log-AR(1) with its zero rule (ems_core.beyond.oracle)",
         "version": ORACLE_VERSION,
@@ -78,17 +60,7 @@ def _check_law(law: LogAR1) -> None:
 
 
 def draw_from_law(law: LogAR1, n_scenarios: int, rng: np.random.Generator) -> np.ndarray:
-    """Braking scenarios drawn from ``law`` as a Markov chain in W (docs/sdpa_oracle.md).
-
-    Parameters
-    ----------
-    law : LogAR1
-    n_scenarios : int
-    rng : numpy.random.Generator
-
-    Returns
-    -------
-    ndarray, (n_scenarios, T+1), kWh per step
+    """Braking scenarios (n_scenarios, T+1), kWh per step, drawn from ``law`` as a Markov chain in W (docs/sdpa_oracle.md).
 
     Raises
     ------
@@ -125,17 +97,7 @@ def draw_from_law(law: LogAR1, n_scenarios: int, rng: np.random.Generator) -> np
 
 
 def oracle_key(law: LogAR1, n_optimization: int, n_assessment: int, seed: int) -> str:
-    """A hash of everything the oracle sets depend on: the law's arrays, the counts, the seed, the version.
-
-    Parameters
-    ----------
-    law : LogAR1
-    n_optimization, n_assessment, seed : int
-
-    Returns
-    -------
-    str
-    """
+    """A hash of everything the oracle sets depend on: the law's arrays, the counts, the seed, the version."""
     payload = {"law_sha256": law_digest(law), "n_optimization": int(n_optimization),
                "n_assessment": int(n_assessment), "seed": int(seed), "version": ORACLE_VERSION}
     return "oracle-" + hashlib.sha256(json.dumps(payload, sort_keys=True).encode()).hexdigest()[:20]
@@ -143,18 +105,9 @@ def oracle_key(law: LogAR1, n_optimization: int, n_assessment: int, seed: int) -
 
 def make_oracle_sets(law: LogAR1, n_optimization: int, n_assessment: int, seed: int, *,
                      station_name: str = "") -> tuple[ScenarioSet, ScenarioSet]:
-    """The optimization and assessment sets drawn from ``law``, from two independent children of one ``SeedSequence``.
+    """The (optimization, assessment) sets drawn from ``law``, from two independent children of one ``SeedSequence``.
 
-    Parameters
-    ----------
-    law : LogAR1
-    n_optimization, n_assessment, seed : int
-    station_name : str
-
-    Returns
-    -------
-    (optimization, assessment) : tuple of ScenarioSet
-        Sealed as generated sets are (the laws refuse to fit on the assessment set).
+    They are sealed as generated sets are (the laws refuse to fit on the assessment set).
     """
     root = np.random.SeedSequence(int(seed))
     children = root.spawn(2)
@@ -196,18 +149,7 @@ class PairedDifference:
 
 
 def paired_difference(a, b, level: float = CI_LEVEL) -> PairedDifference:
-    """The mean of ``a − b`` with its paired Student interval, and the win counts (lower wins).
-
-    Parameters
-    ----------
-    a, b : array_like, (n,), n ≥ 2
-    level : float
-        Two-sided level of the interval.
-
-    Returns
-    -------
-    PairedDifference
-    """
+    """The mean of ``a − b`` (each (n,), n ≥ 2) with its paired Student interval at two-sided ``level``, and the win counts (lower wins)."""
     from scipy import stats
 
     a, b = np.asarray(a, dtype=float), np.asarray(b, dtype=float)
@@ -224,13 +166,6 @@ def paired_difference(a, b, level: float = CI_LEVEL) -> PairedDifference:
 
 def play(station, policy, sset: ScenarioSet, n: int | None = None) -> dict[str, np.ndarray]:
     """Run ``policy`` in closed loop on the first ``n`` scenarios of ``sset``.
-
-    Parameters
-    ----------
-    station : Station
-    policy : Policy
-    sset : ScenarioSet
-    n : int, optional
 
     Returns
     -------
@@ -258,9 +193,6 @@ def compare_sdpa_sdpo(station, profile, opt_set: ScenarioSet, assessment_set: Sc
 
     Parameters
     ----------
-    station : Station
-    profile : Profile
-    opt_set, assessment_set : ScenarioSet
     n : int, optional
         Scenarios played; default all.
     cache : bool
@@ -320,16 +252,7 @@ def _comparison_row(law: LogAR1, sdpa, ro: dict, ra: dict, v0: np.ndarray, daily
 def generator_sets(station, profile, n_assessment: int) -> tuple[ScenarioSet, ScenarioSet]:
     """The station generator's sets with the profile's seed and optimization count, and ``n_assessment`` sealed ones.
 
-    Parameters
-    ----------
-    station : Station
-    profile : Profile
-    n_assessment : int
-
-    Returns
-    -------
-    (optimization, assessment) : tuple of ScenarioSet
-        The optimization set is the profile's own: the two are drawn from independent streams.
+    The optimization set is the profile's own: the two are drawn from independent streams.
     """
     import dataclasses
 
@@ -341,21 +264,10 @@ def generator_sets(station, profile, n_assessment: int) -> tuple[ScenarioSet, Sc
 
 def fitted_oracle_sets(station, profile, n_assessment: int, *, seed: int = ORACLE_SEED,
                        fit_set: ScenarioSet | None = None) -> tuple[LogAR1, ScenarioSet, ScenarioSet]:
-    """The optimizers' log-AR(1) fitted on ``fit_set``, and the oracle sets drawn from it.
+    """The optimizers' log-AR(1) fitted on ``fit_set``, and the oracle sets drawn from it: (law, optimization, assessment).
 
-    Parameters
-    ----------
-    station : Station
-    profile : Profile
-    n_assessment : int
-    seed : int
-    fit_set : ScenarioSet, optional
-        Default the profile's own optimization set (:func:`generator_sets`).
-
-    Returns
-    -------
-    (law, optimization, assessment) : tuple
-        The oracle optimization set has the profile's size.
+    ``fit_set`` defaults to the profile's own optimization set (:func:`generator_sets`); the
+    oracle optimization set has the profile's size.
     """
     from ems_core.laws import fit_for_optimizers
 
@@ -369,23 +281,17 @@ def fitted_oracle_sets(station, profile, n_assessment: int, *, seed: int = ORACL
 
 def conditional_means(law: LogAR1, sets: dict[str, ScenarioSet], leads=(1, 5, 15),
                       levels=((0.0, 0.1), (0.45, 0.55), (0.9, 1.0))) -> list[dict[str, Any]]:
-    """E[W_{t+k} | W_t in a band] under ``law`` (closed form) and in each set (empirical), kWh.
+    """E[W_{t+k} | W_t in a band] (kWh) under ``law`` (closed form) and in each set (empirical), one row each.
 
     A band is a range of quantile levels of the positive values the law was fitted on; the
     law's column is averaged over the same cells as the first set.
 
     Parameters
     ----------
-    law : LogAR1
-    sets : dict of str to ScenarioSet
     leads : sequence of int
         k, in steps.
     levels : sequence of (float, float)
         The bands' quantile levels.
-
-    Returns
-    -------
-    list of dict
     """
     T = law.n_steps
     rows = []

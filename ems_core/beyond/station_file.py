@@ -42,17 +42,9 @@ DIMENSIONLESS = "–"
 
 
 def unit_of(dotted: str) -> str:
-    """The unit of a station field, read from the end of its name.
+    """The unit of a station field ``section.field``, read from the end of its name ("–" for a dimensionless one).
 
-    Parameters
-    ----------
-    dotted : str
-        ``section.field`` (``battery.capacity_kwh`` gives ``kWh``).
-
-    Returns
-    -------
-    str
-        The unit, or "–" for a dimensionless field.
+    ``battery.capacity_kwh`` gives ``kWh``.
     """
     if dotted in _UNIT_SPECIAL:
         return _UNIT_SPECIAL[dotted]
@@ -64,13 +56,9 @@ def unit_of(dotted: str) -> str:
 
 
 def field_comments() -> dict[str, str]:
-    """The comment written beside each field in ``ems_core/station.py``.
+    """The comment written beside each field in ``ems_core/station.py``, by dotted name.
 
-    Returns
-    -------
-    dict of str to str
-        Dotted name to the comment on the field's line, else the whole-line comment above
-        it, else "".
+    It is the comment on the field's line, else the whole-line comment above it, else "".
     """
     source = Path(station_mod.__file__).read_text(encoding="utf-8")
     lines = source.splitlines()
@@ -156,10 +144,6 @@ def template_text(path_name: str, *, complete: bool = False, base: Station | Non
         Every value live with its provenance, instead of ``extends = "default"`` and every value commented out.
     base : Station, optional
         The station listed; default the shipped one.
-
-    Returns
-    -------
-    str
     """
     base = default_station() if base is None else base
     comments = field_comments()
@@ -188,19 +172,7 @@ def template_text(path_name: str, *, complete: bool = False, base: Station | Non
 
 
 def write_template(path: str | Path, *, force: bool = False, complete: bool = False) -> Path:
-    """Write the commented default station to ``path``, whole or not at all.
-
-    Parameters
-    ----------
-    path : str or Path
-    force : bool
-        Overwrite an existing file.
-    complete : bool
-        As in :func:`template_text`.
-
-    Returns
-    -------
-    Path
+    """Write the commented default station to ``path``, whole or not at all (``complete`` as in :func:`template_text`).
 
     Raises
     ------
@@ -247,14 +219,7 @@ class CheckResult:
 def check_file(path: str | Path) -> CheckResult:
     """Every problem of a station file, the optimizers' needs included.
 
-    Parameters
-    ----------
-    path : str or Path
-
-    Returns
-    -------
-    CheckResult
-        A file that cannot be read as a station is one problem of the field "file".
+    A file that cannot be read as a station is one problem of the field "file".
     """
     path = Path(path)
     try:

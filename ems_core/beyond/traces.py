@@ -120,17 +120,7 @@ def _rows(path: Path):
 
 
 def read_traces(path: str | Path, station: Station) -> Traces:
-    """Read and check a trace file, wide or long (told apart by its header).
-
-    Parameters
-    ----------
-    path : str or Path
-    station : Station
-        Its Δ and T.
-
-    Returns
-    -------
-    Traces
+    """Read and check a trace file, wide or long (told apart by its header), on the station's Δ and T.
 
     Raises
     ------
@@ -268,17 +258,7 @@ def _read_long(path: Path, rows, station: Station) -> Traces:
 
 
 def n_assessment_days(n_days: int, assessment_share: float) -> int:
-    """The assessment days of a split: floor(share · n + 1/2), halves rounded up.
-
-    Parameters
-    ----------
-    n_days : int
-    assessment_share : float
-
-    Returns
-    -------
-    int
-    """
+    """The assessment days of a split: floor(share · n + 1/2), halves rounded up."""
     return int(math.floor(assessment_share * n_days + 0.5))
 
 
@@ -287,20 +267,10 @@ MAX_DAYS = 2**53
 
 
 def minimum_days(n_atoms: int, assessment_share: float) -> int:
-    """The fewest days that leave ``n_atoms`` optimization days and one assessment day.
+    """The fewest days that leave ``n_atoms`` (K) optimization days and one assessment day.
 
-    Found by bisection on the exact rule (:func:`n_assessment_days`), at most 54 steps.
-
-    Parameters
-    ----------
-    n_atoms : int
-        K, the atoms per step of the k-means law.
-    assessment_share : float, in (0, 1)
-
-    Returns
-    -------
-    int
-        ``MAX_DAYS + 1`` when even :data:`MAX_DAYS` days are too few.
+    Found by bisection on the exact rule (:func:`n_assessment_days`), at most 54 steps;
+    ``MAX_DAYS + 1`` when even :data:`MAX_DAYS` days are too few.
     """
     if not (0.0 < assessment_share < 1.0):
         raise ValueError(f"assessment_share must lie in (0, 1), got {assessment_share}")
@@ -330,15 +300,7 @@ def _share_text(x: float, ok) -> str:
 def split_days(n_days: int, seed: int, assessment_share: float) -> tuple[np.ndarray, np.ndarray]:
     """The optimization rows and the assessment rows of a split, each ascending (docs/traces.md, "The split").
 
-    Parameters
-    ----------
-    n_days : int
-    seed : int, non-negative
-    assessment_share : float, in (0, 1)
-
-    Returns
-    -------
-    (optimization, assessment) : tuple of ndarray of int
+    ``seed`` is non-negative and ``assessment_share`` in (0, 1).
     """
     if not (0.0 < assessment_share < 1.0):
         raise ValueError(f"assessment_share must lie in (0, 1), got {assessment_share}")
@@ -380,19 +342,13 @@ class ImportedSets:
 def import_traces(path: str | Path, station: Station, *, n_atoms: int, seed: int, assessment_share: float = 0.5) -> ImportedSets:
     """Read a trace file and split its days into a sealed optimization set and a sealed assessment set.
 
+    Each set records its file, sha256, format, rule, seed and days in its ``generator``.
+
     Parameters
     ----------
-    path : str or Path
-    station : Station
     n_atoms : int
         K of the k-means law the sets will be fitted with (the profile's ``scenarios.n_atoms``).
-    seed : int
     assessment_share : float, in (0, 1)
-
-    Returns
-    -------
-    ImportedSets
-        Each set records its file, sha256, format, rule, seed and days in its ``generator``.
 
     Raises
     ------
@@ -434,33 +390,13 @@ def import_traces(path: str | Path, station: Station, *, n_atoms: int, seed: int
 
 
 def default_out_dir(result: ImportedSets) -> Path:
-    """The folder an import writes by default, one per input file.
-
-    Parameters
-    ----------
-    result : ImportedSets
-
-    Returns
-    -------
-    Path
-        ``build/traces/<file stem>_<first 8 hex digits of its sha256>``.
-    """
+    """The folder an import writes by default, one per input file: ``build/traces/<file stem>_<first 8 hex of its sha256>``."""
     t = result.traces
     return paths.BUILD_DIR / "traces" / f"{t.path.stem}_{t.sha256[:8]}"
 
 
 def report(result: ImportedSets, files: dict[str, Path]) -> str:
-    """What ``scenarios import`` prints: the days of each set, the lead-in days, the files written.
-
-    Parameters
-    ----------
-    result : ImportedSets
-    files : dict of str to Path
-
-    Returns
-    -------
-    str
-    """
+    """What ``scenarios import`` prints: the days of each set, the lead-in days, the files written."""
     t = result.traces
     lines = [f"imported {t.n_days} days from {t.path} ({t.format} format, sha256 {t.sha256[:12]}...): "
              f"{result.optimization.n} optimization days, {result.assessment.n} assessment days "
@@ -475,17 +411,6 @@ def report(result: ImportedSets, files: dict[str, Path]) -> str:
 
 def save_imported(result: ImportedSets, out_dir: str | Path, *, force: bool = False) -> dict[str, Path]:
     """Write ``optimization.npz``, ``assessment.npz`` and ``import.json`` into ``out_dir``, as one set.
-
-    Parameters
-    ----------
-    result : ImportedSets
-    out_dir : str or Path
-    force : bool
-        Overwrite existing sets.
-
-    Returns
-    -------
-    dict of str to Path
 
     Raises
     ------
@@ -514,17 +439,11 @@ def write_traces(scenario_set: ScenarioSet, path: str | Path, format: Format = "
 
     Parameters
     ----------
-    scenario_set : ScenarioSet
-    path : str or Path
     format : {"wide", "long"}
     dt_h : float, optional
         Δ (h), for the long layout; default the set's ``generator["dt_h"]``.
     start : datetime.date
         The first day's date.
-
-    Returns
-    -------
-    Path
     """
     path = Path(path)
     w = scenario_set.braking_kwh

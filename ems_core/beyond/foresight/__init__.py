@@ -38,21 +38,11 @@ __all__ = [
 
 @dataclass(frozen=True)
 class ForesightSettings:
-    """The clairvoyant bracket and its MILP check in one profile.
+    """The clairvoyant bracket and its MILP check in one profile."""
 
-    Parameters
-    ----------
-    bracket : BracketSettings
-        The search counts of :func:`foresight_bracket`, run on every assessment scenario.
-    milp_check_scenarios : int
-        :func:`solve_foresight_milp` (no time limit) runs on the first this-many assessment scenarios.
-    milp_check_gap : float
-        The relative gap that check proves.
-    """
-
-    bracket: BracketSettings
-    milp_check_scenarios: int
-    milp_check_gap: float
+    bracket: BracketSettings  # the search counts of foresight_bracket, run on every assessment scenario
+    milp_check_scenarios: int  # solve_foresight_milp (no time limit) runs on the first this-many assessment scenarios
+    milp_check_gap: float  # the relative gap that check proves
 
 
 #: Clairvoyant settings per profile.
@@ -63,36 +53,15 @@ FORESIGHT_SETTINGS = {
 
 
 def foresight_settings(profile) -> ForesightSettings:
-    """The clairvoyant settings of a profile.
-
-    Parameters
-    ----------
-    profile : Profile or str
-        A profile or its name; an unknown name gets the quick profile's settings.
-
-    Returns
-    -------
-    ForesightSettings
-    """
+    """The clairvoyant settings of a profile or its name (an unknown name gets the quick profile's)."""
     name = profile if isinstance(profile, str) else profile.name
     return FORESIGHT_SETTINGS.get(name, FORESIGHT_SETTINGS["quick"])
 
 
 def build_foresight_bracket_policy(station, profile, **overrides) -> ForesightBracketPolicy:
-    """The bracket's plan player with the profile's bracket settings.
+    """The bracket's plan player for a station of the paper's model, with the profile's :data:`FORESIGHT_SETTINGS`.
 
-    Parameters
-    ----------
-    station : Station
-        A station of the paper's model.
-    profile : Profile or str
-        Its :data:`FORESIGHT_SETTINGS` entry gives the bracket's settings.
-    **overrides
-        Keywords of :class:`ForesightBracketPolicy`, replacing the profile's.
-
-    Returns
-    -------
-    ForesightBracketPolicy
+    ``overrides`` are keywords of :class:`ForesightBracketPolicy`, replacing the profile's.
     """
     kw = dict(settings=foresight_settings(profile).bracket)
     kw.update(overrides)

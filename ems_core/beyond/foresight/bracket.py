@@ -31,13 +31,7 @@ class UnsupportedStation(ValueError):
 
 
 def check_paper_model(station: Station) -> None:
-    """Raise :class:`UnsupportedStation` unless the station has the paper's stage cost.
-
-    Parameters
-    ----------
-    station : Station
-        Refused if it charges ventilation switches, imposes a dwell or charges battery wear.
-    """
+    """Raise :class:`UnsupportedStation` if the station charges ventilation switches, imposes a dwell or charges battery wear."""
     extra = station.operating_costs
     if extra:
         given = ", ".join(f"{k} = {x}" for k, x in extra.items())
@@ -345,10 +339,7 @@ def _improve_best(day: _Day, settings: BracketSettings) -> None:
 
 
 def _golden_min(f, n_evals: int) -> tuple[float, float, float, float]:
-    """Golden-section search of f on [0, 1] with ``n_evals ≥ 2`` evaluations.
-
-    Returns ``(x, f(x), a, b)``: the best point met and the final bracket [a, b] around it.
-    """
+    """Golden-section search of f on [0, 1] in ``n_evals ≥ 2`` evaluations: (best x, f(x), final bracket a, b)."""
     a, b = 0.0, 1.0
     x1, x2 = b - _GOLDEN * (b - a), a + _GOLDEN * (b - a)
     f1, f2 = f(x1), f(x2)

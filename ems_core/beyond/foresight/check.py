@@ -1,19 +1,9 @@
 """The exact clairvoyant MILP beside the bracket, as a strategy the assessment can run.
 
 :class:`ForesightMilpPolicy` solves the day-long MILP
-(:func:`~ems_core.beyond.foresight.milp.solve_foresight_milp`) to its stated gap,
-with no time limit, started from the bracket's plan, and plays the MILP's
-incumbent. Its per-day figures (:meth:`day_summary`) put the MILP beside the
-bracket of the same scenario: the assessment runs it on the first
-``milp_check_scenarios`` assessment scenarios of the profile (a simple random
-sample, since the sealed scenarios are independent draws) to show how tight
-the bracket is.
-
-A station with a switching cost, a dwell or a wear cost has no bracket
-(:func:`~ems_core.beyond.foresight.bracket.check_paper_model`): the MILP, which
-carries those costs, then starts from
-:func:`~ems_core.beyond.foresight.milp.clairvoyant_mpc_start` and the bracket's
-figures are NaN.
+(:func:`~ems_core.beyond.foresight.milp.solve_foresight_milp`) to its gap, with no time limit,
+from the bracket's plan, and plays its incumbent; the assessment runs it on the profile's first
+``milp_check_scenarios`` assessment scenarios. docs/foresight.md, "The exact MILP check".
 """
 
 from __future__ import annotations

@@ -1,10 +1,8 @@
 """The clairvoyant MILP solved to a stated gap with no time limit: the check of the bracket.
 
 It is the paper's MILP of :func:`ems_core.mpc.milp.build_pulp` over the whole day, handed to
-highspy directly because the check needs a complete MIP start, which PuLP's HiGHS interface
-cannot pass, and HiGHS's dual bound and node count, which it does not return; this is the one
-module of the package that uses highspy. docs/foresight.md, "The exact MILP check", explains
-the start, the cutoff and the stations with operating costs.
+highspy directly for a complete MIP start and HiGHS's dual bound, which PuLP does not pass or
+return: the one module of the package that uses highspy. docs/foresight.md, "The exact MILP check".
 """
 
 from __future__ import annotations
@@ -52,20 +50,9 @@ class ForesightMilp:
 
 
 def quiet_highs():
-    """A ``highspy.Highs`` that prints nothing and uses one thread.
+    """A ``highspy.Highs`` that prints nothing, its log off from its first line, ``threads`` set to 1.
 
-    Returns
-    -------
-    highspy.Highs
-        Its log off from its first line, ``threads`` set to 1.
-
-    Notes
-    -----
-    ``highspy.Highs()`` prints HiGHS's banner while it is built, before any option can be
-    set: this builds the compiled object, turns the log off, then finishes the wrapper's
-    initialisation (falling back to the plain constructor should highspy change it). HiGHS's
-    task scheduler is global to the process and its thread count is fixed by the first solve,
-    so every HiGHS object of the project, PuLP's included, uses one thread.
+    Why it is built this way: docs/mpc.md, "The MILP back ends, and their settings".
     """
     import highspy
 
@@ -183,12 +170,10 @@ def _start_values(station: Station, columns: _Columns, battery_kw, mode, w) -> n
 
 def clairvoyant_mpc_start(station: Station, braking_kwh, *, horizon_steps: int = 60, replan_steps: int = 5,
                           block_steps: int = 5):
-    """A feasible day for the MIP start where the bracket cannot give one.
+    """A feasible day for the MIP start where the bracket cannot give one, operating costs included.
 
     Parameters
     ----------
-    station : Station
-        Any station, operating costs included.
     braking_kwh : array_like, shape (T+1,)
         The scenario (kWh a step), told to the MPC as its forecast.
     horizon_steps, replan_steps, block_steps : int
@@ -228,10 +213,10 @@ def solve_foresight_milp(
 ) -> ForesightMilp:
     """The day-long clairvoyant MILP to a relative gap, with no time limit.
 
+    The day starts from the station's initial SoC and PM10; its switching, dwell and wear costs are in the model.
+
     Parameters
     ----------
-    station : Station
-        The day starts from its initial SoC and PM10; its switching, dwell and wear costs are in the model.
     braking_kwh : array_like, shape (T+1,)
         The scenario (kWh a step).
     mip_gap : float
@@ -246,10 +231,6 @@ def solve_foresight_milp(
         HiGHS's ``presolve`` option; off, since the start and the cutoff leave it little to reduce.
     options : dict, optional
         Further HiGHS options; a time limit among them is refused.
-
-    Returns
-    -------
-    ForesightMilp
 
     Raises
     ------
@@ -340,8 +321,7 @@ def _result(highspy, h, station: Station, data: milp.HorizonData, columns: _Colu
 def _feasible_net(station: Station, ub: np.ndarray) -> np.ndarray:
     """The net powers, each clipped to what keeps the SoC in its window (as the plan player does).
 
-    The MILP may split a step's power both ways (u⁺ u⁻ ≠ 0, discouraged by the tie-break);
-    its net power then stores more than the MILP's SoC says, and could overfill.
+    A MILP step that splits its power both ways stores more than the MILP's SoC says, and could overfill.
     """
     out = np.empty_like(ub)
     s = station.battery.initial_soc_kwh

@@ -15,21 +15,12 @@ CLIP_TOL_KW = 1e-6
 
 
 class ForesightBracketPolicy(Policy):
-    """Play the plan of the day's clairvoyant bracket.
+    """Play the plan of the day's clairvoyant bracket, for a station of the paper's model.
 
-    Parameters
-    ----------
-    station : Station
-        The station of the paper's model (others raise ``UnsupportedStation``).
-    settings : BracketSettings, optional
-        The bracket's search counts; the defaults if omitted.
-
-    Notes
-    -----
-    ``result`` is the day's :class:`~ems_core.beyond.foresight.bracket.ForesightBracket`:
-    ``result.upper_eur`` is the Σ L_t (€) this policy achieves, ``result.lower_eur`` a
-    valid lower bound of the clairvoyant optimum (€). ``clairvoyant = True``: the
-    simulator hands :meth:`start_day` the scenario.
+    ``settings`` are the bracket's search counts (the defaults if omitted). ``result`` is the
+    day's :class:`~ems_core.beyond.foresight.bracket.ForesightBracket`: ``result.upper_eur`` is the
+    Σ L_t (€) this policy achieves, ``result.lower_eur`` a valid lower bound of the clairvoyant
+    optimum (€). ``clairvoyant = True``: the simulator hands :meth:`start_day` the scenario.
     """
 
     name = "perfect_foresight"
@@ -43,13 +34,7 @@ class ForesightBracketPolicy(Policy):
         self.clips = 0
 
     def start_day(self, braking_kwh=None) -> None:
-        """Bracket the day.
-
-        Parameters
-        ----------
-        braking_kwh : array_like, shape (T+1,)
-            The day's braking energy a step (kWh); required.
-        """
+        """Bracket the day of ``braking_kwh`` (kWh a step, (T+1,)), which is required."""
         if braking_kwh is None:
             raise ValueError("perfect foresight needs the scenario: run it through run_day (clairvoyant=True)")
         self.clips = 0
@@ -57,13 +42,7 @@ class ForesightBracketPolicy(Policy):
         self.offline_time_s = self.result.wall_s
 
     def day_summary(self) -> dict[str, float]:
-        """The day's bracket.
-
-        Returns
-        -------
-        dict
-            ``lower_eur`` (a valid bound, €) and ``upper_eur`` (this plan's Σ L_t, €); empty before a day.
-        """
+        """The day's ``lower_eur`` (a valid bound, €) and ``upper_eur`` (this plan's Σ L_t, €); empty before a day."""
         if self.result is None:
             return {}
         return {"lower_eur": self.result.lower_eur, "upper_eur": self.result.upper_eur}

@@ -26,11 +26,7 @@ ENVELOPE_PAD = 1e-9
 
 @jit
 def _grid_step(A, B, lam, cost_low, cost_high, lo, hi, W, t):
-    """Ŵ_t on the grid of step t from Ŵ_{t+1}.
-
-    The position of c' = A c_j + B on the next grid is affine in j, so each mode's
-    bracket index and weight come from one multiply-add (no branch in the loop).
-    """
+    """Ŵ_t on the grid of step t from Ŵ_{t+1}; c' = A c_j + B lies affinely in j on the next grid, so no branch."""
     n = W.shape[1]
     top = n - 1.0
     h0 = (hi[t] - lo[t]) / (n - 1)
@@ -160,17 +156,7 @@ class VentilationGrid:
         self._W = np.empty((self.T + 1, self.n_points))
 
     def solve(self, cost_low_eur, cost_high_eur) -> VentilationDay:
-        """The lower bound and the forward schedule for the mode costs ``k_t(0)``, ``k_t(1)``.
-
-        Parameters
-        ----------
-        cost_low_eur, cost_high_eur : array_like, shape (T,)
-            k_t(m), € for running mode m on step t.
-
-        Returns
-        -------
-        VentilationDay
-        """
+        """The lower bound and the forward schedule for the mode costs k_t(0), k_t(1) (€ a step, shape (T,))."""
         k0 = np.ascontiguousarray(cost_low_eur, dtype=float)
         k1 = np.ascontiguousarray(cost_high_eur, dtype=float)
         if k0.shape != (self.T,) or k1.shape != (self.T,) or not (np.all(np.isfinite(k0)) and np.all(np.isfinite(k1))):
@@ -182,58 +168,22 @@ class VentilationGrid:
         return VentilationDay(modes, float(bound), float(cost))
 
     def pm10_cost(self, mode) -> float:
-        """λ Σ_{t=1}^{T} c_t of a schedule (€).
-
-        Parameters
-        ----------
-        mode : array_like, shape (T,)
-            0 (low) or 1 (high) a step.
-
-        Returns
-        -------
-        float
-        """
+        """λ Σ_{t=1}^{T} c_t (€) of a schedule, 0 (low) or 1 (high) a step, shape (T,)."""
         m = np.ascontiguousarray(mode, dtype=np.int64)
         return float(_pm10_cost(self.A, self.B, self.lam, m, self.c0))
 
 
 def solve_ventilation(problem: Station | StageData, cost_low_eur, cost_high_eur, *, n_points: int = 128,
                       pm10_0_ugm3: float | None = None) -> VentilationDay:
-    """The priced ventilation problem: a lower bound and a schedule.
+    """The priced ventilation problem: a lower bound and a schedule, for mode costs k_t(m) (€, shape (T,)).
 
-    Parameters
-    ----------
-    problem : Station or StageData
-    cost_low_eur, cost_high_eur : array_like, shape (T,)
-        k_t(m) (€).
-    n_points : int
-        PM10 grid points a step.
-    pm10_0_ugm3 : float, optional
-        c_0 (µg/m³).
-
-    Returns
-    -------
-    VentilationDay
+    ``n_points`` and ``pm10_0_ugm3`` are :class:`VentilationGrid`'s.
     """
     return VentilationGrid(problem, n_points, pm10_0_ugm3=pm10_0_ugm3).solve(cost_low_eur, cost_high_eur)
 
 
 def schedule_pm10_cost(problem: Station | StageData, mode, *, pm10_0_ugm3: float | None = None) -> float:
-    """λ Σ_{t=1}^{T} c_t of a ventilation schedule: the discomfort part of Σ L_t.
-
-    Parameters
-    ----------
-    problem : Station or StageData
-    mode : array_like, shape (T,)
-        0 (low) or 1 (high) a step.
-    pm10_0_ugm3 : float, optional
-        c_0 (µg/m³).
-
-    Returns
-    -------
-    float
-        €.
-    """
+    """λ Σ_{t=1}^{T} c_t (€) of a ventilation schedule (0 low, 1 high, shape (T,)): the discomfort part of Σ L_t."""
     stage = dynamics.as_stage_data(problem)
     c0 = stage.pm10_0_ugm3 if pm10_0_ugm3 is None else pm10_0_ugm3
     m = np.ascontiguousarray(mode, dtype=np.int64)
