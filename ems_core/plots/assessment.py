@@ -1,4 +1,4 @@
-"""Figures of notebook 05 (paper §V-E, Figs. 5-8): the λ sweep, the savings gap, the state of charge
+"""Figures of notebook 05 (paper §V-E, Figures 5-8): the λ sweep, the savings gap, the state of charge
 over the day, one scenario's ventilation and PM10, and the pairwise win counts.
 
 The numbers come from :mod:`ems_core.report` and :mod:`ems_core.studies.assessment`.
@@ -74,7 +74,7 @@ def plot_soc_fan(station: Station, res: AssessmentResult, strategies=("sdpa", "m
 
 
 def plot_one_scenario(station: Station, res: AssessmentResult, index: int = 0, strategies=("sdpa", "mpc")):
-    """The paper's Figs. 7-8: ventilation airflow and PM10 over one scenario, against the reference. Returns the Figure."""
+    """The paper's Figures 7-8: ventilation airflow and PM10 over one scenario, against the reference. Returns the Figure."""
     h = hours_grid(station.n_steps + 1, station.dt_h)
     airflow = np.asarray(station.ventilation.airflows_m3s)
     fig, (a1, a2) = plt.subplots(2, 1, figsize=(9, 5.5), sharex=True)

@@ -67,6 +67,7 @@ def plot_sizing(data: dict, axes=None):
 
 
 def save_sizing(data: dict, out_dir: str | Path) -> Path:
+    """``sizing_heatmap.png``."""
     return _save(plot_sizing(data), out_dir, "sizing_heatmap")
 
 
@@ -100,6 +101,7 @@ def plot_pareto(data: dict, ax=None):
 
 
 def save_pareto(data: dict, out_dir: str | Path) -> Path:
+    """``pareto_front.png``."""
     return _save(plot_pareto(data), out_dir, "pareto_front")
 
 
@@ -125,6 +127,7 @@ def plot_ladder(data: dict, ax=None):
 
 
 def save_ladder(data: dict, out_dir: str | Path) -> Path:
+    """``voi_ladder.png``."""
     return _save(plot_ladder(data), out_dir, "voi_ladder")
 
 
@@ -151,6 +154,7 @@ def plot_robustness(data: dict, ax=None):
 
 
 def save_robustness(data: dict, out_dir: str | Path) -> Path:
+    """``robustness.png``."""
     return _save(plot_robustness(data), out_dir, "robustness")
 
 
@@ -179,4 +183,5 @@ def plot_pm10_profiles(data: dict, ax=None):
 
 
 def save_pm10_profiles(data: dict, out_dir: str | Path) -> Path:
+    """``pm10_real_data.png``."""
     return _save(plot_pm10_profiles(data), out_dir, "pm10_real_data")

@@ -122,12 +122,15 @@ def plot_dwell(results: dict, ax=None):
 
 
 def save_switching(results: dict, out_dir: str | Path) -> Path:
+    """``operable_switching.png``."""
     return _save(plot_switching(results), out_dir, "operable_switching")
 
 
 def save_wear(results: dict, out_dir: str | Path) -> Path:
+    """``operable_wear.png``."""
     return _save(plot_wear(results), out_dir, "operable_wear")
 
 
 def save_dwell(results: dict, out_dir: str | Path) -> Path:
+    """``operable_dwell.png``."""
     return _save(plot_dwell(results), out_dir, "operable_dwell")

@@ -25,6 +25,7 @@ def _years(x) -> str:
 
 
 def sizing_lines(d: dict) -> list[str]:
+    """The note's sentences on ``sizing.json``: the best size, its payback, against the station's own."""
     b, o, e = d["best"], d["default"], d["economics"]
     g = d["best_vs_default"]
     return [
@@ -61,6 +62,7 @@ def _verdict(d: dict) -> list[str]:
 
 
 def ladder_lines(d: dict) -> list[str]:
+    """The note's sentences on ``voi_ladder.json``: each rung's saving and each step's gain."""
     rungs = ", ".join(f"{LABELS.get(r['strategy'], r['strategy'])} {r['daily_saving_eur']:.2f} €" for r in d["rows"][1:])
     steps = "; ".join(f"{LABELS.get(r['step_from'], r['step_from'])} → {LABELS.get(r['strategy'], r['strategy'])} "
                       f"{r['step_gain_eur']:+.2f} € [{r['step_ci95_low_eur']:+.2f}, {r['step_ci95_high_eur']:+.2f}]"
@@ -70,6 +72,7 @@ def ladder_lines(d: dict) -> list[str]:
 
 
 def pareto_lines(d: dict) -> list[str]:
+    """The note's sentences on ``pareto_front.json``: each strategy's front and the chosen λ."""
     out = []
     for s in d["strategies"]:
         rows = [r for r in d["rows"] if r["strategy"] == s]
@@ -85,6 +88,7 @@ def pareto_lines(d: dict) -> list[str]:
 
 
 def robustness_lines(d: dict) -> list[str]:
+    """The note's sentences on ``robustness.json``: each strategy's cost of the wrong law."""
     parts = [f"{LABELS.get(r['strategy'], r['strategy'])} on the {r['assessed_on']} law "
              f"{r['misspecification_cost_eur']:+.3f} € [{r['ci95_low_eur']:+.3f}, {r['ci95_high_eur']:+.3f}]"
              for r in d["rows"]]
@@ -92,6 +96,7 @@ def robustness_lines(d: dict) -> list[str]:
 
 
 def pm10_lines(d: dict) -> list[str]:
+    """The note's sentences on ``pm10_real_data.json``: the model against the measured day, and the fit."""
     m, f = d["model_vs_measured_mean"], d["fit"]
     return [
         f"Measured PM10 at Châtelet ({d['weekday_hours']:,} weekday hours): the model's reference day correlates with "

@@ -1,10 +1,9 @@
 """What notebook 02 records beside its own cells: the sealed sets, the checks of the laws' options.
 
-The notebook fits the log-AR(1) and the k-means law in its cells. This module generates and
-checks the two sealed sets (:func:`prepare`), runs the two measurements that must agree with the
-options of :mod:`ems_core.laws` (:func:`select_form`, :func:`select_forecast`), writes
-``braking_laws.json`` (:func:`write_record`), and computes the statistics the figures show beside
-the laws. The generator and the laws are described in ``docs/braking.md``.
+:func:`prepare` draws and checks the two sealed sets, :func:`select_form` and
+:func:`select_forecast` run the measurements that must agree with the options of
+:mod:`ems_core.laws`, :func:`write_record` writes ``braking_laws.json``; the rest are the
+statistics the figures show. docs/braking.md and docs/laws.md.
 """
 
 from __future__ import annotations
@@ -42,18 +41,6 @@ class BrakingSets:
 def prepare(station: Station, profile: str | Profile) -> BrakingSets:
     """Draw both sealed sets (timed) and check them against the cached sets the optimizers read.
 
-    Parameters
-    ----------
-    station : Station
-        The station whose braking generator draws the sets.
-    profile : str or Profile
-        The profile that sets the sizes and the seed.
-
-    Returns
-    -------
-    BrakingSets
-        The sets, the cache key and the drawing time (s).
-
     Raises
     ------
     RuntimeError
@@ -71,33 +58,15 @@ def prepare(station: Station, profile: str | Profile) -> BrakingSets:
 
 
 def set_statistics(sets: BrakingSets) -> dict[str, dict]:
-    """Daily braking of each set and its share of service steps without braking.
-
-    Parameters
-    ----------
-    sets : BrakingSets
-        The two sealed sets.
-
-    Returns
-    -------
-    dict
-        By role (``optimization``, ``assessment``): :func:`ems_core.scenarios.summary` (kWh, shares).
-    """
+    """Daily braking of each set and its share of service steps without braking: :func:`ems_core.scenarios.summary` by role."""
     return {s.role: scenarios.summary(s, sets.station.inputs.trains_per_h) for s in (sets.opt, sets.ass)}
 
 
 def select_form(opt: ScenarioSet) -> dict:
     """Uncentred against centred fit, scored one step ahead on a held-out part of the optimization set.
 
-    Parameters
-    ----------
-    opt : ScenarioSet
-        The optimization set.
-
-    Returns
-    -------
-    dict
-        :func:`ems_core.studies.law_selection.compare_forms`: each form's a and held-out errors (kWh², log).
+    It returns :func:`ems_core.studies.law_selection.compare_forms`: each form's a and held-out
+    errors (kWh², log).
 
     Raises
     ------
@@ -112,37 +81,16 @@ def select_form(opt: ScenarioSet) -> dict:
 
 
 def form_rows(forms: dict) -> list[dict]:
-    """The held-out comparison of :func:`select_form`, one row a form.
-
-    Parameters
-    ----------
-    forms : dict
-        What :func:`select_form` returned.
-
-    Returns
-    -------
-    list of dict
-        ``form``, ``a``, ``held_out_mse_kwh2`` (kWh²) and ``held_out_mse_log``.
-    """
+    """The held-out comparison of :func:`select_form`, one row a form: ``form``, ``a``, ``held_out_mse_kwh2`` (kWh²), ``held_out_mse_log``."""
     return [{"form": name, "a": forms[name]["a"], "held_out_mse_kwh2": forms[name]["mse_kwh2"],
              "held_out_mse_log": forms[name]["mse_log"]} for name in FORMS]
 
 
 def select_forecast(opt: ScenarioSet, horizon: int) -> dict:
-    """Mean, median and per-step profile forecasts over the MPC horizon, scored on held-out scenarios.
+    """Mean, median and per-step profile forecasts over the MPC ``horizon`` (steps), scored on held-out scenarios.
 
-    Parameters
-    ----------
-    opt : ScenarioSet
-        The optimization set.
-    horizon : int
-        The MPC horizon (steps).
-
-    Returns
-    -------
-    dict
-        :func:`ems_core.studies.law_selection.compare_forecasts` (errors in kWh and kWh²), and
-        ``seconds``, the time the comparison took (s).
+    It returns :func:`ems_core.studies.law_selection.compare_forecasts` (errors in kWh and kWh²)
+    and ``seconds``, the time the comparison took (s).
 
     Raises
     ------
@@ -161,15 +109,7 @@ def select_forecast(opt: ScenarioSet, horizon: int) -> dict:
 def forecast_rows(fc: dict) -> list[dict]:
     """The forecast comparison of :func:`select_forecast`, one row a statistic.
 
-    Parameters
-    ----------
-    fc : dict
-        What :func:`select_forecast` returned.
-
-    Returns
-    -------
-    list of dict
-        ``statistic``, ``rmse_kwh``, ``mae_kwh``, ``horizon_total_bias_kwh``, ``horizon_total_rmse_kwh``.
+    Its columns: ``statistic``, ``rmse_kwh``, ``mae_kwh``, ``horizon_total_bias_kwh``, ``horizon_total_rmse_kwh``.
     """
     return [{"statistic": k, "rmse_kwh": float(np.sqrt(fc[k]["mse"])), "mae_kwh": fc[k]["mae"],
              "horizon_total_bias_kwh": fc[k]["total_bias_kwh"], "horizon_total_rmse_kwh": fc[k]["total_rmse_kwh"]}
@@ -178,27 +118,16 @@ def forecast_rows(fc: dict) -> list[dict]:
 
 def write_record(sets: BrakingSets, out_dir: str | Path, *, fits: dict[str, LogAR1], forms: dict, kmeans: dict,
                  forecasts: dict) -> Path:
-    """Write ``braking_laws.json``, what notebook 02 found, into a folder.
+    """Write ``braking_laws.json``, what notebook 02 found, into ``out_dir``, and return its path.
 
     Parameters
     ----------
-    sets : BrakingSets
-        The sealed sets of :func:`prepare`.
-    out_dir : str or Path
-        The folder to write into.
     fits : dict of LogAR1
         Both forms fitted on the whole optimization set, by name (``uncentred``, ``centred``).
-    forms : dict
-        What :func:`select_form` returned.
+    forms, forecasts : dict
+        What :func:`select_form` and :func:`select_forecast` returned.
     kmeans : dict
         The k-means law's ``n_atoms``, ``max_abs_step_mean_error_kwh`` (kWh) and ``seconds`` (s).
-    forecasts : dict
-        What :func:`select_forecast` returned.
-
-    Returns
-    -------
-    Path
-        The file written.
     """
     law = fits[FORM_USED]
     reduced = {k: {m: forecasts[k][m] for m in ("mse", "mae", "total_bias_kwh", "total_rmse_kwh")}
@@ -229,14 +158,7 @@ def write_record(sets: BrakingSets, out_dir: str | Path, *, fits: dict[str, LogA
 
 
 def log_autocorrelation(opt: ScenarioSet, max_lag: int = 10) -> dict[str, np.ndarray]:
-    """Autocorrelation of log W over pairs of positive values, at lags 1 to ``max_lag``.
-
-    Parameters
-    ----------
-    opt : ScenarioSet
-        The optimization set (kWh per step).
-    max_lag : int
-        The largest lag (steps).
+    """Autocorrelation of log W over pairs of positive values, at lags 1 to ``max_lag`` (steps).
 
     Returns
     -------
@@ -261,17 +183,9 @@ def log_autocorrelation(opt: ScenarioSet, max_lag: int = 10) -> dict[str, np.nda
 
 
 def residuals_standardized(law: LogAR1) -> np.ndarray:
-    """Residuals z_t minus their step's mean, pooled over steps with memory, divided by their std.
+    """Residuals z_t minus their step's mean, pooled over steps with memory, divided by their std (no unit).
 
-    Parameters
-    ----------
-    law : LogAR1
-        A fitted log-AR(1).
-
-    Returns
-    -------
-    ndarray
-        The standardized residuals (no unit), steps with fallback residuals left out.
+    Steps with fallback residuals are left out.
     """
     parts = []
     for t in range(1, law.n_steps + 1):
@@ -287,10 +201,6 @@ def empirical_conditional_mean(opt: ScenarioSet, t: int, n_bins: int = 8) -> dic
 
     Parameters
     ----------
-    opt : ScenarioSet
-        Scenarios of the optimization set (kWh per step).
-    t : int
-        The step of W_t.
     n_bins : int
         Quantile bins of the positive values of W_{t-1}, after the bin of zero.
 

@@ -1,20 +1,9 @@
 """The value-of-information ladder, from notebook 05's assessment.
 
-Each rung knows more about the braking to come than the one before:
-
-* the reference case recovers nothing;
-* the greedy rule uses what brakes now and stores what the station cannot take;
-* MPC plans on a point forecast from the last observation;
-* SDPO plans on the braking's law, step by step, forgetting the last observation;
-* SDPA plans on the law conditional on the last observation;
-* perfect foresight knows the whole day in advance (the clairvoyant bracket's plan,
-  the upper end of the bracket on the clairvoyant optimum).
-
-Nothing is recomputed: the per-scenario money costs are read from the assessment's
-``per_scenario_metrics.csv.gz`` (written by :func:`ems_core.report.write_all`, to 9
-significant digits). Every rung's saving against the reference, and every rung's gain
-over the one below, is a mean over the same sealed scenarios with its paired Student
-95 % interval (:func:`ems_core.studies.runner.paired_interval`, the report's rule).
+Reference → greedy → MPC → SDPO → SDPA → perfect foresight (the bracket's plan): each rung
+knows more of the braking to come. Nothing is recomputed: the costs are read from notebook 05's
+``per_scenario_metrics.csv.gz``, every saving and gain paired with its Student 95 % interval
+(:func:`ems_core.studies.runner.paired_interval`). docs/beyond.md, "The value-of-information ladder".
 """
 
 from __future__ import annotations
@@ -81,8 +70,10 @@ def ladder_rows(costs: dict[str, np.ndarray], strategies=LADDER) -> list[dict]:
 
 
 def run(station: Station, profile: str, out_dir: str | Path, *, source_dir: str | Path | None = None) -> dict:
-    """Read notebook 05's per-scenario costs (``source_dir``, default the station's figures folder),
-    write ``voi_ladder.{json,csv,md}``; return the JSON's content."""
+    """Read notebook 05's per-scenario costs and write ``voi_ladder.{json,csv,md}``; return the JSON's content.
+
+    ``source_dir`` defaults to the station's figures folder.
+    """
     src = Path(source_dir) if source_dir is not None else paths.figures_dir(profile, station.run_tag)
     costs = read_costs(src / METRICS_FILE)
     rows = ladder_rows(costs)

@@ -1,12 +1,8 @@
 """The model-selection study of the braking laws: which log-AR(1) form, which forecast statistic.
 
-Both choices of :mod:`ems_core.laws.fitted`, :data:`~ems_core.laws.fitted.OPTIMIZER_CENTRED`
-and :data:`~ems_core.laws.fitted.FORECAST_STATISTIC`, are measured here out of
-sample: the laws are fitted on the first part of the optimization set and
-scored on its held-out rest (:func:`~ems_core.laws.holdout.holdout_split`); the
-assessment set is never read. Notebook 02 runs :func:`compare_forms` and
-:func:`compare_forecasts` on the profile's optimization set, records their
-results in ``braking_laws.json`` and fails if a measurement contradicts a choice.
+:func:`compare_forms` and :func:`compare_forecasts` measure the choices
+:data:`~ems_core.laws.fitted.OPTIMIZER_CENTRED` and :data:`~ems_core.laws.fitted.FORECAST_STATISTIC`
+out of sample, on the held-out part of the optimization set. docs/laws.md, "Choosing a law's options".
 """
 
 from __future__ import annotations
@@ -22,10 +18,9 @@ from ems_core.scenarios import ScenarioSet, require_optimization
 def one_step_scores(law: LogAR1, held_out: ScenarioSet) -> dict[str, float]:
     """One-step-ahead errors of ``law`` on held-out scenarios (of the optimization set).
 
-    ``mse_kwh2``: mean squared error of the conditional mean E[W_t | W_{t-1}]
-    over every pair (t-1, t) where step t has braking in some scenario
-    (zero rule included). ``mse_log``: mean squared error of the conditional
-    mean of log W_t (``a log w + mean z_t``) over pairs of positive values.
+    ``mse_kwh2``: of the conditional mean E[W_t | W_{t-1}] over every pair (t-1, t) where step t
+    has braking in some scenario (zero rule included); ``mse_log``: of the conditional mean of
+    log W_t (``a log w + mean z_t``) over pairs of positive values.
     """
     require_optimization(held_out)
     W = held_out.braking_kwh
@@ -60,13 +55,11 @@ def compare_forecasts(opt_set: ScenarioSet, horizon: int, *, holdout_fraction: f
                       seed: int = MEDIAN_SEED) -> dict[str, Any]:
     """Mean against median forecast on held-out optimization scenarios, per lead 1..horizon.
 
-    Origins t every ``origin_every`` steps (where step t+1 can have braking);
-    for each, both forecasts of W_{t+1..t+h} from the observed W_t; errors
-    against the realized values: MSE and MAE per lead, and the error of the
-    horizon total (the energy the battery could store). The median is
-    computed from ``n_paths`` simulated paths per start (vectorised).
-    ``"profile"`` is a reference: the per-step mean of the fit part, whatever
-    W_t (what a = 0 would forecast); it does not enter the mean/median verdict.
+    From origins every ``origin_every`` steps (where step t+1 can have braking), both forecasts
+    of W_{t+1..t+h} from the observed W_t are scored against the realized values: MSE and MAE
+    per lead, and the error of the horizon total (the energy the battery could store). The
+    median comes from ``n_paths`` simulated paths per start. ``"profile"``, the per-step mean
+    of the fit part whatever W_t (a = 0), is a reference outside the mean/median verdict.
     """
     fit_part, held = holdout_split(opt_set, holdout_fraction)
     law = fit_log_ar1(fit_part, centred=centred)

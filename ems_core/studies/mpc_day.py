@@ -25,22 +25,10 @@ from ems_core.station import Station
 
 
 def first_decisions(data: HorizonData, plans: dict[str, Plan], n: int) -> list[dict]:
-    """The plans of one horizon side by side.
+    """The plans of one horizon side by side, one row a solver, as text.
 
-    Parameters
-    ----------
-    data : HorizonData
-        The horizon they solve.
-    plans : dict of str to Plan
-        Each solver's plan of it.
-    n : int
-        How many first steps to show (the ones the controller plays, N_mpc).
-
-    Returns
-    -------
-    list of dict
-        One row per solver: status, predicted Σ L_t (€) and its money part (€), the first ``n``
-        battery powers (kW) and modes, as text.
+    A row holds the status, the predicted Σ L_t (€) and its money part (€), and the first ``n``
+    battery powers (kW) and modes (the steps the controller plays, N_mpc).
     """
     return [{"solver": name, "status": p.status, "objective_eur": p.objective, "money_eur": p.money_eur(data.price),
              "first_battery_kw": " ".join(f"{u:+.2f}" for u in p.battery_kw[:n]),
@@ -61,8 +49,7 @@ class OneDay:
     meta: dict = field(default_factory=dict)
 
     def costs(self) -> list[dict]:
-        """One row per strategy (criterion, money, discomfort, energy, PM10, saving, decision time),
-        then the bracket's lower bound of the clairvoyant optimum."""
+        """One row per strategy (criterion, money, discomfort, energy, PM10, saving, decision time), then the bracket's lower bound."""
         rows = []
         ref = self.trajectories["reference"]
         for name, tr in self.trajectories.items():
@@ -86,8 +73,6 @@ def one_day(station: Station, profile: Profile | str, braking_kwh, mpc: MpcPolic
 
     Parameters
     ----------
-    station : Station
-        The station the MPC played.
     profile : Profile or str
         The profile (its bracket settings; recorded).
     braking_kwh : array_like, shape (T+1,)
@@ -98,10 +83,6 @@ def one_day(station: Station, profile: Profile | str, braking_kwh, mpc: MpcPolic
         What :func:`ems_core.policies.run_day` returned for it.
     scenario : str
         Which scenario, for the tables' titles.
-
-    Returns
-    -------
-    OneDay
     """
     prof = get_profile(profile) if isinstance(profile, str) else profile
     w = np.asarray(braking_kwh, dtype=float)
@@ -129,13 +110,10 @@ def write_day_costs(day: OneDay, out_dir: str | Path) -> tuple[Path, Path, Path]
 
 
 def solver_days(station: Station, profile: Profile | str, braking_kwh, solvers=SOLVERS) -> list[dict]:
-    """The same MPC day with each solver.
+    """The same MPC day with each solver, one row each.
 
-    Returns
-    -------
-    list of dict
-        One row per solver: :meth:`MpcPolicy.summary`, the day's wall time (s) and objective (€),
-        and every solve's time (ms, ``solve_times_ms``).
+    A row holds :meth:`MpcPolicy.summary`, the day's wall time (s) and objective (€), and every
+    solve's time (ms, ``solve_times_ms``).
     """
     prof = get_profile(profile) if isinstance(profile, str) else profile
     fc = default_forecaster(station, prof)

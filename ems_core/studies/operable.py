@@ -1,38 +1,8 @@
 """Operable policies (notebook 07): what a switching cost, a minimum dwell and battery wear change.
 
-The paper's model charges nothing for a change of ventilation mode nor for cycling the
-battery. The station's operating costs (``ventilation.switch_cost_eur``,
-``ventilation.min_dwell_steps``, ``battery.wear_cost_eur_per_kwh``; docs/station.md)
-add them to every strategy's objective. This study runs three experiments on the
-station given (pass the tuned one, :func:`ems_core.tuning.tuned_station`, so that λ is
-the assessment's):
-
-1. **Switching sweep**: each switching cost of :attr:`OperableSettings.switch_costs_eur`
-   (no dwell, no wear); per strategy, the ventilation switches a day against the money
-   and the mean PM10.
-2. **Wear sweep**: wear costs at multiples of :func:`realistic_wear_cost` (the example pack
-   of docs/station.md); per strategy, the battery's equivalent full cycles a day against
-   the money.
-3. **Equal dwell**: SDP and MPC with the same minimum dwell
-   (:attr:`OperableSettings.dwell_steps`) and no switching cost, MPC with its usual
-   ventilation blocks and with finer ones (:attr:`OperableSettings.mpc_fine_block_steps`),
-   so that its held blocks are no longer what keeps its fans steady. Every strategy is
-   compared with MPC on the same scenarios (paired differences, Student 95 % intervals).
-
-Strategies run on the first :attr:`OperableSettings.n_scenarios` scenarios of the sealed
-assessment set (its scenarios are independent draws, so the first n are a fair
-subsample), the same for every cell, against the reference case (high airflow, battery
-idle, no braking recovered). The SDP value functions are solved without the cache
-(each cell is another station: the cache would overwrite the assessment's files), the
-laws and the MPC forecaster are fitted once on the optimization set. "Money" is the
-electricity bill (``Trajectory.cost_eur``); the switching and wear charges are
-reported apart, and the criterion (what every strategy minimizes) is bill + λ·PM10 +
-charges.
-
-A solve with the mode in the state holds 2d value arrays (:mod:`ems_core.sdp.solve`);
-SDPA with a 10-step dwell on the paper grid would need 28 GB, so the equal-dwell SDPA
-runs on the coarser :attr:`OperableSettings.sdpa_dwell_grid`, with and without the
-dwell, and is compared with itself as well as with MPC.
+Three experiments on the station given (pass the tuned one, :func:`ems_core.tuning.tuned_station`):
+a switching-cost sweep, a wear-cost sweep, and SDP against MPC under the same minimum dwell.
+docs/beyond.md, "Notebook 07: operable policies".
 """
 
 from __future__ import annotations
@@ -62,6 +32,8 @@ def realistic_wear_cost() -> float:
 
 @dataclass(frozen=True)
 class OperableSettings:
+    """The sizes of notebook 07's experiments in one profile."""
+
     n_scenarios: int  # first scenarios of the sealed assessment set, the same for every cell
     switch_costs_eur: tuple[float, ...]  # the switching sweep (0 first: the paper's model)
     wear_multiples: tuple[float, ...]  # the wear sweep, in multiples of realistic_wear_cost() (0 first)
@@ -84,6 +56,7 @@ LABELS = {"reference": "Reference", "sdpo": "SDPO", "sdpa": "SDPA", "mpc": "MPC"
 
 
 def settings_for(profile: str | Profile) -> OperableSettings:
+    """The :data:`SETTINGS` of a profile or its name."""
     name = profile if isinstance(profile, str) else profile.name
     return SETTINGS[name]
 
@@ -183,8 +156,10 @@ def summary(m: dict, ref: dict) -> dict:
 
 def run(station: Station, profile: str | Profile, out_dir: str | Path, *, settings: OperableSettings | None = None,
         strategies: tuple[str, ...] = STRATEGIES) -> dict:
-    """Run the three experiments; write ``operable.json``, ``operable_{switching,wear,dwell}.{csv,md}``
-    and ``operable_note.md`` into ``out_dir``; return the JSON's content."""
+    """Run the three experiments, write their JSON, tables and note into ``out_dir``, and return the JSON's content.
+
+    The files are ``operable.json``, ``operable_{switching,wear,dwell}.{csv,md}`` and ``operable_note.md``.
+    """
     prof = get_profile(profile) if isinstance(profile, str) else profile
     cfg = settings or settings_for(prof)
     out_dir = Path(out_dir)

@@ -1,12 +1,8 @@
 """The money–PM10 Pareto front over λ, for SDPO and MPC.
 
-λ (the price of PM10 discomfort, €·m³/µg per step) trades money against air quality.
-The assessment fixes it by a rule (:mod:`ems_core.tuning`: the smallest λ of
-:data:`ems_core.tuning.LAMBDA_GRID` keeping SDPO's mean PM10 within a tolerance of the
-reference's); here every λ of that grid is run, for SDPO and MPC, on a seeded subsample
-of the sealed assessment set (:func:`ems_core.studies.runner.assessment_subsample`),
-and each strategy's points are marked efficient when no other λ of the same strategy
-gives both a lower mean money cost and a lower mean PM10. The chosen λ is marked.
+Every λ of :data:`ems_core.tuning.LAMBDA_GRID` (€·m³/µg per step) is run for SDPO and MPC on
+a seeded subsample of the sealed assessment set; a point is efficient when no other λ of the
+same strategy beats it on both mean money and mean PM10. docs/beyond.md, "The money–PM10 Pareto front".
 """
 
 from __future__ import annotations

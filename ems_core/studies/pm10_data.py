@@ -1,36 +1,8 @@
 """Measured PM10 at Châtelet: the ``air`` data set of the R package ks, against the model.
 
-The data. The R package ks ships ``air``: hourly air-quality measurements from
-1 January 2013 to 31 December 2016 in the Châtelet underground train station, Paris
-(one row an hour: date, time, NO, NO₂, PM10, CO₂, temperature, humidity). Debian packages ks
-as ``r-cran-ks``; the file is ``usr/lib/R/site-library/ks/data/air.RData`` inside the
-``.deb``. :func:`fetch_air_data` (``python -m ems_core fetch-data``) downloads a
-``.deb`` of :data:`DEB_SOURCES`, checks its SHA-256, takes the file out (a ``.deb`` is an
-``ar`` archive, read by :func:`read_ar`, holding ``data.tar.xz``, read by :mod:`tarfile`),
-checks the file's own SHA-256 (:data:`AIR_RDATA_SHA256`, the same in every source) and
-keeps it as ``build/data/ks_air.RData``. :func:`load_air` reads it with the ``rdata``
-package (no R needed).
-
-Conventions. A record stamped ``HH:00`` is taken as the mean of the hour that *ends*
-then: each date's records run from 01:00 to 00:00 of the next date. The ks
-documentation gives the PM10 unit as ppm; values in the hundreds are mass
-concentrations in µg/m³, and we read them so. Missing values stay missing.
-
-The comparison. :func:`weekday_profile` is the mean (and quartiles) over Monday-to-Friday
-hours of each hour of the day (by the hour's start); :func:`model_hourly` is the
-model's reference day (high airflow all day, paper §V-A) averaged per hour the same
-way. :func:`compare` gives their correlation, root-mean-square difference and the mean
-of the hours in which the station's timetable runs no train (the night).
-
-The fit. :func:`fit_pm10` fits, by least squares on the 24 hourly means, the
-generation α (``air.generation_ug_h_per_m3``), the piston-effect exchange β
-(``air.natural_ventilation_per_train``) and the baseline of the air the station
-draws in (``timetable.outdoor_base_ugm3``), with c_0 at the periodic steady state.
-Since no train runs at night in the model, its only night source is that air: a
-fitted baseline far above the outdoor PM10 of Paris says that the measured station
-has a night-time source the paper's model lacks. :func:`night_source_ugm3_per_h`
-gives the constant source that would hold the measured night mean with the station's
-own outdoor air.
+:func:`fetch_air_data` (``python -m ems_core fetch-data``) downloads and checks the file,
+:func:`load_air` reads it, :func:`compare` and :func:`fit_pm10` set it against the model's
+reference day. The data, their conventions and the fit: docs/beyond.md, "Measured PM10 at Châtelet".
 """
 
 from __future__ import annotations
@@ -74,6 +46,7 @@ class DataUnavailable(RuntimeError):
 
 
 def data_dir() -> Path:
+    """The folder of downloaded data, ``build/data/``, created on demand."""
     d = paths.BUILD_DIR / "data"
     d.mkdir(parents=True, exist_ok=True)
     return d
@@ -85,6 +58,7 @@ def air_path() -> Path:
 
 
 def sha256_of(data: bytes) -> str:
+    """The SHA-256 of ``data``, in hex."""
     return hashlib.sha256(data).hexdigest()
 
 
@@ -96,9 +70,9 @@ AR_MAGIC = b"!<arch>\n"
 def read_ar(data: bytes) -> dict[str, bytes]:
     """Members of a Unix ``ar`` archive (the common format of ``.deb`` files), by name.
 
-    The format: the magic ``!<arch>\\n``, then for each member a 60-byte header (name
-    16, mtime 12, uid 6, gid 6, mode 8, size 10, the two bytes backquote-newline) and
-    its data, padded to an even length. GNU's trailing ``/`` on names is dropped.
+    The magic ``!<arch>\\n``, then for each member a 60-byte header (name 16, mtime 12, uid 6,
+    gid 6, mode 8, size 10, backquote-newline) and its data, padded to an even length; GNU's
+    trailing ``/`` on names is dropped.
     """
     if not data.startswith(AR_MAGIC):
         raise ValueError("not an ar archive (a .deb starts with '!<arch>')")
@@ -148,12 +122,16 @@ def _download(url: str, timeout_s: float) -> bytes:
 
 
 def fetch_air_data(*, force: bool = False, sources=None, timeout_s: float = 60.0) -> Path:
-    """The checked data file, downloaded and extracted if it is not already kept (see the module doc).
+    """The checked data file, downloaded and extracted if it is not already kept (docs/beyond.md).
 
     Each source of ``sources`` (default :data:`DEB_SOURCES`), a pair (URL, SHA-256 of the
     ``.deb``), is tried in turn; a download whose SHA-256 differs from its source's,
-    or whose data file differs from :data:`AIR_RDATA_SHA256`, is refused. Raises
-    :class:`DataUnavailable` with every source's reason when none gives the file.
+    or whose data file differs from :data:`AIR_RDATA_SHA256`, is refused.
+
+    Raises
+    ------
+    DataUnavailable
+        With every source's reason, when none gives the file.
     """
     dest = air_path()
     if dest.is_file() and not force:
@@ -265,6 +243,7 @@ def _with(station: Station, x) -> Station:
 
 @dataclass(frozen=True)
 class Pm10Fit:
+    """What :func:`fit_pm10` found: the fitted station, its values, and the fit's residual."""
     station: Station  # the fitted alternative (provenance says so)
     values: dict  # dotted name -> fitted value
     start: dict  # dotted name -> the station's own value
@@ -300,9 +279,11 @@ def fit_pm10(station: Station, measured_hourly_ugm3: np.ndarray) -> Pm10Fit:
 
 
 def night_source_ugm3_per_h(station: Station, night_mean_ugm3: float) -> float:
-    """The constant PM10 source (µg/m³ per hour) that holds ``night_mean_ugm3`` at night
-    (no train, high airflow) with the station's own outdoor air: (k + δ)·c − k·c^o, with k the
-    fans' air changes per hour and c^o the night mean of the outdoor profile."""
+    """The constant PM10 source (µg/m³ per hour) that holds ``night_mean_ugm3`` at night with the station's outdoor air.
+
+    At night (no train, high airflow) it is (k + δ)·c − k·c^o, with k the fans' air changes per
+    hour and c^o the night mean of the outdoor profile.
+    """
     st, air = station, station.air
     k = st.ventilation.efficiency_m3_per_kwh / air.volume_m3 * st.ventilation.powers_kw[1]
     hours = night_hours(st)

@@ -1,19 +1,9 @@
 """Robustness to the noise model: strategies designed on one braking law, assessed on another.
 
-Two stations that differ only in their braking generator, ``A`` (the study's station,
-by default the shipped one and its calibrated generator) and ``B`` (``A`` with the
-``[braking]`` section of another file, by default ``examples/braking_uncalibrated.toml``,
-the project's first, uncalibrated generator). Every strategy is designed on the
-optimization set of ``A`` or of ``B`` (its laws, forecasts and value functions), and
-every design is assessed on the sealed assessment scenarios of ``A`` and of ``B``, on
-the same seeded subsample of scenario numbers
-(:func:`ems_core.studies.runner.assessment_subsample`). λ is the same for both (the
-study station's).
-
-The cost of a misspecified law, per strategy and assessment law, is the paired mean
-daily money cost of the design on the *other* law minus that of the design on the
-*right* one, with its Student 95 % interval: > 0 means that the wrong law costs money.
-The greedy rule fits nothing, so its cost is zero by construction: a control.
+Two stations differ only in their braking generator; each strategy is designed on both
+optimization sets and assessed on both sealed sets, on the same subsample and λ. The cost of a
+misspecified law is the paired mean daily cost of the design on the other law minus that on the
+right one (> 0: the wrong law costs money). docs/beyond.md, "Robustness to the noise model".
 """
 
 from __future__ import annotations

@@ -1,26 +1,9 @@
 """Run strategies on a few scenarios for many stations: the engine of notebook 06's studies.
 
-The assessment (:mod:`ems_core.assess`) runs every strategy of *one* station on every
-sealed scenario; the studies of notebook 06 run *many* stations (battery sizes, prices
-of PM10, braking laws), each on a subsample. Two things then differ, and this module
-does them:
-
-* the braking laws are fitted once per optimization set and process
-  (:func:`ems_core.sdp.build.fit_laws`), not once per station: a station's battery or
-  λ does not change its optimization set;
-* the value functions are solved without the shared value-function cache
-  (``cache=False``), so that a study's stations never overwrite the cached solve of the
-  station the other notebooks use, and two workers never write the same cache file.
-
-Otherwise a job is what an assessment chunk is: the policy built by the assessment's
-own builders (:data:`RUNNABLE`), played day by day by :func:`ems_core.policies.run_day`,
-re-simulated by :func:`ems_core.dynamics.simulate` and measured by
-:func:`ems_core.assess.metrics_of`. Results are cached as ``.npz`` files keyed by the
-assessment's chunk key (station, the profile settings the strategy reads, its builder's
-code), the scenarios and this module's code, and written atomically; a rerun reads them.
-
-The subsample of every study is :func:`assessment_subsample`: a seeded draw, without
-replacement, from the sealed assessment set.
+A job is what an assessment chunk is (the assessment's builders, :func:`ems_core.policies.run_day`,
+:func:`ems_core.assess.metrics_of`), but the laws are fitted once per optimization set and
+process and the value functions are solved uncached; results are cached per job, and every study
+plays :func:`assessment_subsample`. docs/beyond.md, "How the studies run".
 """
 
 from __future__ import annotations

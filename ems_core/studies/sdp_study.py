@@ -1,8 +1,7 @@
 """The tables of notebook 03: the policies' grids, the refinement of the grids, the times beside the paper's.
 
-The notebook fits the laws, solves a small SDPO and builds the profile's SDPO and SDPA in its
-own cells; these functions tabulate what it built (CSV and Markdown, and JSON where useful).
-The method is described in ``docs/sdp.md``.
+The notebook builds the policies in its own cells; these functions tabulate what it built
+(CSV and Markdown, and JSON where useful). The method: docs/sdp.md.
 """
 
 from __future__ import annotations
@@ -21,70 +20,27 @@ from ems_core.station import Station
 
 
 def step_of_hour(station: Station, hour: float) -> int:
-    """The decision step that starts at a given hour of the day.
-
-    Parameters
-    ----------
-    station : Station
-        The station (its step Δ and number of steps T).
-    hour : float
-        The hour (h), taken modulo the day.
-
-    Returns
-    -------
-    int
-        The step t in 0..T-1 that starts at ``hour``.
-    """
+    """The decision step t in 0..T-1 that starts at ``hour`` (h, taken modulo the day)."""
     return int(round(hour / station.dt_h)) % station.n_steps
 
 
 def policy_rows(*policies) -> list[dict]:
-    """One row a policy: its grid sizes, the offline time of its value functions, whether from the cache.
-
-    Parameters
-    ----------
-    *policies : SdpoPolicy or SdpaPolicy
-        Built policies.
-
-    Returns
-    -------
-    list of dict
-        ``method``, the grid sizes (points), ``offline_s`` (s) and ``from_cache``.
-    """
+    """One row a built policy: its grid sizes (points), the offline time of its value functions (s), whether from the cache."""
     return [{"method": p.name, **p.result.grids.sizes(), "offline_s": p.offline_time_s, "from_cache": p.result.from_cache}
             for p in policies]
 
 
 def grid_rows(grids: Grids) -> list[dict]:
-    """Each axis of the grids: its number of points, its first and last values.
-
-    Parameters
-    ----------
-    grids : Grids
-        The grids of a solve.
-
-    Returns
-    -------
-    list of dict
-        ``grid`` (its name and unit), ``points``, ``min`` and ``max``.
-    """
+    """Each axis of the grids: its name and unit, its number of points, its first and last values."""
     axes = [("SoC (kWh)", grids.soc_kwh), ("PM10 (µg/m³)", grids.pm10_ugm3), ("u^b offline (kW)", grids.ub_kw),
             ("u^b online (kW)", grids.ub_online_kw), ("w (kWh)", grids.w_kwh)]
     return [{"grid": name, "points": a.size, "min": float(a[0]), "max": float(a[-1])} for name, a in axes]
 
 
 def refinement_specs(profile: Profile) -> list[SdpGrid]:
-    """SDPO grids from coarse to twice the profile's grid along every axis.
+    """SDPO grids from coarse to twice the profile's grid along every axis (1/4, 1/2, 1 and 2 of its intervals).
 
-    Parameters
-    ----------
-    profile : Profile
-        The profile whose grid is scaled by 1/4, 1/2, 1 and 2 (in intervals).
-
-    Returns
-    -------
-    list of SdpGrid
-        The grids, coarse first; each keeps 0 on the battery-power grid (an odd count of powers).
+    Each keeps 0 on the battery-power grid (an odd count of powers).
     """
     g = profile.sdp
 
@@ -130,25 +86,17 @@ def _refine_sdpa(station: Station, profile: Profile, opt_set, law) -> list[dict]
 def refinement_table(station: Station, profile: Profile, opt_set, laws: tuple, out_dir: str | Path) -> list[dict]:
     """V_0 at (s_0, c_0) as the grids are refined: SDPO along (SoC, PM10, u^b), SDPA along w.
 
-    Written as ``sdp_grid_refinement.{csv,md}``.
+    Written as ``sdp_grid_refinement.{csv,md}``, one row a solve: method, grid sizes,
+    ``V0_eur`` (€), ``solve_s`` (s), ``V0_minus_finest_eur`` (€).
 
     Parameters
     ----------
     station : Station
         The station of the assessment (its λ chosen).
-    profile : Profile
-        The profile whose grid is refined.
     opt_set : ScenarioSet
         The optimization set: the w grids and the values w_0 that SDPA's V_0 is averaged over.
     laws : tuple
         (μ_of, the log-AR(1)) of :func:`ems_core.sdp.fit_laws`.
-    out_dir : str or Path
-        The folder to write into.
-
-    Returns
-    -------
-    list of dict
-        One row a solve: method, grid sizes, ``V0_eur`` (€), ``solve_s`` (s), ``V0_minus_finest_eur`` (€).
     """
     law_of, law = laws
     rows = _refine_sdpo(station, profile, law_of) + _refine_sdpa(station, profile, opt_set, law)
@@ -163,21 +111,9 @@ def refinement_table(station: Station, profile: Profile, opt_set, laws: tuple, o
 
 
 def time_online(policy, station: Station, scenarios: np.ndarray) -> dict:
-    """Wall time of every ``decide`` call of a policy in closed loop on a few scenarios.
+    """Wall time of every ``decide`` call of a policy in closed loop on a few scenarios (kWh per step, a day a row).
 
-    Parameters
-    ----------
-    policy : Policy
-        The policy to time.
-    station : Station
-        The station it runs on.
-    scenarios : ndarray
-        Braking scenarios, one day a row (kWh per step).
-
-    Returns
-    -------
-    dict
-        Mean, median, 99th percentile and largest decision time (ms), and the number of decisions.
+    It gives the mean, median, 99th percentile and largest decision time (ms), and the number of decisions.
     """
     from ems_core.policies import run_day
 
@@ -188,18 +124,7 @@ def time_online(policy, station: Station, scenarios: np.ndarray) -> dict:
 
 
 def paper_offline_s(method: str) -> float:
-    """The paper's offline time of a method, read from Table I.
-
-    Parameters
-    ----------
-    method : str
-        ``"SDPO"``, ``"SDPA"`` or ``"MPC"`` (any case).
-
-    Returns
-    -------
-    float
-        The time (s) that Table I gives in its ``3h47`` form.
-    """
+    """The paper's offline time (s) of ``"SDPO"``, ``"SDPA"`` or ``"MPC"`` (any case), read from Table I's ``3h47`` form."""
     hours, _, minutes = paper.TABLE_I[method.lower()]["offline"].partition("h")
     return 3600.0 * int(hours) + 60.0 * int(minutes)
 
@@ -210,27 +135,15 @@ def timing_table(policies, station: Station, profile: Profile, sets: tuple, out_
 
     Offline is the solve time recorded when the value functions were computed (tabulation of
     the laws and backward induction); online is the wall time of each ``decide`` call in closed
-    loop on the first ``n_days`` assessment scenarios.
+    loop on the first ``n_days`` assessment scenarios. One row a policy: ``offline_s`` (s),
+    online median and 99th percentile (ms), the paper's.
 
     Parameters
     ----------
     policies : sequence of SdpoPolicy or SdpaPolicy
         The built policies; the grids recorded are the last one's.
-    station : Station
-        The station they run on.
-    profile : Profile
-        The profile they were built for.
     sets : tuple
         (optimization set, assessment set); only the assessment set's first days are played.
-    out_dir : str or Path
-        The folder to write into.
-    n_days : int
-        Assessment scenarios played to time the decisions.
-
-    Returns
-    -------
-    list of dict
-        One row a policy: ``offline_s`` (s), online median and 99th percentile (ms), the paper's.
     """
     opt_set, assess_set = sets
     rows = []

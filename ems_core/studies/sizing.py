@@ -1,34 +1,9 @@
 """Battery sizing and payback: SDPO on a grid of capacity × power, priced as an investment.
 
-Each cell of the grid is the study's station with another battery
-(:func:`battery_of`: the SoC window and the initial SoC keep their shares of the
-capacity, the power bounds their ratio), λ held at the value tuned for the station as
-given (re-tuning it per size would mix two effects), and SDPO solved on the profile's
-grids with the laws of the station's optimization set. Every cell runs on the same
-seeded subsample of the sealed assessment set (:func:`ems_core.studies.runner.assessment_subsample`),
-so that two cells are compared scenario by scenario.
-
-Money, per cell:
-
-* the daily saving against the reference case (no battery, no braking recovered,
-  high airflow), its paired 95 % interval, and its exact split
-  (:func:`ems_core.assess.savings_split`) into braking used, ventilation and battery shift;
-* the storage's daily saving: against the same station and strategy with no storage (a
-  power bound of :data:`NO_STORAGE_POWER_KW`, the station check refusing zero), which
-  still uses braking energy as it comes, whenever the station's own load takes it, and
-  still switches its fans. This is what capacity and power buy, and what the payback is on;
-* per year, ``operating_days_per_year`` times that mean daily saving; the investment
-  ``price_eur_per_kwh × capacity + price_eur_per_kw × power``; the simple payback
-  ``investment / annual saving`` (infinite when nothing is saved); the net present value
-  ``−investment + annual saving × (1 − (1 + r)^−L) / r`` over a lifetime of ``L`` years at
-  the real discount rate ``r`` (``L`` itself when ``r = 0``); and the break-even price per
-  kWh, at which that value is zero;
-* beside it, the paper's framing, in which the battery is what recovers braking energy at
-  all ("the daily savings made possible by investing into a battery", §V-A): the payback
-  of the same investment on the whole saving but the ventilation's (``system_payback_years``).
-
-:class:`Economics` holds the prices and rates, each with its source in
-:data:`ECONOMICS_SOURCES` (``docs/beyond.md`` tells them).
+Each cell is the study's station with another battery (:func:`battery_of`), λ held, on the same
+seeded subsample of the sealed assessment set; per cell, the daily saving against the reference
+and against no storage, the payback, the NPV and the break-even price (:class:`Economics`,
+sources in :data:`ECONOMICS_SOURCES`). docs/beyond.md, "Battery sizing and payback".
 """
 
 from __future__ import annotations
@@ -93,6 +68,7 @@ EUR_PER_USD = 0.92
 
 @dataclass(frozen=True)
 class SizingGrid:
+    """The battery sizes of the grid and the scenarios each cell runs on."""
     capacities_kwh: tuple[float, ...]
     powers_kw: tuple[float, ...]  # the charge bound; the discharge bound keeps the station's ratio
     n_scenarios: int  # sealed assessment scenarios each cell runs on
@@ -122,6 +98,7 @@ def no_storage(station: Station) -> Station:
 
 
 def investment_eur(capacity_kwh: float, power_kw: float, econ: Economics) -> float:
+    """The investment (€): price per kWh × capacity + price per kW × power."""
     return econ.price_eur_per_kwh * capacity_kwh + econ.price_eur_per_kw * power_kw
 
 
@@ -154,6 +131,7 @@ def battery_of(station: Station, capacity_kwh: float, power_kw: float) -> Statio
 
 @dataclass
 class SizingResult:
+    """The grid's rows, its best cell, the station's own, and their comparison."""
     rows: list[dict]  # one per cell, the grid in reading order
     best: dict  # the cell of largest NPV
     default: dict  # the station's own battery
@@ -245,6 +223,7 @@ def _finite(x):
 
 
 def write(result: SizingResult, out_dir: str | Path, profile: str) -> None:
+    """Write ``sizing.{json,csv,md}`` and ``sizing_price_sensitivity.{csv,md}`` into ``out_dir``."""
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     data = {"rows": result.rows, "best": result.best, "default": result.default,

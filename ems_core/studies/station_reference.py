@@ -22,18 +22,10 @@ _NAMES = {
 
 
 def reference_case_rows(station: Station) -> list[dict]:
-    """The reference day's four figures beside the paper's, with the calibration's tolerance.
+    """The reference day's four figures beside the paper's, with the calibration's tolerance, one row a figure.
 
-    Parameters
-    ----------
-    station : Station
-        The station whose reference day (high airflow, battery idle, no braking) is tabulated.
-
-    Returns
-    -------
-    list of dict
-        One row a figure: ``figure``, ``paper``, ``ours`` (rounded to 3 decimals), ``tolerance``
-        and ``within`` (µg/m³, kWh or €, as the figure's name says).
+    The columns: ``figure``, ``paper``, ``ours`` (rounded to 3 decimals), ``tolerance`` and
+    ``within`` (µg/m³, kWh or €, as the figure's name says).
     """
     fig = reference_figures(station)
     targets, tol = ReferenceTargets(), ACCEPTED_TOLERANCE
@@ -50,16 +42,10 @@ def reference_case_rows(station: Station) -> list[dict]:
 
 
 def write_reference_case(station: Station, out_dir: Path, profile: str, euler: dynamics.EulerError) -> dict:
-    """Write the reference-case record, as JSON, CSV and Markdown, into a folder.
-
-    The files are ``reference_case.json`` and ``reference_case.{csv,md}``.
+    """Write ``reference_case.json`` and ``reference_case.{csv,md}`` into ``out_dir`` (which must exist).
 
     Parameters
     ----------
-    station : Station
-        The station of the reference day.
-    out_dir : Path
-        The folder to write into (it must exist).
     profile : str
         The profile's name, recorded in the JSON's header.
     euler : dynamics.EulerError
