@@ -68,7 +68,10 @@ _PROFILE_SECTIONS = ("scenarios", "sdp", "mpc", "assess")
 
 
 def builder_of(strategy: str) -> Callable[[Station, Profile], Policy]:
-    """The builder ``(station, profile) -> Policy`` of a strategy (a key of :data:`STRATEGIES`), imported from its dotted path."""
+    """The builder ``(station, profile) -> Policy`` of a strategy, imported from its dotted path.
+
+    ``strategy`` is a key of :data:`STRATEGIES`.
+    """
     b = STRATEGIES[strategy]
     if callable(b):
         return b
@@ -99,7 +102,10 @@ def profile_for(strategy: str, profile: Profile) -> Profile:
 
 
 def chunk_key(strategy: str, station_dict: dict, profile: Profile) -> str:
-    """Everything a chunk's numbers depend on but the scenarios (station as :meth:`Station.to_dict`, settings read, code): 64 hex digits."""
+    """A digest (64 hex digits) of everything a chunk's numbers depend on but the scenarios: station, settings read, code.
+
+    ``station_dict`` is :meth:`Station.to_dict`.
+    """
     view = profile_for(strategy, profile)
     settings = {sec: getattr(view, sec) for sec in _PROFILE_SECTIONS if getattr(view, sec) is not None}
     return fingerprint.digest(CHUNK_FORMAT, strategy, station_dict, profile.name,
@@ -487,7 +493,10 @@ BASELINE = "reference"
 
 
 def with_reference(strategies: Iterable[str]) -> tuple[list[str], bool]:
-    """The strategies with the reference first if it is missing (every saving is measured against it), and whether it was added."""
+    """The strategies with the reference first if it is missing, and whether it was added.
+
+    Every saving is measured against the reference.
+    """
     strategies = list(strategies)
     if BASELINE in strategies:
         return strategies, False

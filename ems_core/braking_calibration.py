@@ -75,7 +75,10 @@ def evaluation_braking(station: Station, profile: Profile, n: int) -> np.ndarray
 
 def sdpo_figures(station: Station, profile: Profile, n_evaluation: int, *, executor: str = "process",
                  cache_root: Path | None = None) -> dict[str, float]:
-    """SDPO's money (€) and energy (kWh) savings against the reference on the evaluation scenarios: mean and standard deviation."""
+    """SDPO's money (€) and energy (kWh) savings against the reference on the evaluation scenarios.
+
+    Their means and standard deviations, by name.
+    """
     w = evaluation_braking(station, profile, n_evaluation)
     res = assess.assess(station, profile, w, ["reference", "sdpo"], executor=executor, progress=False,
                         cache_root=cache_root)

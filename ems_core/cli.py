@@ -132,7 +132,10 @@ class NotebookInterrupt:
         os.kill(os.getpid(), signal.SIGINT)
 
     def wait_for_kernels(self, timeout_s: float | None = None) -> None:
-        """After an interrupt, wait until the interrupted kernels have exited, killing them after ``timeout_s`` (s, default ``grace_s``)."""
+        """After an interrupt, wait until the interrupted kernels have exited, killing them after ``timeout_s``.
+
+        ``timeout_s`` is in seconds, default ``grace_s``.
+        """
         deadline = time.monotonic() + (self.grace_s if timeout_s is None else timeout_s)
         alive = list(self.kernel_pids)
         while alive:
@@ -240,7 +243,10 @@ def _reproduce_station(station: Path | None) -> tuple[Path | None, str | None, i
 
 
 def _only(nbs: list[Path], only: list[str]) -> tuple[list[Path], int | None]:
-    """The notebooks whose names start with one of ``only`` (all without it), or a status 2 naming a prefix that matches none."""
+    """The notebooks whose names start with one of ``only`` (all without it).
+
+    A prefix that matches none gives the status 2, naming it.
+    """
     if not only:
         return nbs, None
     unknown = [o for o in only if not any(p.name.startswith(o) for p in nbs)]
@@ -356,7 +362,10 @@ STORAGE_ERRNOS = frozenset({errno.ENOSPC, errno.EDQUOT, errno.EROFS, errno.EACCE
 
 
 def write_failed(e: OSError, what_next: str = KEPT) -> int:
-    """Say in one line that a write failed (a full disk, a folder become read-only): the file, why, ``what_next``; return 1."""
+    """Say in one line that a write failed (a full disk, a folder become read-only), and return the status 1.
+
+    The line names the file, why, and ``what_next``.
+    """
     from ems_core.outputs import OutputError
 
     if isinstance(e, OutputError):  # already says which folder
@@ -437,7 +446,10 @@ def _workers(text: str) -> int:
 
 
 def assess_command(args) -> int:
-    """``assess``: every argument checked first, then λ, the assessment and the report; Ctrl-C resumable; the exit status."""
+    """``assess``: every argument checked first, then λ, the assessment and the report; Ctrl-C resumable.
+
+    It returns the exit status.
+    """
     from ems_core import assess as assess_mod, experiment
     from ems_core.outputs import OutputError
     from ems_core.profiles import get_profile, validate_profile, with_imported_sets, with_overrides
@@ -481,7 +493,10 @@ def assess_command(args) -> int:
 
 
 def calibrate_braking_command(args) -> int:
-    """``calibrate-braking``: the generator's parameters from the paper's SDPO savings (:mod:`ems_core.braking_calibration`)."""
+    """``calibrate-braking``: the generator's parameters from the paper's SDPO savings; the exit status.
+
+    The method is :mod:`ems_core.braking_calibration`'s.
+    """
     from ems_core.braking_calibration import calibrate_braking
     from ems_core.profiles import get_profile
     from ems_core.station import StationError, load_station

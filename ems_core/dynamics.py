@@ -117,7 +117,10 @@ def pm10_coefficients(station: Station) -> tuple[np.ndarray, np.ndarray]:
 
 
 def pm10_next(station: Station, t: int, pm10_ugm3, mode):
-    """The next PM10 concentration f^c_t (µg/m³) at step ``t`` from ``pm10_ugm3`` (µg/m³) under ``mode`` (0 low, 1 high)."""
+    """The next PM10 concentration f^c_t (µg/m³) at step ``t``, from ``pm10_ugm3`` (µg/m³) under ``mode``.
+
+    ``mode`` is 0 (low) or 1 (high).
+    """
     A, B = pm10_coefficients(station)
     m = np.asarray(mode, dtype=int)
     return A[t, m] * pm10_ugm3 + B[t, m]

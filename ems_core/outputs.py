@@ -29,7 +29,10 @@ import ems_core
 
 
 def run_metadata(profile: str, **extra: Any) -> dict[str, Any]:
-    """What every generated JSON file records about the run: the profile, versions, machine, time, and ``extra`` (counts, seeds, λ)."""
+    """What every generated JSON file records about the run: the profile, versions, machine, time.
+
+    ``extra`` adds scenario counts, seeds, λ, ...
+    """
     import numba
     import numpy
     import scipy

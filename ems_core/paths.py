@@ -59,7 +59,10 @@ def figures_dir(profile: str, run_tag: str | None = None) -> Path:
 
 
 def cache_dir(profile: str, kind: str = "") -> Path:
-    """The cache folder of one profile (``"quick"`` or ``"paper"``) and kind (value functions, assessments), created on demand."""
+    """The cache folder of one profile and kind (value functions, assessments), created on demand.
+
+    ``profile`` is ``"quick"`` or ``"paper"``.
+    """
     d = BUILD_DIR / "cache" / _checked(profile) / kind
     d.mkdir(parents=True, exist_ok=True)
     return d

@@ -183,13 +183,18 @@ def run_day(
     *,
     recover_braking: bool = True,
 ) -> DayResult:
-    """Play ``policy`` in closed loop on one braking scenario, its controls re-simulated by :func:`~ems_core.dynamics.simulate`.
+    """Play ``policy`` in closed loop on one braking scenario, its controls re-simulated by the simulator.
 
     Parameters
     ----------
     braking_kwh : ndarray, (T+1,), kWh per step
     recover_braking : bool
         False sets the braking to zero (the paper's reference case).
+
+    Returns
+    -------
+    DayResult
+        Its trajectory is :func:`ems_core.dynamics.simulate`'s.
 
     Raises
     ------

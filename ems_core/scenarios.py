@@ -214,7 +214,9 @@ class ScenarioSet:
 
     @classmethod
     def load(cls, path: str | Path, *, role: Role | None = None, key: str | None = None) -> "ScenarioSet":
-        """Read a set written by :meth:`save`, checking its format, shape and checksum, and the ``role`` and ``key`` if given.
+        """Read a set written by :meth:`save`, checking its format, shape and checksum.
+
+        The ``role`` and ``key`` expected are checked too, if given.
 
         Raises
         ------

@@ -149,7 +149,10 @@ class PairedDifference:
 
 
 def paired_difference(a, b, level: float = CI_LEVEL) -> PairedDifference:
-    """The mean of ``a − b`` (each (n,), n ≥ 2) with its paired Student interval at two-sided ``level``, and the win counts (lower wins)."""
+    """The mean of ``a − b`` with its paired Student interval, and the win counts (lower wins).
+
+    ``a`` and ``b`` are (n,) with n ≥ 2; ``level`` is the interval's two-sided level.
+    """
     from scipy import stats
 
     a, b = np.asarray(a, dtype=float), np.asarray(b, dtype=float)

@@ -390,7 +390,10 @@ def import_traces(path: str | Path, station: Station, *, n_atoms: int, seed: int
 
 
 def default_out_dir(result: ImportedSets) -> Path:
-    """The folder an import writes by default, one per input file: ``build/traces/<file stem>_<first 8 hex of its sha256>``."""
+    """The folder an import writes by default, one per input file.
+
+    It is ``build/traces/<file stem>_<first 8 hex digits of its sha256>``.
+    """
     t = result.traces
     return paths.BUILD_DIR / "traces" / f"{t.path.stem}_{t.sha256[:8]}"
 

@@ -154,7 +154,10 @@ def _fit_a(logW: np.ndarray, pair: np.ndarray, mean_log: np.ndarray, centred: bo
 
 
 def _residual_samples(logW, pos, pair, cnt, a: float, mean_log_all: float, min_pairs: int):
-    """(flat residuals z_t, offsets, fallback steps); a step with fewer than ``min_pairs`` pairs has z_t = log y − a·μ̄."""
+    """(flat residuals z_t, their offsets, the fallback steps), per step (row t: W_t).
+
+    A step with fewer than ``min_pairs`` pairs falls back to z_t = log y − a·μ̄.
+    """
     n, T1 = logW.shape
     zfull = np.full((n, T1), np.nan)
     zfull[:, 1:] = logW[:, 1:] - a * logW[:, :-1]

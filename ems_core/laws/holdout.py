@@ -9,7 +9,10 @@ from ems_core.scenarios import ScenarioSet, require_optimization
 
 
 def holdout_split(opt_set: ScenarioSet, holdout_fraction: float = 0.2) -> tuple[ScenarioSet, ScenarioSet]:
-    """The (fit, held-out) parts of the optimization set: the held-out part its last ``holdout_fraction`` (in (0, 1)) of scenarios."""
+    """The (fit, held-out) parts of the optimization set.
+
+    The held-out part is its last ``holdout_fraction`` of scenarios, a fraction in (0, 1).
+    """
     require_optimization(opt_set)
     if not (0 < holdout_fraction < 1):
         raise ValueError(f"holdout_fraction must lie in (0, 1), got {holdout_fraction}")

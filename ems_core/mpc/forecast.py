@@ -10,7 +10,10 @@ import numpy as np
 
 
 class ExactForecast:
-    """The true scenario (kWh a step, shape (T+1,)) as the forecast: an oracle for tests, which breaks the information structure."""
+    """The true scenario as the forecast: an oracle for tests, which breaks the information structure.
+
+    ``braking_kwh`` is the scenario (kWh a step, shape (T+1,)).
+    """
 
     def __init__(self, braking_kwh):
         self.braking_kwh = np.asarray(braking_kwh, dtype=float)

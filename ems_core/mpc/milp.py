@@ -31,7 +31,10 @@ FAILED = "failed"  # no solution: the controller falls back
 
 
 def pm10_upper_bound(station: Station, pm10_0_ugm3: float | None = None) -> float:
-    """C̄ (µg/m³): a bound on c_t valid for every control and step (docs/mpc.md, "The problem of one re-planning step")."""
+    """C̄ (µg/m³): a bound on c_t valid for every control and step.
+
+    Why it bounds c_t: docs/mpc.md, "The problem of one re-planning step".
+    """
     A, B = dynamics.pm10_coefficients(station)
     if np.any(A <= 0) or np.any(A >= 1):
         raise ValueError("the PM10 Euler map needs 0 < A < 1 for C̄ (Δ too large for the air change rate?)")

@@ -58,7 +58,10 @@ def prepare(station: Station, profile: str | Profile) -> BrakingSets:
 
 
 def set_statistics(sets: BrakingSets) -> dict[str, dict]:
-    """Daily braking of each set and its share of service steps without braking: :func:`ems_core.scenarios.summary` by role."""
+    """Daily braking of each set and its share of service steps without braking.
+
+    By role, :func:`ems_core.scenarios.summary` (kWh, shares).
+    """
     return {s.role: scenarios.summary(s, sets.station.inputs.trains_per_h) for s in (sets.opt, sets.ass)}
 
 
@@ -81,7 +84,10 @@ def select_form(opt: ScenarioSet) -> dict:
 
 
 def form_rows(forms: dict) -> list[dict]:
-    """The held-out comparison of :func:`select_form`, one row a form: ``form``, ``a``, ``held_out_mse_kwh2`` (kWh²), ``held_out_mse_log``."""
+    """The held-out comparison of :func:`select_form`, one row a form.
+
+    Its columns: ``form``, ``a``, ``held_out_mse_kwh2`` (kWh²) and ``held_out_mse_log``.
+    """
     return [{"form": name, "a": forms[name]["a"], "held_out_mse_kwh2": forms[name]["mse_kwh2"],
              "held_out_mse_log": forms[name]["mse_log"]} for name in FORMS]
 

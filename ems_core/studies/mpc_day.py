@@ -49,7 +49,10 @@ class OneDay:
     meta: dict = field(default_factory=dict)
 
     def costs(self) -> list[dict]:
-        """One row per strategy (criterion, money, discomfort, energy, PM10, saving, decision time), then the bracket's lower bound."""
+        """One row per strategy, then the bracket's lower bound of the clairvoyant optimum.
+
+        A row: criterion, money, discomfort, energy, PM10, saving, decision time.
+        """
         rows = []
         ref = self.trajectories["reference"]
         for name, tr in self.trajectories.items():

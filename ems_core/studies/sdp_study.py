@@ -25,7 +25,10 @@ def step_of_hour(station: Station, hour: float) -> int:
 
 
 def policy_rows(*policies) -> list[dict]:
-    """One row a built policy: its grid sizes (points), the offline time of its value functions (s), whether from the cache."""
+    """One row a built policy: its grid sizes, the offline time of its value functions, whether from the cache.
+
+    The columns: ``method``, the grid sizes (points), ``offline_s`` (s) and ``from_cache``.
+    """
     return [{"method": p.name, **p.result.grids.sizes(), "offline_s": p.offline_time_s, "from_cache": p.result.from_cache}
             for p in policies]
 

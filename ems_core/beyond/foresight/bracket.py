@@ -31,7 +31,10 @@ class UnsupportedStation(ValueError):
 
 
 def check_paper_model(station: Station) -> None:
-    """Raise :class:`UnsupportedStation` if the station charges ventilation switches, imposes a dwell or charges battery wear."""
+    """Raise :class:`UnsupportedStation` unless the station has the paper's stage cost.
+
+    A station that charges ventilation switches, imposes a dwell or charges battery wear is refused.
+    """
     extra = station.operating_costs
     if extra:
         given = ", ".join(f"{k} = {x}" for k, x in extra.items())
