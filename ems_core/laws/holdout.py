@@ -9,16 +9,9 @@ from ems_core.scenarios import ScenarioSet, require_optimization
 
 
 def holdout_split(opt_set: ScenarioSet, holdout_fraction: float = 0.2) -> tuple[ScenarioSet, ScenarioSet]:
-    """The fit part and the held-out part of the optimization set: its last ``holdout_fraction`` of scenarios.
+    """The (fit, held-out) parts of the optimization set.
 
-    Parameters
-    ----------
-    opt_set : ScenarioSet
-    holdout_fraction : float, in (0, 1)
-
-    Returns
-    -------
-    (fit, held_out) : tuple of ScenarioSet
+    The held-out part is its last ``holdout_fraction`` of scenarios, a fraction in (0, 1).
     """
     require_optimization(opt_set)
     if not (0 < holdout_fraction < 1):
