@@ -301,7 +301,7 @@ def _tiny(T=3, **costs):
 @pytest.mark.parametrize("costs", OPERATING)
 def test_the_mode_state_recursion_equals_the_textbook_loop(kind, costs):
     from ems_core.sdp import solve_sdpa, solve_sdpo
-    from ems_core.sdp.reference import reference_values
+    from _reference_sdp import reference_values
 
     data, grids, (law_of, law) = _tiny(costs=costs)
     res = solve_sdpo(data, grids, law_of) if kind == "sdpo" else solve_sdpa(data, grids, law)
@@ -314,7 +314,7 @@ def test_the_mode_state_recursion_equals_the_textbook_loop(kind, costs):
 
 def test_wear_alone_keeps_the_state_and_equals_the_textbook_loop():
     from ems_core.sdp import solve_sdpa
-    from ems_core.sdp.reference import reference_values
+    from _reference_sdp import reference_values
 
     data, grids, (_, law) = _tiny(costs=(0.0, 1, 0.02))
     res = solve_sdpa(data, grids, law)
@@ -330,32 +330,26 @@ def dataclasses_replace(obj, **changes):
     return dataclasses.replace(obj, **changes)
 
 
-def test_the_one_mode_kernel_twice_is_the_two_mode_kernel():
-    """With one next value for both modes, min over m of the one-mode step is the fused step, bit for bit."""
+def test_one_state_per_mode_then_the_minimum_is_the_two_mode_step():
+    """The Bellman kernel with two output states, one mode each, on the same next values, then the
+    minimum over them: the paper's step (one state, both modes), bit for bit, and the same first minimiser."""
     from ems_core.sdp import _kernels
-    from ems_core.sdp.grids import soc_shifts
-    from test_sdp import tiny_data, tiny_grids
+    from test_sdp import _random_step
 
-    rng = np.random.default_rng(8)
-    nw, nc, ns, nu = 3, 7, 9, 5
-    ev = rng.uniform(0, 10, (nw, nc, ns))
-    money = rng.uniform(0, 1, (nw, 2, nu))
-    lam_c = rng.uniform(0, 1, (nc, 2))
-    cq = rng.integers(0, nc - 1, (nc, 2))
-    cphi = rng.uniform(0, 1, (nc, 2))
-    sh = soc_shifts(tiny_data(), tiny_grids(n_s=ns, n_u=nu))
-    v2, a2 = np.empty((nw, nc, ns)), np.empty((nw, nc, ns), np.int16)
-    _kernels.bellman_step(ev, money, lam_c, cq, cphi, sh.k, sh.theta, sh.lo, sh.hi, v2, a2, True)
+    ev, money, pm10, sh = _random_step(np.random.default_rng(8))
+    v2, a2 = np.empty(ev.shape), np.empty(ev.shape, np.int16)
+    _kernels.bellman_step(ev, money, pm10, sh, np.ones((1, 2), np.bool_), v2, a2, True)
     per_mode = []
-    for kernel in (_kernels.bellman_mode_step, _kernels.bellman_mode_step_serial):
-        H, A = np.empty((2, nw, nc, ns)), np.empty((2, nw, nc, ns), np.int16)
-        kernel(np.stack([ev, ev]), money, lam_c, cq, cphi, sh.k, sh.theta, sh.lo, sh.hi, np.array([0, 1]), H, A, True)
+    for kernel in (_kernels.bellman_step, _kernels.bellman_step_serial):
+        H, A = np.empty((2, *ev.shape[1:])), np.empty((2, *ev.shape[1:]), np.int16)
+        kernel(np.concatenate([ev, ev]), money, pm10, sh, np.eye(2, dtype=np.bool_), H, A, True)
         per_mode.append((H, A))
     np.testing.assert_array_equal(per_mode[0][0], per_mode[1][0])  # parallel and serial twins agree
     np.testing.assert_array_equal(per_mode[0][1], per_mode[1][1])
     H, A = per_mode[0]
-    np.testing.assert_array_equal(np.minimum(H[0], H[1]), v2)
-    np.testing.assert_array_equal(np.where(H[1] < H[0], A[1], A[0]), a2)  # first minimiser in the order (mode, u)
+    np.testing.assert_array_equal(np.minimum(H[0], H[1]), v2[0])
+    np.testing.assert_array_equal(np.where(H[1] < H[0], A[1], A[0]), a2[0])  # first minimiser in the order (mode, u)
+    assert np.any(H[1] < H[0]) and np.any(H[0] < H[1])  # both modes win somewhere: a test that could fail
 
 
 def _allowed(seq, d):
@@ -419,7 +413,7 @@ def test_sdpo_with_the_mode_state_equals_brute_force_over_policies(switch_cost, 
 @pytest.mark.parametrize("kind", ["sdpo", "sdpa"])
 def test_online_decisions_with_the_mode_state_attain_the_reference_minimum(kind):
     from ems_core.sdp import SdpaPolicy, SdpoPolicy, solve_sdpa, solve_sdpo
-    from ems_core.sdp.reference import reference_online_value
+    from _reference_sdp import reference_online_value
 
     data, grids, (law_of, law) = _tiny(T=4, costs=(0.02, 3, 0.01))
     res = solve_sdpo(data, grids, law_of) if kind == "sdpo" else solve_sdpa(data, grids, law)

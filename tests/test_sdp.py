@@ -15,10 +15,11 @@ from types import SimpleNamespace
 import numpy as np
 import pytest
 
+from _reference_sdp import reference_online_value, reference_values
+from ems_core.dynamics import StageData
 from ems_core.sdp import _kernels, cache as sdp_cache
-from ems_core.sdp import CacheCorruptedError, Grids, SdpaPolicy, SdpoPolicy, StageData, solve_cached, solve_sdpa, solve_sdpo
-from ems_core.sdp.grids import interpolate, power_grid, soc_shifts
-from ems_core.sdp.reference import reference_online_value, reference_values
+from ems_core.sdp import CacheCorruptedError, Grids, SdpaPolicy, SdpoPolicy, solve_cached, solve_sdpa, solve_sdpo
+from ems_core.sdp.grids import Pm10Step, interpolate, power_grid, soc_shifts
 
 #: kernel vs reference: same formulas, different summation order (binned
 #: shortfall x·P − S, matrix product for E_z V); values are O(1–10) €, so
@@ -151,20 +152,22 @@ def test_expected_shortfall_kernel_matches_direct_sum():
     np.testing.assert_allclose(out, direct, rtol=SHORTFALL_RTOL, atol=SHORTFALL_ATOL)
 
 
+def _random_step(rng, nw=3, nc=7, ns=9, nu=5):
+    """Random inputs of one Bellman step on a tiny grid: (E V (1, n_w, n_c, n_s), money, PM10 step, SoC shifts)."""
+    ev = rng.uniform(0, 10, (1, nw, nc, ns))
+    money = rng.uniform(0, 1, (nw, 2, nu))
+    pm10 = Pm10Step(rng.integers(0, nc - 1, (nc, 2)), rng.uniform(0, 1, (nc, 2)), rng.uniform(0, 1, (nc, 2)))
+    return ev, money, pm10, soc_shifts(tiny_data(), tiny_grids(n_s=ns, n_u=nu))
+
+
 def test_parallel_and_serial_kernels_agree():
     """The solvers pick a serial twin on small grids: both compilations must give the same numbers."""
     rng = np.random.default_rng(8)
-    nw, nc, ns, nu = 3, 7, 9, 5
-    ev = rng.uniform(0, 10, (nw, nc, ns))
-    money = rng.uniform(0, 1, (nw, 2, nu))
-    lam_c = rng.uniform(0, 1, (nc, 2))
-    cq = rng.integers(0, nc - 1, (nc, 2))
-    cphi = rng.uniform(0, 1, (nc, 2))
-    sh = soc_shifts(tiny_data(), tiny_grids(n_s=ns, n_u=nu))
+    ev, money, pm10, sh = _random_step(rng)
     outs = []
     for k in (_kernels.bellman_step, _kernels.bellman_step_serial):
-        v, a = np.empty((nw, nc, ns)), np.empty((nw, nc, ns), np.int16)
-        k(ev, money, lam_c, cq, cphi, sh.k, sh.theta, sh.lo, sh.hi, v, a, True)
+        v, a = np.empty(ev.shape), np.empty(ev.shape, np.int16)
+        k(ev, money, pm10, sh, np.ones((1, 2), np.bool_), v, a, True)
         outs.append((v, a))
     np.testing.assert_array_equal(outs[0][0], outs[1][0])
     np.testing.assert_array_equal(outs[0][1], outs[1][1])
@@ -384,7 +387,8 @@ def test_policies_run_a_day_with_the_real_laws(tmp_path):
     from ems_core.policies import GreedyPolicy, run_day
     from ems_core.profiles import QUICK
     from ems_core.scenarios import load_or_make_sets
-    from ems_core.sdp import make_grids, stage_data
+    from ems_core.dynamics import stage_data
+    from ems_core.sdp import make_grids
     from ems_core.station import default_station
 
     st = default_station()
@@ -395,7 +399,10 @@ def test_policies_run_a_day_with_the_real_laws(tmp_path):
     grids = make_grids(st, small, braking_samples_kwh=opt.braking_kwh, name="test")
     po = SdpoPolicy(solve_cached(st, grids, law_of, "sdpo", cache_dir=tmp_path), st, law)
     pa = SdpaPolicy(solve_cached(st, grids, law, "sdpa", cache_dir=tmp_path), st, law)
-    assert po.offline_time_s > 0 and pa.offline_time_s > 0
+    for pol in (po, pa):  # solved now (a fresh cache): the policy reports the solve's own timings
+        t = pol.result.timings
+        assert not pol.result.from_cache
+        assert pol.offline_time_s == t["total_s"] >= t["tabulate_s"] + t["bellman_s"]
     greedy = run_day(st, GreedyPolicy(st), ass.braking_kwh[0]).trajectory.objective
     rng = np.random.default_rng(9)
     data = stage_data(st)
@@ -426,7 +433,7 @@ def test_stage_data_reproduces_the_simulated_day():
     pieces gives the simulator's SoC, PM10, money and discomfort step by step."""
     from ems_core import dynamics
     from ems_core.policies import GreedyPolicy, run_day
-    from ems_core.sdp import stage_data
+    from ems_core.dynamics import stage_data
     from ems_core.station import default_station
 
     st = default_station()
@@ -479,7 +486,8 @@ def test_w_grid_carries_the_usable_braking_of_a_persistent_law():
     from ems_core import laws
     from ems_core.profiles import QUICK, ScenarioSizes
     from ems_core.scenarios import make_sets
-    from ems_core.sdp import make_grids, stage_data
+    from ems_core.dynamics import stage_data
+    from ems_core.sdp import make_grids
     from ems_core.station import default_station
 
     # strongly persistent braking (a ≈ 0.75): the first generator (examples/braking_uncalibrated.toml)
@@ -498,7 +506,7 @@ def test_w_grid_carries_the_usable_braking_of_a_persistent_law():
     for t in range(T - 1, t0 - 1, -1):
         cond = law.conditional(t + 1, g)
         atoms, probs = np.ascontiguousarray(cond.atoms_kwh), np.ascontiguousarray(cond.probs)
-        _kernels.w_transition_serial(g, lut, atoms, probs, M)
+        _kernels.w_transition(g, lut, atoms, probs, M)
         f = (probs * np.minimum(atoms, cap_kwh)).sum(axis=1) + M @ f
     paths = law.simulate_paths(t0, g[1:], T - t0, W_GRID_MC_PATHS, np.random.default_rng(3))
     usable = np.minimum(paths, cap_kwh).sum(axis=2)  # (n_w - 1, paths)

@@ -11,12 +11,13 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from _reference_sdp import online_candidates
 from ems_core.dynamics import SOC_ROUNDING_TOL_KWH as SOC_TOL_KWH
+from ems_core.dynamics import StageData
 from ems_core.scenarios import ScenarioSet, SealedSetError
-from ems_core.sdp import Grids, StageData
+from ems_core.sdp import Grids
 from ems_core.sdp.grids import interpolate, power_grid
 from ems_core.sdp.level import LevelLaw, SdplPolicy, build_sdpl_policy, fit_level_law, level_grid, solve_level
-from ems_core.sdp.reference import online_candidates
 
 #: kernel vs the textbook loop: same formulas, other summation orders (see tests/test_sdp.py).
 KERNEL_RTOL = 1e-12

@@ -128,7 +128,7 @@ def test_a_piece_of_the_trains_profile_shorter_than_a_step_is_reported():
 @pytest.mark.parametrize("minutes, unstable", [(2.5, False), (3.0, True)])
 def test_an_unstable_pm10_step_is_a_problem_for_the_optimizers_only(minutes, unstable):
     """Oracle: dynamics.pm10_coefficients and the SDP's stage_data, which refuses A <= 0."""
-    from ems_core.sdp.grids import stage_data
+    from ems_core.dynamics import stage_data
 
     s = Station(**_sec("time", timestep_min=minutes))  # a valid station either way
     assert problems(s) == []

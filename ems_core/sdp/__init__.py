@@ -1,16 +1,9 @@
 """Stochastic dynamic programming: SDPO and SDPA (paper §IV-B, §V-C).
 
-Public entry points:
-
-* :func:`build_sdpo_policy`, :func:`build_sdpa_policy`: the policies of a
-  profile, fitted on the optimization set, solved offline through the cache.
-* :func:`solve_sdpo`, :func:`solve_sdpa`: the offline backward induction on
-  given grids and laws (no cache), returning an :class:`SdpResult`;
-  :func:`solve_cached` the same through the cache.
-* :class:`Grids`, :func:`make_grids`, :func:`profile_grids`: the named grids.
-* :class:`SdpoPolicy`, :class:`SdpaPolicy`: the online policies.
-
-Operation counts and the factorizations are in :mod:`ems_core.sdp.solve`.
+:func:`build_sdpo_policy` and :func:`build_sdpa_policy` give a profile's policies, solved
+offline through the cache; :func:`solve_sdpo` and :func:`solve_sdpa` run the backward
+induction on given grids (:func:`make_grids`) and laws. The method as implemented:
+docs/sdp.md.
 """
 
 from ems_core.sdp.build import (
@@ -21,7 +14,7 @@ from ems_core.sdp.build import (
     solve_cached,
 )
 from ems_core.sdp.cache import CacheCorruptedError
-from ems_core.sdp.grids import Grids, StageData, make_grids, profile_grids, stage_data
+from ems_core.sdp.grids import Grids, make_grids, profile_grids
 from ems_core.sdp.policy import SdpaPolicy, SdpoPolicy
 from ems_core.sdp.solve import SdpResult, policy_at, solve_sdpa, solve_sdpo
 
@@ -31,7 +24,6 @@ __all__ = [
     "SdpResult",
     "SdpaPolicy",
     "SdpoPolicy",
-    "StageData",
     "build_sdpa_policy",
     "build_sdpo_policy",
     "fit_laws",
@@ -42,5 +34,4 @@ __all__ = [
     "solve_cached",
     "solve_sdpa",
     "solve_sdpo",
-    "stage_data",
 ]

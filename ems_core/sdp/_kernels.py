@@ -1,19 +1,20 @@
-"""Private jitted loops of the Bellman recursion. Arrays in, arrays out (``out`` arguments).
+"""The jitted loops of the SDP: tabulation, the Bellman step, the online search.
 
-Nothing here reads a station, a file or a global, or draws random numbers;
-the public wrappers in :mod:`ems_core.sdp.solve` and :mod:`ems_core.sdp.policy`
-check the inputs. Layout: value arrays are (n_w, n_c, n_s), SoC innermost.
+Arrays in, arrays out (``out`` arguments); constants travel in small named tuples, one
+Numba argument each. Value arrays are (K, n_w, n_c, n_s), SoC innermost. The
+derivations are in docs/sdp.md ("The kernels").
 """
 
 from __future__ import annotations
 
 import types
+from typing import NamedTuple
 
 import numpy as np
 from numba import prange
 
 from ems_core._jit import jit
-from ems_core.dynamics import power_range_kw, soc_change_kwh
+from ems_core.dynamics import BatteryParams, power_range_kw, soc_change_kwh
 from ems_core.policies import first_within_tolerance
 
 #: Below this much work per call (state cells × controls, or rows × atoms), the
@@ -33,13 +34,61 @@ def _serial_twin(kernel, name: str):
     return jit(g)
 
 
+# -- the records the kernels take ---------------------------------------------------------
+
+
+class OnlineGrid(NamedTuple):
+    """The grids of the online search: powers (kW), and the uniform SoC (kWh) and PM10 (µg/m³) axes."""
+
+    ub_kw: np.ndarray  # (n_uo,) online battery powers, increasing
+    ub_step_kw: float  # their step if uniform, else 0
+    soc_lo_kwh: float
+    soc_step_kwh: float
+    pm10_lo_ugm3: float
+    pm10_step_ugm3: float
+
+
+class OnlineStage(NamedTuple):
+    """The stage arrays of :class:`ems_core.dynamics.StageData` that a decision reads, and its prices."""
+
+    pm10_a: np.ndarray  # (T, 2)
+    pm10_b: np.ndarray  # (T, 2) µg/m³
+    price_eur_per_kwh: np.ndarray  # (T,)
+    load_kwh: np.ndarray  # (T, 2)
+    pm10_price: float  # λ
+    wear_eur_per_kw: float  # κΔ: wear of one step per kW of |u^b|
+
+
+class WAxis(NamedTuple):
+    """The w grid V_{t+1} is tabulated on (kWh, increasing; unused when n_w = 1), with its :func:`w_lookup` table."""
+
+    grid_kwh: np.ndarray
+    lut: np.ndarray
+
+
+class ModeChoice(NamedTuple):
+    """Per mode, what choosing it costs now (€) and whether it is allowed; the tie rule's relative tolerance."""
+
+    cost_eur: np.ndarray  # (2,)
+    allowed: np.ndarray  # (2,) bool
+    tie_rtol: float  # ems_core.policies.DECISION_TIE_RTOL
+
+
+# -- tabulation ------------------------------------------------------------------------
+
+
 @jit(parallel=True)
 def expected_shortfall(x, atoms, probs, out):
-    """out[r, i] = Σ_k probs[r, k] (x[r, i] − atoms[r, k])^+ ; each row of x sorted ascending.
+    """Tabulate E[(x − W)^+] row by row with running sums.
 
-    Each atom is binned once (binary search) into the sorted x row, then two
-    running sums give E[(x − W)^+] = x·P(W < x) − E[W; W < x] at every x:
-    O(K log n_x + n_x) per row instead of O(K n_x).
+    Parameters
+    ----------
+    x : ndarray (n, n_x)
+        Grid energies (kWh), each row sorted ascending.
+    atoms, probs : ndarray (n, K)
+        The law of W per row (kWh, probabilities).
+    out : ndarray (n, n_x)
+        Receives Σ_k probs[r, k] (x[r, i] − atoms[r, k])^+ (kWh).
     """
     n, nx = x.shape
     K = atoms.shape[1]
@@ -70,12 +119,20 @@ def expected_shortfall(x, atoms, probs, out):
 
 @jit(parallel=True)
 def expected_money_modes(du, du_step, load, atoms, probs, out):
-    """out[r, m, i] = Σ_k probs[r, k] (load[m] + du[i] − atoms[r, k])^+, both modes in one pass.
+    """Tabulate E[(load[m] + du[i] − W)^+] for both modes, each row of the law at once.
 
-    ``du`` (n_u,) = Δ·u^b grid, increasing; ``du_step > 0`` says it is uniform
-    with that step: each atom's bin is then found in O(1) instead of by
-    binary search (an atom binned one off at an exact tie contributes
-    (x − a)^+ = 0 either way). Same running sums as :func:`expected_shortfall`.
+    Parameters
+    ----------
+    du : ndarray (n_u,)
+        Δ u^b on the power grid (kWh), increasing.
+    du_step : float
+        Its step if uniform (then each atom is binned in O(1)), else 0.
+    load : ndarray (2,)
+        Grid energy at u^b = 0 per mode (kWh).
+    atoms, probs : ndarray (n, K)
+        The law of W per row (kWh, probabilities).
+    out : ndarray (n, 2, n_u)
+        Receives the expected shortfalls (kWh).
     """
     n, K = atoms.shape
     nu = du.size
@@ -120,170 +177,168 @@ def expected_money_modes(du, du_step, load, atoms, probs, out):
                 out[r, m, i] = v if v > 0.0 else 0.0
 
 
-@jit(parallel=True)
-def w_transition(wgrid, lut, atoms, probs, out):
-    """out[l, q]: weight of grid point w_q in E_z V(·, f^w(w_l, z)) under linear interpolation in w.
-
-    Atoms are clamped to [w_0, w_{n-1}] (constant extrapolation). Rows sum to
-    Σ_k probs[l, k]. ``lut`` (L,) maps L uniform cells of [w_0, w_{n-1}] to
-    the grid interval holding each cell's left edge (:func:`w_lookup`), so an
-    atom's interval is found in O(1) plus a short forward scan.
-    """
-    n = atoms.shape[0]
+@jit
+def _w_row(wgrid, lut, atoms, probs, out):
+    """out[q] = Σ_k probs[k] × (weight of w_q when interpolating linearly at atoms[k], clamped to the grid)."""
     nw = wgrid.size
-    K = atoms.shape[1]
     L = lut.size
     w0 = wgrid[0]
     scale = L / (wgrid[nw - 1] - w0)
-    for l in prange(n):
-        for q in range(nw):
-            out[l, q] = 0.0
-        for k in range(K):
-            a = atoms[l, k]
-            p = probs[l, k]
-            if p == 0.0:
-                continue
-            if a <= w0:
-                out[l, 0] += p
-                continue
-            if a >= wgrid[nw - 1]:
-                out[l, nw - 1] += p
-                continue
-            cell = int((a - w0) * scale)
-            if cell >= L:
-                cell = L - 1
-            lo = lut[cell]
-            while wgrid[lo + 1] <= a:  # wgrid[lo] <= a < wgrid[lo + 1]
-                lo += 1
-            hi = lo + 1
-            psi = (a - wgrid[lo]) / (wgrid[hi] - wgrid[lo])
-            out[l, lo] += p * (1.0 - psi)
-            out[l, hi] += p * psi
+    for q in range(nw):
+        out[q] = 0.0
+    for k in range(atoms.size):
+        a = atoms[k]
+        p = probs[k]
+        if p == 0.0:
+            continue
+        if a <= w0:
+            out[0] += p
+            continue
+        if a >= wgrid[nw - 1]:
+            out[nw - 1] += p
+            continue
+        cell = int((a - w0) * scale)
+        if cell >= L:
+            cell = L - 1
+        lo = lut[cell]
+        while wgrid[lo + 1] <= a:  # wgrid[lo] <= a < wgrid[lo + 1]
+            lo += 1
+        hi = lo + 1
+        psi = (a - wgrid[lo]) / (wgrid[hi] - wgrid[lo])
+        out[lo] += p * (1.0 - psi)
+        out[hi] += p * psi
+
+
+@jit(parallel=True)
+def w_transition(wgrid, lut, atoms, probs, out):
+    """Tabulate the interpolation weights in w of E_z V(·, f^w(w_l, z)), one row per grid point.
+
+    Parameters
+    ----------
+    wgrid : ndarray (n_w,)
+        The w grid (kWh), increasing.
+    lut : ndarray (L,) int64
+        From :func:`w_lookup`.
+    atoms, probs : ndarray (n_w, K)
+        The law of W_{t+1} given W_t = w_l in row l (kWh, probabilities).
+    out : ndarray (n_w, n_w)
+        Receives the weights; row l sums to Σ_k probs[l, k].
+    """
+    for l in prange(atoms.shape[0]):
+        _w_row(wgrid, lut, atoms[l], probs[l], out[l])
 
 
 def w_lookup(wgrid: np.ndarray, n_cells: int = 4096) -> np.ndarray:
-    """For :func:`w_transition`: interval index (0..n-2) of each uniform cell's left edge."""
+    """Map uniform cells of [w_0, w_{n−1}] to the grid interval holding each cell's left edge.
+
+    Parameters
+    ----------
+    wgrid : ndarray (n_w,)
+        The w grid (kWh), increasing.
+    n_cells : int
+        Number of uniform cells.
+
+    Returns
+    -------
+    ndarray (n_cells,) int64
+        Interval indices in 0..n_w − 2.
+    """
     edges = wgrid[0] + (wgrid[-1] - wgrid[0]) * np.arange(n_cells) / n_cells
     return np.clip(np.searchsorted(wgrid, edges, side="right") - 1, 0, wgrid.size - 2).astype(np.int64)
 
 
-@jit(parallel=True)
-def bellman_step(ev, money, lam_c, cq, cphi, sk, stheta, slo, shi, out_v, out_arg, store_arg):
-    """One backward step: out_v[l, j, i] = min over (mode m, control u) of
+# -- the Bellman step --------------------------------------------------------------------
 
-        money[l, m, u] + lam_c[j, m] + EV_l(s_i + Δs(u), c'(c_j, m)),
 
-    where ``ev`` (n_w, n_c, n_s) already holds E_z V_{t+1} on the w grid (for
-    SDPO, n_w = 1 and ev = V_{t+1}), c' lies at PM10 index cq[j, m] + cphi[j, m]
-    and s' at SoC index i + sk[u] + stheta[u], feasible for slo[u] <= i <= shi[u].
-    ``out_arg`` receives m * n_u + u of the first minimiser when store_arg.
-    """
-    nw, nc, ns = ev.shape
-    nu = sk.size
-    for r in prange(nw * nc):
-        l = r // nc
-        j = r % nc
-        best = out_v[l, j]
-        for i in range(ns):
-            best[i] = np.inf
-        arg = np.full(ns, -1, dtype=np.int16)
-        row = np.empty(ns + 1)
-        for m in range(2):
-            q = cq[j, m]
-            phi = cphi[j, m]
-            e0 = ev[l, q]
-            e1 = ev[l, q + 1]
-            for i in range(ns):
-                row[i] = (1.0 - phi) * e0[i] + phi * e1[i]
-            row[ns] = row[ns - 1]  # read with weight 0 only (θ = 0 at the top bound)
-            for u in range(nu):
-                lo = slo[u]
-                hi = shi[u]
-                if hi < lo:
-                    continue
-                base = money[l, m, u] + lam_c[j, m]
-                th = stheta[u]
-                w0 = 1.0 - th
-                rv = row[lo + sk[u]:]
-                bv = best[lo:]
-                n = hi - lo + 1
-                if store_arg:
-                    av = arg[lo:]
-                    code = np.int16(m * nu + u)
-                    for ii in range(n):  # unconditional stores (selects): the loop vectorizes
-                        v = base + w0 * rv[ii] + th * rv[ii + 1]
-                        b = bv[ii]
-                        better = v < b
-                        av[ii] = code if better else av[ii]
-                        bv[ii] = v if better else b
-                else:
-                    for ii in range(n):
-                        v = base + w0 * rv[ii] + th * rv[ii + 1]
-                        b = bv[ii]
-                        bv[ii] = v if v < b else b
+@jit
+def _ev_row(ev_lw, q, phi, row):
+    """row[i] = E V at (s_i, c') with c' at PM10 index q + φ; row[n_s] repeats the last (read with weight 0)."""
+    ns = row.size - 1
+    e0 = ev_lw[q]
+    e1 = ev_lw[q + 1]
+    for i in range(ns):
+        row[i] = (1.0 - phi) * e0[i] + phi * e1[i]
+    row[ns] = row[ns - 1]  # read with weight 0 only (θ = 0 at the top bound)
+
+
+@jit
+def _min_over_powers(row, money_m, lam_c, shifts, code0, best, arg, store_arg):
+    """best[i] ← min(best[i], money_m[u] + λc' + E V(s_i + Δs(u), c')) over the feasible powers u, first minimiser kept."""
+    for u in range(money_m.size):
+        lo = shifts.lo[u]
+        hi = shifts.hi[u]
+        if hi < lo:
+            continue
+        base = money_m[u] + lam_c
+        th = shifts.theta[u]
+        w0 = 1.0 - th
+        rv = row[lo + shifts.k[u]:]
+        bv = best[lo:]
+        n = hi - lo + 1
         if store_arg:
-            for i in range(ns):
-                out_arg[l, j, i] = arg[i]
+            av = arg[lo:]
+            code = np.int16(code0 + u)
+            for ii in range(n):  # unconditional stores (selects): the loop vectorizes
+                v = base + w0 * rv[ii] + th * rv[ii + 1]
+                b = bv[ii]
+                better = v < b
+                av[ii] = code if better else av[ii]
+                bv[ii] = v if better else b
+        else:
+            for ii in range(n):
+                v = base + w0 * rv[ii] + th * rv[ii + 1]
+                b = bv[ii]
+                bv[ii] = v if v < b else b
 
 
 @jit(parallel=True)
-def bellman_mode_step(ev, money, lam_c, cq, cphi, sk, stheta, slo, shi, modes, out_v, out_arg, store_arg):
-    """:func:`bellman_step` for each next mode state k, one mode each: out_v[k, l, j, i] = min over u of
+def bellman_step(ev, money, pm10, shifts, modes, out_v, out_arg, store_arg):
+    """One backward step: the minimum over the allowed modes and every power, per state.
 
-        money[l, m, u] + lam_c[j, m] + EV_k,l(s_i + Δs(u), c'(c_j, m)),    m = modes[k],
+    ``out_v[k, l, j, i] = min_{m: modes[k, m]} min_u money[l, m, u] + λ c'(c_j, m)
+    + EV[k, l](s_i + Δs(u), c'(c_j, m))``. Without the mode in the state, K = 1 and
+    both modes are allowed (the paper's recursion).
 
-    the inner minima of the recursion with the mode in the state (ems_core.sdp.solve),
-    where each next mode state k has its own ``ev[k]`` (K, n_w, n_c, n_s). One
-    parallel region over (k, l, j) per step, not one per mode state. Same loop, same
-    order, same first-minimiser rule as :func:`bellman_step`; ``out_arg`` receives m * n_u + u.
+    Parameters
+    ----------
+    ev : ndarray (K, n_w, n_c, n_s)
+        E_z V_{t+1} on the grids (€), per mode state k reached.
+    money : ndarray (n_w, 2, n_u)
+        Expected money of each (w, mode, power) (€); n_w = 1 for SDPO.
+    pm10 : ems_core.sdp.grids.Pm10Step
+        Where c' falls on the PM10 grid, and λ c'.
+    shifts : ems_core.sdp.grids.SocShifts
+        Where s' falls on the SoC grid per power, and which SoC indices may use it.
+    modes : ndarray (K, 2) bool
+        The modes tried for each output state k.
+    out_v : ndarray (K, n_w, n_c, n_s)
+        Receives the minima (€).
+    out_arg : ndarray (K, n_w, n_c, n_s) int16
+        Receives the code m · n_u + u of the first minimiser, in the order (m, u), if ``store_arg``.
+    store_arg : bool
+        Whether to write ``out_arg``.
     """
     K, nw, nc, ns = ev.shape
-    nu = sk.size
+    nu = shifts.k.size
     for r in prange(K * nw * nc):
         k = r // (nw * nc)
         l = (r // nc) % nw
         j = r % nc
-        m = modes[k]
         best = out_v[k, l, j]
         for i in range(ns):
             best[i] = np.inf
         arg = np.full(ns, -1, dtype=np.int16)
         row = np.empty(ns + 1)
-        q = cq[j, m]
-        phi = cphi[j, m]
-        e0 = ev[k, l, q]
-        e1 = ev[k, l, q + 1]
-        for i in range(ns):
-            row[i] = (1.0 - phi) * e0[i] + phi * e1[i]
-        row[ns] = row[ns - 1]  # read with weight 0 only (θ = 0 at the top bound)
-        for u in range(nu):
-            lo = slo[u]
-            hi = shi[u]
-            if hi < lo:
-                continue
-            base = money[l, m, u] + lam_c[j, m]
-            th = stheta[u]
-            w0 = 1.0 - th
-            rv = row[lo + sk[u]:]
-            bv = best[lo:]
-            n = hi - lo + 1
-            if store_arg:
-                av = arg[lo:]
-                code = np.int16(m * nu + u)
-                for ii in range(n):
-                    v = base + w0 * rv[ii] + th * rv[ii + 1]
-                    b = bv[ii]
-                    better = v < b
-                    av[ii] = code if better else av[ii]
-                    bv[ii] = v if better else b
-            else:
-                for ii in range(n):
-                    v = base + w0 * rv[ii] + th * rv[ii + 1]
-                    b = bv[ii]
-                    bv[ii] = v if v < b else b
+        for m in range(2):
+            if modes[k, m]:
+                _ev_row(ev[k, l], pm10.q[j, m], pm10.phi[j, m], row)
+                _min_over_powers(row, money[l, m], pm10.lam_c[j, m], shifts, m * nu, best, arg, store_arg)
         if store_arg:
             for i in range(ns):
                 out_arg[k, l, j, i] = arg[i]
+
+
+# -- the online search ---------------------------------------------------------------------
 
 
 @jit
@@ -309,160 +364,174 @@ def _bin(y, grid, step):
 
 
 @jit
-def online_decision(
-    soc, pm10, ub_grid, ub_step, atoms, probs, vnext0, vnext1, mode_cost, mode_ok, wgrid, wlut,
-    soc_lo, soc_h, pm10_lo, pm10_h, a_t, b_t, price, load, dt, rho_c, rho_d, soc_min, soc_max, pmin, pmax,
-    lam, wear_dt, tie_rtol, out,
-):
-    """Best (u^b, mode) at one state against a discrete law of W_{t+1}: exhaustive search.
+def _candidate_powers(soc_kwh, ub_kw, battery):
+    """The powers searched, in order: the lower bound, the grid powers strictly inside, the upper bound.
 
-    Candidates: the points of ``ub_grid`` strictly inside the feasible power
-    range (s' in [soc_min, soc_max] exactly), plus the two powers that bring
-    s' onto a bound. ``vnext0``, ``vnext1`` are V_{t+1} on (n_w, n_c, n_s) of
-    the state each mode leads to (the same array without the mode in the
-    state); with n_w = 1 they do not depend on w (SDPO), otherwise they are
-    interpolated at each atom in w (SDPA; ``wlut`` from :func:`w_lookup`).
-    Mode m is searched only if ``mode_ok[m]``, and pays ``mode_cost[m]``
-    (a switching cost); every power pays ``wear_dt·|u^b|`` (wear, € per kW
-    for one step). Expected money: atoms binned once per mode on the
-    (uniform, ``ub_step`` > 0) power grid, running sums, and a direct sum for
-    the two bound powers: O(K) per decision. Writes (u^b, mode, value) into ``out``.
-
-    Ties (:data:`ems_core.policies.DECISION_TIE_RTOL`, passed as ``tie_rtol``): the
-    decision is the first candidate, in the order searched (mode 0 then 1; in a mode,
-    the lower bound power, the grid powers upwards, the upper bound power), whose value
-    is within ``tie_rtol`` (relative) of the minimum, so that two candidates equal up to
-    rounding give the same decision on every machine.
+    Returns (powers kW, grid index or −1 for a bound power).
     """
-    nw, nc, ns = vnext0.shape
-    nu = ub_grid.size
-    K = atoms.size
-    lo_u, hi_u = power_range_kw(soc, dt, rho_c, rho_d, soc_min, soc_max, pmin, pmax)
-    # weights of the law on the w grid
-    wvec = np.zeros(nw)
-    if nw == 1:
-        wvec[0] = 1.0
-    else:
-        L = wlut.size
-        w0 = wgrid[0]
-        scale = L / (wgrid[nw - 1] - w0)
-        for k in range(K):
-            a = atoms[k]
-            p = probs[k]
-            if p == 0.0:
-                continue
-            if a <= w0:
-                wvec[0] += p
-            elif a >= wgrid[nw - 1]:
-                wvec[nw - 1] += p
-            else:
-                cell = int((a - w0) * scale)
-                if cell >= L:
-                    cell = L - 1
-                lo = wlut[cell]
-                while wgrid[lo + 1] <= a:
-                    lo += 1
-                psi = (a - wgrid[lo]) / (wgrid[lo + 1] - wgrid[lo])
-                wvec[lo] += p * (1.0 - psi)
-                wvec[lo + 1] += p * psi
-    cand_v = np.empty(2 * (nu + 2))
-    cand_u = np.empty(2 * (nu + 2))
-    cand_m = np.empty(2 * (nu + 2), dtype=np.int64)
-    n_cand = 0
-    P = np.empty(nu + 1)
-    S = np.empty(nu + 1)
-    short = np.empty(nu)
-    du = np.empty(nu)
+    lo_u, hi_u = power_range_kw(soc_kwh, battery.dt_h, battery.charge_efficiency, battery.discharge_efficiency,
+                                battery.soc_min_kwh, battery.soc_max_kwh, battery.power_min_kw, battery.power_max_kw)
+    nu = ub_kw.size
+    u = np.empty(nu + 2)
+    idx = np.empty(nu + 2, dtype=np.int64)
+    u[0] = lo_u
+    idx[0] = -1
+    n = 1
     for i in range(nu):
-        du[i] = dt * ub_grid[i]
-    row = np.empty(ns)
-    for m in range(2):
-        if not mode_ok[m]:
-            continue
-        vnext = vnext0 if m == 0 else vnext1
-        extra = mode_cost[m]
-        lm = load[m]
-        for i in range(nu + 1):
-            P[i] = 0.0
-            S[i] = 0.0
-        x_lo = lm + dt * lo_u
-        x_hi = lm + dt * hi_u
-        sh_lo = 0.0
-        sh_hi = 0.0
-        for k in range(K):
-            p = probs[k]
-            if p == 0.0:
-                continue
-            a = atoms[k]
-            j = _bin(a - lm, du, dt * ub_step)
-            P[j] += p
-            S[j] += p * a
-            if x_lo > a:
-                sh_lo += p * (x_lo - a)
-            if x_hi > a:
-                sh_hi += p * (x_hi - a)
-        cp = 0.0
-        cs = 0.0
-        for i in range(nu):
-            cp += P[i]
-            cs += S[i]
-            v = (lm + du[i]) * cp - cs
-            short[i] = v if v > 0.0 else 0.0
-        # E_w V_{t+1}(·, c') along SoC
-        c1 = a_t[m] * pm10 + b_t[m]
-        pos = (min(max(c1, pm10_lo), pm10_lo + pm10_h * (nc - 1)) - pm10_lo) / pm10_h
-        q = min(int(np.floor(pos)), nc - 2)
-        phi = pos - q
-        for i in range(ns):
+        if ub_kw[i] > lo_u and ub_kw[i] < hi_u:
+            u[n] = ub_kw[i]
+            idx[n] = i
+            n += 1
+    if hi_u > lo_u:
+        u[n] = hi_u
+        idx[n] = -1
+        n += 1
+    return u[:n], idx[:n]
+
+
+@jit
+def _soc_brackets(soc_kwh, u, grid, battery, ns):
+    """(left SoC index, weight of the right one) of s' = s + Δs(u) for each power, clamped to the grid."""
+    qi = np.empty(u.size, dtype=np.int64)
+    th = np.empty(u.size)
+    lo, h = grid.soc_lo_kwh, grid.soc_step_kwh
+    for c in range(u.size):
+        s1 = soc_kwh + soc_change_kwh(u[c], battery.dt_h, battery.charge_efficiency, battery.discharge_efficiency)
+        ps = (min(max(s1, lo), lo + h * (ns - 1)) - lo) / h
+        qi[c] = min(int(np.floor(ps)), ns - 2)
+        th[c] = ps - qi[c]
+    return qi, th
+
+
+@jit
+def _shortfalls(atoms, probs, load_kwh, grid, dt_h, u, idx):
+    """E[(load + Δu − W_{t+1})^+] (kWh) at each candidate power: binned running sums on the grid, direct sums at the bounds."""
+    nu = grid.ub_kw.size
+    du = dt_h * grid.ub_kw
+    P = np.zeros(nu + 1)
+    S = np.zeros(nu + 1)
+    for k in range(atoms.size):
+        if probs[k] != 0.0:
+            j = _bin(atoms[k] - load_kwh, du, dt_h * grid.ub_step_kw)
+            P[j] += probs[k]
+            S[j] += probs[k] * atoms[k]
+    short = np.empty(nu)
+    cp = 0.0
+    cs = 0.0
+    for i in range(nu):
+        cp += P[i]
+        cs += S[i]
+        v = (load_kwh + du[i]) * cp - cs
+        short[i] = v if v > 0.0 else 0.0
+    out = np.empty(u.size)
+    for c in range(u.size):
+        if idx[c] >= 0:
+            out[c] = short[idx[c]]
+        else:
+            x = load_kwh + dt_h * u[c]
             acc = 0.0
-            for l in range(nw):
-                if wvec[l] != 0.0:
-                    acc += wvec[l] * ((1.0 - phi) * vnext[l, q, i] + phi * vnext[l, q + 1, i])
-            row[i] = acc
-        lamc = lam * c1
-        for i in range(-1, nu + 1):  # -1: the lower bound power, nu: the upper one
-            if i == -1:
-                u = lo_u
-                sh = sh_lo
-            elif i == nu:
-                if not hi_u > lo_u:
-                    continue
-                u = hi_u
-                sh = sh_hi
-            else:
-                u = ub_grid[i]
-                if not (u > lo_u and u < hi_u):
-                    continue
-                sh = short[i]
-            s1 = soc + soc_change_kwh(u, dt, rho_c, rho_d)
-            ps = (min(max(s1, soc_lo), soc_lo + soc_h * (ns - 1)) - soc_lo) / soc_h
-            qi = min(int(np.floor(ps)), ns - 2)
-            th = ps - qi
-            v = price * sh + lamc + (1.0 - th) * row[qi] + th * row[qi + 1]
-            if extra != 0.0:  # without operating costs the sum is the paper's, bit for bit
-                v += extra
-            if wear_dt != 0.0:
-                v += wear_dt * abs(u)
-            cand_v[n_cand] = v
-            cand_u[n_cand] = u
-            cand_m[n_cand] = m
-            n_cand += 1
-    j = first_within_tolerance(cand_v[:n_cand], tie_rtol)
+            for k in range(atoms.size):
+                if probs[k] != 0.0 and x > atoms[k]:
+                    acc += probs[k] * (x - atoms[k])
+            out[c] = acc
+    return out
+
+
+@jit
+def _next_value_row(vnext, wvec, c1, grid):
+    """E_w V_{t+1}(s_i, c1) along SoC: weights ``wvec`` in w, linear in PM10 (clamped to the grid)."""
+    nw, nc, ns = vnext.shape
+    lo, h = grid.pm10_lo_ugm3, grid.pm10_step_ugm3
+    pos = (min(max(c1, lo), lo + h * (nc - 1)) - lo) / h
+    q = min(int(np.floor(pos)), nc - 2)
+    phi = pos - q
+    row = np.empty(ns)
+    for i in range(ns):
+        acc = 0.0
+        for l in range(nw):
+            if wvec[l] != 0.0:
+                acc += wvec[l] * ((1.0 - phi) * vnext[l, q, i] + phi * vnext[l, q + 1, i])
+        row[i] = acc
+    return row
+
+
+@jit
+def _candidate_values(short, row, qi, th, u, price, lam_c, extra_eur, wear_eur_per_kw, out):
+    """out[c] = p short[c] + λc' + V_{t+1}(s'_c) (+ the mode's cost, + wear), for each candidate power."""
+    for c in range(u.size):
+        v = price * short[c] + lam_c + (1.0 - th[c]) * row[qi[c]] + th[c] * row[qi[c] + 1]
+        if extra_eur != 0.0:  # without operating costs the sum is the paper's, bit for bit
+            v += extra_eur
+        if wear_eur_per_kw != 0.0:
+            v += wear_eur_per_kw * abs(u[c])
+        out[c] = v
+
+
+@jit
+def online_decision(t, soc_kwh, pm10_ugm3, atoms, probs, v_next, w, choice, grid, stage, battery, out):
+    """The best (u^b, mode) at one state against a discrete law of W_{t+1}, by exhaustive search.
+
+    Candidates are searched mode 0 then mode 1, and in a mode the lower bound power,
+    the grid powers upwards, the upper bound power; the decision is the first within
+    ``choice.tie_rtol`` of the minimum (:func:`ems_core.policies.first_within_tolerance`).
+    Each record may be passed as itself or as ``tuple(record)``, which Numba types faster.
+
+    Parameters
+    ----------
+    t : int
+        The step.
+    soc_kwh, pm10_ugm3 : float
+        The state (kWh, µg/m³).
+    atoms, probs : ndarray (K,)
+        The law of W_{t+1} (kWh, probabilities).
+    v_next : tuple of two ndarray (n_w, n_c, n_s)
+        V_{t+1} (€) after choosing mode 0 and mode 1.
+    w : WAxis
+        The w grid of V_{t+1}.
+    choice : ModeChoice
+        The modes' costs now, which are allowed, the tie tolerance.
+    grid : OnlineGrid
+        The online powers and the SoC and PM10 grids.
+    stage : OnlineStage
+        The stage arrays and prices.
+    battery : ems_core.dynamics.BatteryParams
+        The battery.
+    out : ndarray (3,)
+        Receives (u^b kW, mode, expected cost-to-go €); (0, 1, inf) if no mode is allowed.
+    """
+    g, st, bat, ch = OnlineGrid(*grid), OnlineStage(*stage), BatteryParams(*battery), ModeChoice(*choice)
+    nw, nc, ns = v_next[0].shape
+    u, idx = _candidate_powers(soc_kwh, g.ub_kw, bat)
+    qi, th = _soc_brackets(soc_kwh, u, g, bat, ns)
+    wvec = np.ones(1)
+    if nw > 1:
+        wx = WAxis(*w)
+        wvec = np.empty(nw)
+        _w_row(wx.grid_kwh, wx.lut, atoms, probs, wvec)
+    n = u.size
+    values = np.full(2 * n, np.inf)
+    for m in range(2):
+        if ch.allowed[m]:
+            c1 = st.pm10_a[t, m] * pm10_ugm3 + st.pm10_b[t, m]
+            row = _next_value_row(v_next[m], wvec, c1, g)
+            short = _shortfalls(atoms, probs, st.load_kwh[t, m], g, bat.dt_h, u, idx)
+            _candidate_values(short, row, qi, th, u, st.price_eur_per_kwh[t], st.pm10_price * c1,
+                              ch.cost_eur[m], st.wear_eur_per_kw, values[m * n:(m + 1) * n])
+    j = first_within_tolerance(values, ch.tie_rtol)
     if j < 0:  # no candidate (no mode allowed): the value is +inf
         out[0] = 0.0
         out[1] = 1
         out[2] = np.inf
     else:
-        out[0] = cand_u[j]
-        out[1] = cand_m[j]
-        out[2] = cand_v[j]
+        out[0] = u[j % n]
+        out[1] = j // n
+        out[2] = values[j]
 
 
 expected_shortfall_serial = _serial_twin(expected_shortfall, "expected_shortfall_serial")
 expected_money_modes_serial = _serial_twin(expected_money_modes, "expected_money_modes_serial")
 w_transition_serial = _serial_twin(w_transition, "w_transition_serial")
 bellman_step_serial = _serial_twin(bellman_step, "bellman_step_serial")
-bellman_mode_step_serial = _serial_twin(bellman_mode_step, "bellman_mode_step_serial")
 
 
 def pick(kernel, serial, work: int):

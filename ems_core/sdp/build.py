@@ -15,9 +15,10 @@ from pathlib import Path
 import numpy as np
 
 from ems_core import paths, progress
+from ems_core.dynamics import as_stage_data
 from ems_core.profiles import Profile, get_profile
 from ems_core.sdp import cache as _cache
-from ems_core.sdp.grids import Grids, as_stage_data, profile_grids
+from ems_core.sdp.grids import Grids, profile_grids
 from ems_core.sdp.policy import SdpaPolicy, SdpoPolicy
 from ems_core.sdp.solve import SdpResult, backward, tabulate
 from ems_core.station import Station

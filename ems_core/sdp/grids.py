@@ -1,50 +1,19 @@
-"""The discretized problem: stage data (arrays from the station) and the grids.
+"""The grids of the SDP: SoC, PM10, battery power and last braking, and where a next state falls on them.
 
-:class:`StageData` holds every array the Bellman recursion reads, taken once
-from a :class:`~ems_core.station.Station` (tests build tiny ones by hand):
-kernels never see a station.
-
-:class:`Grids` holds the named grids of paper §IV-B:
-
-* **SoC** (kWh): ``n_soc`` uniform points on ``[soc_min, soc_max]``. Uniform
-  on purpose: ``s' − s`` depends on ``u^b`` alone, so interpolation along SoC
-  is one fixed shift ``(k, θ)`` per control and the SoC axis can be the
-  innermost, contiguous loop. Controls that would
-  leave ``[soc_min, soc_max]`` are excluded exactly (integer index
-  arithmetic on the shift; no clamping along SoC).
-* **PM10** (µg/m³): ``n_pm10`` uniform points on ``[c_lo, c_hi]``, by default
-  the *reachable envelope*: the interval reachable from ``c_0`` under any
-  sequence of ventilation modes over three days (:func:`pm10_reachable_range`),
-  widened by 5 % of its span on each side. Beyond it, PM10 is **clamped**
-  for interpolation (constant extrapolation of V); inside the envelope, which
-  contains every state the closed loop can visit, clamping never occurs
-  except for c' computed from grid points at the envelope's edge.
-* **u^b** (kW): ``n_ub`` uniform points on ``[power_min, power_max]``,
-  always containing 0 (inserted if the count is even), so that at every
-  state at least one control is feasible. The online grid may be finer
-  (``n_ub_online``).
-* **w** (kWh, SDPA only): 0 and the medians of ``n_w − 1`` equal-probability
-  bins of the positive braking values of the optimization set (quantiles at
-  levels ``(k + ½)/(n_w − 1)``), so the points sit where the braking mass is.
-  Not the sample's minimum and maximum: linear interpolation in w is a
-  randomized rounding of w' to its two neighbouring points, and under a
-  persistent law the smallest observed positive value is a state of long
-  drought; a point there sent the mass of every small braking value into it
-  and made SDPA's model lose a share of the day's usable braking
-  (``docs/sdpa_oracle.md``, tests/test_sdp.py). Between 0 and the first
-  point, V is interpolated linearly; beyond the last point, w is clamped
-  (constant extrapolation in w).
+:class:`Grids` holds the named grids of paper §IV-B; :func:`make_grids` builds them from
+a profile's sizes. Why each grid is laid out as it is: docs/sdp.md ("The grids").
 """
 
 from __future__ import annotations
 
 import hashlib
 from dataclasses import dataclass, replace
+from typing import NamedTuple
 
 import numpy as np
 
 from ems_core import dynamics
-from ems_core.dynamics import StageData, as_stage_data, stage_data  # noqa: F401  (re-exported: the one station record)
+from ems_core.dynamics import StageData, as_stage_data
 from ems_core.profiles import SdpGrid
 from ems_core.station import Station
 
@@ -182,18 +151,34 @@ def profile_grids(station: Station, profile, braking_samples_kwh: np.ndarray | N
     return make_grids(station, p.sdp, braking_samples_kwh=braking_samples_kwh, name=p.name)
 
 
-@dataclass(frozen=True)
-class SocShifts:
-    """Per offline control: s' sits at index position i + k + θ, feasible for i in [lo, hi]."""
+class SocShifts(NamedTuple):
+    """Where s' = s_i + Δs(u) falls on the uniform SoC grid, per offline power u (one Numba argument).
+
+    s' sits at index position i + k[u] + theta[u], and power u is feasible from index i
+    exactly when lo[u] <= i <= hi[u] (hi < lo: never feasible).
+    """
 
     k: np.ndarray  # (n_u,) int64
     theta: np.ndarray  # (n_u,) float in [0, 1)
     lo: np.ndarray  # (n_u,) int64, first feasible SoC index
-    hi: np.ndarray  # (n_u,) int64, last feasible SoC index (hi < lo: never feasible)
+    hi: np.ndarray  # (n_u,) int64, last feasible SoC index
 
 
 def soc_shifts(data: StageData, grids: Grids) -> SocShifts:
-    """Exact feasibility and SoC interpolation weights, once per solve (uniform SoC grid)."""
+    """The SoC shift and exact feasibility of every offline power, once per solve.
+
+    Parameters
+    ----------
+    data : ems_core.dynamics.StageData
+        The battery's numbers.
+    grids : Grids
+        Its SoC grid must span [soc_min, soc_max] exactly.
+
+    Returns
+    -------
+    SocShifts
+        Index shifts, weights and feasible index ranges.
+    """
     s = grids.soc_kwh
     hs = s[1] - s[0]
     if abs(s[0] - data.soc_min_kwh) > 1e-9 or abs(s[-1] - data.soc_max_kwh) > 1e-9:
@@ -211,11 +196,39 @@ def soc_shifts(data: StageData, grids: Grids) -> SocShifts:
     return SocShifts(k, theta, lo.astype(np.int64), hi.astype(np.int64))
 
 
-def pm10_brackets(data: StageData, grids: Grids, t: int) -> tuple[np.ndarray, np.ndarray]:
-    """(q, φ), each (n_c, 2): c'(c_j, m) clamped to the grid lies at index q + φ."""
+class Pm10Step(NamedTuple):
+    """Where c' = A_t[m] c_j + B_t[m] falls on the PM10 grid at step t, and its price (one Numba argument).
+
+    Each field is (n_c, 2) over (grid point j, mode m): c', clamped to the grid, sits
+    at index q + phi; lam_c is its discomfort λ c' (€).
+    """
+
+    q: np.ndarray  # (n_c, 2) int64
+    phi: np.ndarray  # (n_c, 2) in [0, 1]
+    lam_c: np.ndarray  # (n_c, 2) €
+
+
+def pm10_step(data: StageData, grids: Grids, t: int) -> Pm10Step:
+    """The next PM10 of every grid point and mode at step t, on the grid and priced.
+
+    Parameters
+    ----------
+    data : ems_core.dynamics.StageData
+        The PM10 map (A, B) and λ.
+    grids : Grids
+        The PM10 grid.
+    t : int
+        The step.
+
+    Returns
+    -------
+    Pm10Step
+        Left indices, weights and λ c'.
+    """
     c = grids.pm10_ugm3
     nxt = data.pm10_a[t][None, :] * c[:, None] + data.pm10_b[t][None, :]
-    return bracket_uniform(c, nxt)
+    q, phi = bracket_uniform(c, nxt)
+    return Pm10Step(q, phi, data.pm10_price * nxt)
 
 
 def bracket_uniform(grid: np.ndarray, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

@@ -49,11 +49,11 @@ from typing import Any
 
 import numpy as np
 
+from ems_core.dynamics import StageData, as_stage_data
 from ems_core.laws import ConditionalLaw
-from ems_core.policies import DECISION_TIE_RTOL
 from ems_core.scenarios import ScenarioSet, require_optimization
 from ems_core.sdp import _kernels
-from ems_core.sdp.grids import Grids, StageData, as_stage_data
+from ems_core.sdp.grids import Grids
 from ems_core.sdp.policy import _SdpPolicy
 from ems_core.sdp.solve import SdpResult, SdpTables, add_wear, backward
 
@@ -297,7 +297,7 @@ class SdplPolicy(_SdpPolicy):
         if t != self._t + 1:
             raise RuntimeError(f"SDPL tracks the braking level: decide t = 0, 1, ... in order "
                                f"(after {self._t}, got {t}); call start_day before each day")
-        law, d = self.law, self.data
+        law = self.law
         prev = 1.0 if t == 0 else self._level
         self._level = level = float(law.next_level(t, prev, float(last_braking_kwh)))
         self._t = t
@@ -309,15 +309,7 @@ class SdplPolicy(_SdpPolicy):
         else:  # no braking possible (every atom is 0), ℓ' = bℓ + 1 − b: put the atom 0 there
             np.subtract(self._grid, b * level + 1.0 - b, out=self._mapped)
         lut = _kernels.w_lookup(self._mapped, ONLINE_LUT_CELLS)
-        v0, v1 = self._next_values(t)
-        _kernels.online_decision(
-            float(soc_kwh), float(pm10_ugm3), self._ub, self._ub_step, atoms, probs, v0, v1, self._cost2, self._ok2,
-            self._mapped, lut,
-            self._soc[0], self._soc[1], self._pm10[0], self._pm10[1], d.pm10_a[t], d.pm10_b[t],
-            d.price_eur_per_kwh[t], d.load_kwh[t], *self._consts, self._wear_dt, DECISION_TIE_RTOL, self._out,
-        )
-        self.last_value = self._out[2]
-        return float(self._out[0]), int(self._out[1])
+        return self._search(t, soc_kwh, pm10_ugm3, atoms, probs, tuple(_kernels.WAxis(self._mapped, lut)))
 
 
 def build_sdpl_policy(station, profile, opt_set: ScenarioSet | None = None, *, law: LevelLaw | None = None) -> SdplPolicy:

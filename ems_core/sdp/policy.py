@@ -1,47 +1,18 @@
-"""Online SDP policies on the :class:`ems_core.policies.Policy` interface (paper §IV-B).
+"""The online SDP policies SDPO and SDPA on the :class:`ems_core.policies.Policy` interface (paper §IV-B).
 
-At step t, in state (s_t, c_t) with last braking w_t, both policies solve by
-exhaustive search (jitted, :func:`_kernels.online_decision`)::
-
-    min_{u^b, m} Σ_k π_k [p_{t+1}(Δ(d_{t+1} + u^v_m + u^b) − a_k)^+ + λ c'] + V_{t+1}(s', c' [, a_k])
-
-over the online power grid (``grids.ub_online_kw``) plus the two powers that
-bring s' exactly onto an SoC bound, every candidate checked for SoC
-feasibility exactly (s' in [s_min, s_max], not on a grid).
-
-With switching costs or a minimum dwell (the station's operating costs), the
-value functions carry the mode state k = m·d + r (:mod:`ems_core.sdp.solve`):
-the policy reads the previous mode and how long it was held
-(:meth:`ems_core.policies.Policy.observe_mode`), searches only the modes the
-dwell allows, charges the switching cost to the other mode, and looks up
-V_{t+1} at the mode state each choice leads to. The battery's wear cost is
-charged on every candidate power.
-
-* :class:`SdpoPolicy`: (a_k, π_k) = μ_on(w_t), the conditional law of
-  W_{t+1} given W_t = w_t with all residual samples
-  (``law.conditional(t+1, [w_t], None)``); V_{t+1}(s, c) from SDPO offline.
-* :class:`SdpaPolicy`: the same conditional law (optionally quantised,
-  ``n_atoms``); V_{t+1}(s, c, w) from SDPA offline, interpolated in w at
-  every atom.
-
-Fast path: calling ``law.conditional`` at every decision costs more than the
-whole search (it builds the law from every residual sample, thousands on the
-paper profile). A law that also offers the SDPA interface (``z_law(t, n_atoms)``,
-``f_w``, and the coefficient ``a``, as :class:`ems_core.laws.LogAR1` does)
-is therefore tabulated once at construction: per step, e^{Z⁺}, e^{Z⁰} and
-their probabilities, so that online W_{t+1} = w^a e^{Z⁺} (w > 0) or e^{Z⁰}
-(w = 0) is one multiplication per atom. The tabulation is checked against
-``conditional`` at construction (means and expected shortfalls at a few w
-and t, :data:`FAST_LAW_RTOL`); any other law goes through ``conditional``.
+Each decision is an exhaustive search (:func:`ems_core.sdp._kernels.online_decision`)
+against the conditional law of W_{t+1}, read from V_{t+1} of the offline solve. How the
+search is done, and the tabulated law that makes it fast: docs/sdp.md ("Online").
 """
 
 from __future__ import annotations
 
 import numpy as np
 
+from ems_core.dynamics import StageData, as_stage_data
 from ems_core.policies import DECISION_TIE_RTOL, Policy
 from ems_core.sdp import _kernels
-from ems_core.sdp.grids import StageData, as_stage_data
+from ems_core.sdp.grids import Grids
 from ems_core.sdp.solve import SdpResult
 
 #: relative agreement required between the tabulated f^w law and law.conditional
@@ -118,6 +89,8 @@ def fw_tables(law, T: int, n_atoms: int | None) -> _FwTables | None:
 
 
 class _SdpPolicy(Policy):
+    """The online search of SDPO and SDPA: V_{t+1} of an offline solve, the conditional law of W_{t+1}."""
+
     def __init__(self, result: SdpResult, problem, law, *, n_atoms: int | None = None, name: str | None = None):
         super().__init__()
         if not hasattr(law, "conditional"):
@@ -131,31 +104,30 @@ class _SdpPolicy(Policy):
         if name:
             self.name = name
         self.offline_time_s = result.offline_time_s
-        g = result.grids
-        d = self.data
-        self._ub = np.ascontiguousarray(g.ub_online_kw, dtype=float)
-        steps = np.diff(self._ub)
-        self._ub_step = float(steps[0]) if np.allclose(steps, steps[0], rtol=1e-12, atol=0) else 0.0
-        self._wgrid = np.zeros(2) if g.w_kwh is None else np.ascontiguousarray(g.w_kwh, dtype=float)
-        self._wlut = _kernels.w_lookup(self._wgrid) if g.w_kwh is not None else np.zeros(1, dtype=np.int64)
         self._fw = fw_tables(law, self.data.n_steps, n_atoms)
-        self._soc = (float(g.soc_kwh[0]), float(g.soc_kwh[1] - g.soc_kwh[0]))
-        self._pm10 = (float(g.pm10_ugm3[0]), float(g.pm10_ugm3[1] - g.pm10_ugm3[0]))
-        self._consts = (d.dt_h, d.charge_efficiency, d.discharge_efficiency, d.soc_min_kwh, d.soc_max_kwh,
-                        d.power_min_kw, d.power_max_kw, d.pm10_price)
-        self._out = np.empty(3)
-        self._w1 = np.empty(1)
-        self._wear_dt = d.wear_cost_eur_per_kwh * d.dt_h
         self._cost2 = np.zeros(2)  # per mode: the switching cost of choosing it now
         self._ok2 = np.ones(2, dtype=np.bool_)  # per mode: allowed by the minimum dwell now
-        self._modes = d.n_mode_states > 0
+        # the kernel's records, as plain tuples: Numba types those in C at each call (docs/sdp.md, "Online")
+        grid, stage = online_records(result.grids, self.data)
+        self._online_grid, self._online_stage = tuple(grid), tuple(stage)
+        self._battery = tuple(self.data.battery)
+        self._choice = tuple(_kernels.ModeChoice(self._cost2, self._ok2, DECISION_TIE_RTOL))
+        w = result.grids.w_kwh
+        if w is None:  # SDPO: no w axis (n_w = 1), never read
+            self._w = tuple(_kernels.WAxis(np.zeros(2), np.zeros(1, dtype=np.int64)))
+        else:
+            w = np.ascontiguousarray(w, dtype=float)
+            self._w = tuple(_kernels.WAxis(w, _kernels.w_lookup(w)))
+        self._out = np.empty(3)
+        self._w1 = np.empty(1)
+        self._modes = self.data.n_mode_states > 0
         if self._modes != (result.values.ndim == 5):
             raise ValueError("the value functions and the station disagree on the mode in the state "
                              f"(values {result.values.shape}, station {'with' if self._modes else 'without'} switching costs)")
         self.last_value = np.nan  # the minimised expected cost-to-go of the last decision
 
-    def _next_values(self, t: int):
-        """(V_{t+1} after mode 0, after mode 1): with the mode in the state, set the costs and allowed modes too."""
+    def _next_values(self, t: int) -> tuple[np.ndarray, np.ndarray]:
+        """V_{t+1} after mode 0 and after mode 1; with the mode in the state, set the modes' costs and dwell too."""
         V = self.result.values[t + 1]
         if not self._modes:
             return V, V
@@ -169,34 +141,60 @@ class _SdpPolicy(Policy):
         if r > 0:
             ok[1 - p] = False
             keep = V[p * d + r - 1]
-            return (keep, keep)
+            return keep, keep
         cost[1 - p] = self.data.switch_cost_eur
         keep, switch = V[p * d], V[(1 - p) * d + d - 1]
         return (keep, switch) if p == 0 else (switch, keep)
 
-    def decide(self, t, soc_kwh, pm10_ugm3, last_braking_kwh):
-        d = self.data
+    def _law(self, t: int, w_kwh: float) -> tuple[np.ndarray, np.ndarray]:
+        """(atoms kWh, probabilities) of W_{t+1} given W_t = w_kwh."""
         if self._fw is not None:
-            atoms, probs = self._fw.law(t + 1, float(last_braking_kwh))
-        else:
-            self._w1[0] = last_braking_kwh
-            cond = self.law.conditional(t + 1, self._w1, self.n_atoms)
-            atoms = np.asarray(cond.atoms_kwh, dtype=float)[0]
-            probs = np.asarray(cond.probs, dtype=float)[0]
-        v0, v1 = self._next_values(t)
-        _kernels.online_decision(
-            float(soc_kwh), float(pm10_ugm3), self._ub, self._ub_step, atoms, probs, v0, v1, self._cost2, self._ok2,
-            self._wgrid, self._wlut,
-            self._soc[0], self._soc[1], self._pm10[0], self._pm10[1], d.pm10_a[t], d.pm10_b[t],
-            d.price_eur_per_kwh[t], d.load_kwh[t], *self._consts, self._wear_dt, DECISION_TIE_RTOL, self._out,
-        )
+            return self._fw.law(t + 1, w_kwh)
+        self._w1[0] = w_kwh
+        cond = self.law.conditional(t + 1, self._w1, self.n_atoms)
+        return np.asarray(cond.atoms_kwh, dtype=float)[0], np.asarray(cond.probs, dtype=float)[0]
+
+    def _search(self, t: int, soc_kwh, pm10_ugm3, atoms: np.ndarray, probs: np.ndarray, w: tuple) -> tuple[float, int]:
+        """The online search at one state against (atoms, probs) on the w axis ``w``; its value goes to :attr:`last_value`."""
+        _kernels.online_decision(t, float(soc_kwh), float(pm10_ugm3), atoms, probs, self._next_values(t), w,
+                                 self._choice, self._online_grid, self._online_stage, self._battery, self._out)
         self.last_value = self._out[2]
         return float(self._out[0]), int(self._out[1])
+
+    def decide(self, t, soc_kwh, pm10_ugm3, last_braking_kwh):
+        """The decision (u^b kW, mode) at step t in state (SoC kWh, PM10 µg/m³) after braking W_t (kWh)."""
+        atoms, probs = self._law(t, float(last_braking_kwh))
+        return self._search(t, soc_kwh, pm10_ugm3, atoms, probs, self._w)
 
     @property
     def uses_fw_tables(self) -> bool:
         """True when decisions use the tabulated f^w law instead of calling law.conditional."""
         return self._fw is not None
+
+
+def online_records(grids: Grids, data: StageData) -> tuple[_kernels.OnlineGrid, _kernels.OnlineStage]:
+    """The constant records of the online search.
+
+    Parameters
+    ----------
+    grids : Grids
+        The offline grids, with the online power grid.
+    data : ems_core.dynamics.StageData
+        The stage arrays.
+
+    Returns
+    -------
+    OnlineGrid, OnlineStage
+        For :func:`ems_core.sdp._kernels.online_decision`.
+    """
+    ub = np.ascontiguousarray(grids.ub_online_kw, dtype=float)
+    steps = np.diff(ub)
+    ub_step = float(steps[0]) if np.allclose(steps, steps[0], rtol=1e-12, atol=0) else 0.0
+    s, c = grids.soc_kwh, grids.pm10_ugm3
+    grid = _kernels.OnlineGrid(ub, ub_step, float(s[0]), float(s[1] - s[0]), float(c[0]), float(c[1] - c[0]))
+    stage = _kernels.OnlineStage(data.pm10_a, data.pm10_b, data.price_eur_per_kwh, data.load_kwh,
+                                 float(data.pm10_price), data.wear_cost_eur_per_kwh * data.dt_h)
+    return grid, stage
 
 
 class SdpoPolicy(_SdpPolicy):

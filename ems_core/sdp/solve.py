@@ -56,7 +56,7 @@ next mode state k', the inner minimum over the battery power
     H_t[k'](·) = min_u G_t(u, m) + λ c'(c, m) + (E) V_{t+1}[k'](s', c' [, w])
 
 is a single-mode Bellman step, all 2d of them in one call
-(:func:`_kernels.bellman_mode_step`, one parallel region per step), and
+(:func:`_kernels.bellman_step`, one parallel region per step), and
 
     V_t[(p, r ≥ 1)] = H_t[(p, r − 1)],    V_t[(p, 0)] = min(H_t[(p, 0)], H_t[(1 − p, d − 1)] + K)
 
@@ -76,8 +76,9 @@ from typing import Protocol, Sequence
 
 import numpy as np
 
+from ems_core.dynamics import StageData, as_stage_data
 from ems_core.sdp import _kernels
-from ems_core.sdp.grids import Grids, StageData, as_stage_data, pm10_brackets, soc_shifts
+from ems_core.sdp.grids import Grids, interpolate, pm10_step, soc_shifts
 
 # -- the laws the solvers accept (duck typing; ems_core.laws provides them) -------------
 
@@ -153,8 +154,6 @@ class SdpResult:
         With the mode in the state, ``mode_state`` is k = m·d + r; None gives the
         value of the day's start, with no previous mode: min_m V_t[(m, 0)].
         """
-        from ems_core.sdp.grids import interpolate
-
         g = self.grids if self.kind == "sdpa" else self.grids.without_w()
         if not self.n_mode_states:
             return interpolate(g, self.values[t], soc_kwh, pm10_ugm3, w_kwh)
@@ -271,36 +270,71 @@ def add_wear(money: np.ndarray, data: StageData, grids: Grids) -> None:
 # -- the backward recursion ----------------------------------------------------------------
 
 
+def mode_table(data: StageData) -> np.ndarray:
+    """The modes the Bellman step tries for each output state.
+
+    Parameters
+    ----------
+    data : ems_core.dynamics.StageData
+        Its switching cost and dwell say whether the mode is in the state.
+
+    Returns
+    -------
+    ndarray (K, 2) bool
+        Without the mode in the state, one row allowing both modes (the paper's
+        recursion); with it, K = 2d rows, row k = m·d + r allowing mode m alone.
+    """
+    if not data.mode_in_state:
+        return np.ones((1, 2), dtype=np.bool_)
+    K, d = data.n_mode_states, data.min_dwell_steps
+    modes = np.zeros((K, 2), dtype=np.bool_)
+    modes[np.arange(K), np.arange(K) // d] = True  # mode state k = m·d + r is entered with mode m
+    return modes
+
+
 def backward(data: StageData, grids: Grids, tables: SdpTables, *, store_policy: bool = False):
-    """Backward induction from V_T = 0; returns (values, policy or None, seconds)."""
-    if data.mode_in_state:
-        return _backward_modes(data, grids, tables, store_policy=store_policy)
+    """Backward induction from V_T = 0.
+
+    Parameters
+    ----------
+    data : ems_core.dynamics.StageData
+        The stage arrays.
+    grids : Grids
+        The grids (the w grid is used only for SDPA tables).
+    tables : SdpTables
+        The tabulated laws, from :func:`tabulate`.
+    store_policy : bool
+        Whether to keep the first minimiser of every state.
+
+    Returns
+    -------
+    values : ndarray
+        V_t (€), (T+1, n_w, n_c, n_s), or (T+1, 2d, n_w, n_c, n_s) with the mode in the state.
+    policy : ndarray or None
+        The codes m · n_u + u (int16), with the shape of ``values`` less one step.
+    seconds : float
+        Wall time of the recursion.
+    """
     T = data.n_steps
-    g = grids if tables.kind == "sdpa" else grids.without_w()
-    nw, nc, ns = g.shape
-    nu = grids.ub_kw.size
-    if 2 * nu > np.iinfo(np.int16).max:
+    shape = (grids if tables.kind == "sdpa" else grids.without_w()).shape
+    if 2 * grids.ub_kw.size > np.iinfo(np.int16).max:
         raise ValueError("too many controls for int16 policy codes")
-    sh = soc_shifts(data, grids)
-    lam_c = np.empty((nc, 2))
-    values = np.empty((T + 1, nw, nc, ns))
+    modes = mode_table(data)
+    values = np.empty((T + 1, modes.shape[0], *shape))
     values[T] = 0.0
-    policy = np.empty((T, nw, nc, ns), dtype=np.int16) if store_policy else None
-    dummy_arg = np.empty((1, 1, 1), dtype=np.int16)
-    ev = np.empty((nw, nc, ns))
-    step = _kernels.pick(_kernels.bellman_step, _kernels.bellman_step_serial, nw * nc * ns * 2 * nu)
+    policy = np.empty((T, modes.shape[0], *shape), dtype=np.int16) if store_policy else None
     t0 = time.perf_counter()
     with _blas_threads(1):
-        _backward_loop(data, grids, tables, values, policy, store_policy, sh, lam_c, ev, step, dummy_arg)
-    return values, policy, time.perf_counter() - t0
+        _backward_loop(data, grids, tables, modes, values, policy)
+    seconds = time.perf_counter() - t0
+    if not data.mode_in_state:  # the paper's state has no mode axis
+        values = values.reshape(T + 1, *shape)
+        policy = None if policy is None else policy.reshape(T, *shape)
+    return values, policy, seconds
 
 
 def _blas_threads(n: int):
-    """Limit the BLAS pool (the E_z V matrix product, a small part of SDPA's work) during the recursion.
-
-    One BLAS thread: OpenBLAS workers spin after each of the 720 products and
-    took the cores from the numba threads (with two BLAS threads, SDPA's wall
-    and CPU times both more than doubled)."""
+    """Limit the BLAS pool during the recursion (why: docs/sdp.md, "Threads")."""
     try:
         from threadpoolctl import threadpool_limits
 
@@ -311,60 +345,39 @@ def _blas_threads(n: int):
         return contextlib.nullcontext()
 
 
-def _backward_loop(data, grids, tables, values, policy, store_policy, sh, lam_c, ev, step, dummy_arg):
-    T = data.n_steps
-    nw, nc, ns = ev.shape
-    for t in range(T - 1, -1, -1):
-        cq, cphi = pm10_brackets(data, grids, t)
-        np.multiply(data.pm10_price, data.pm10_a[t][None, :] * grids.pm10_ugm3[:, None] + data.pm10_b[t][None, :], out=lam_c)
-        if tables.kind == "sdpa":
-            np.matmul(tables.wmap[t], values[t + 1].reshape(nw, nc * ns), out=ev.reshape(nw, nc * ns))
-            nxt, money = ev, tables.money[t]
-        else:
-            nxt, money = values[t + 1], tables.money[t][None]
-        step(
-            nxt, money, lam_c, cq, cphi, sh.k, sh.theta, sh.lo, sh.hi,
-            values[t], policy[t] if store_policy else dummy_arg, store_policy,
-        )
-
-
-def _backward_modes(data: StageData, grids: Grids, tables: SdpTables, *, store_policy: bool = False):
-    """The recursion with the mode state k = m·d + r (module doc); values (T+1, 2d, n_w, n_c, n_s)."""
-    T, d, K = data.n_steps, data.min_dwell_steps, data.n_mode_states
-    g = grids if tables.kind == "sdpa" else grids.without_w()
-    nw, nc, ns = g.shape
-    nu = grids.ub_kw.size
-    if 2 * nu > np.iinfo(np.int16).max:
-        raise ValueError("too many controls for int16 policy codes")
+def _backward_loop(data: StageData, grids: Grids, tables: SdpTables, modes: np.ndarray, values: np.ndarray,
+                   policy: np.ndarray | None) -> None:
+    """Fill values[t] (and policy[t]) for t = T−1..0, one Bellman step each, mode states combined after."""
+    T, combine, store = data.n_steps, data.mode_in_state, policy is not None
+    K, nw, nc, ns = values.shape[1:]
     sh = soc_shifts(data, grids)
-    lam_c = np.empty((nc, 2))
-    values = np.empty((T + 1, K, nw, nc, ns))
-    values[T] = 0.0
-    policy = np.empty((T, K, nw, nc, ns), dtype=np.int16) if store_policy else None
-    H = np.empty((K, nw, nc, ns))
-    H_arg = np.empty((K, nw, nc, ns), dtype=np.int16) if store_policy else np.empty((K, 1, 1, 1), dtype=np.int16)
     ev = np.empty((K, nw, nc, ns)) if tables.kind == "sdpa" else None
-    modes = np.arange(K, dtype=np.int64) // d  # mode state k = m·d + r is entered with mode m
-    step = _kernels.pick(_kernels.bellman_mode_step, _kernels.bellman_mode_step_serial, K * nw * nc * ns * nu)
-    t0 = time.perf_counter()
-    with _blas_threads(1):
-        for t in range(T - 1, -1, -1):
-            cq, cphi = pm10_brackets(data, grids, t)
-            np.multiply(data.pm10_price, data.pm10_a[t][None, :] * grids.pm10_ugm3[:, None] + data.pm10_b[t][None, :],
-                        out=lam_c)
-            if tables.kind == "sdpa":
-                for k in range(K):  # E_z V_{t+1}[k], one product per mode state
-                    np.matmul(tables.wmap[t], values[t + 1, k].reshape(nw, nc * ns), out=ev[k].reshape(nw, nc * ns))
-                nxt, money = ev, tables.money[t]
-            else:
-                nxt, money = values[t + 1], tables.money[t][None]
-            # H_t[k]: the best power for the mode k is entered with, into mode state k, for every k at once
-            step(nxt, money, lam_c, cq, cphi, sh.k, sh.theta, sh.lo, sh.hi, modes, H, H_arg, store_policy)
-            _combine_modes(H, H_arg, d, data.switch_cost_eur, values[t], policy[t] if store_policy else None)
-    return values, policy, time.perf_counter() - t0
+    H = np.empty((K, nw, nc, ns)) if combine else None
+    H_arg = np.empty((K, nw, nc, ns), dtype=np.int16) if combine and store else None
+    no_arg = np.empty((1, 1, 1, 1), dtype=np.int16)
+    step = _kernels.pick(_kernels.bellman_step, _kernels.bellman_step_serial,
+                         int(modes.sum()) * nw * nc * ns * grids.ub_kw.size)
+    for t in range(T - 1, -1, -1):
+        nxt = _expected_next(tables, values[t + 1], ev, t)
+        money = tables.money[t] if tables.kind == "sdpa" else tables.money[t][None]
+        out_arg = (H_arg if combine else policy[t]) if store else no_arg
+        step(nxt, money, pm10_step(data, grids, t), sh, modes, H if combine else values[t], out_arg, store)
+        if combine:
+            _combine_modes(H, H_arg, data.min_dwell_steps, data.switch_cost_eur, values[t],
+                           policy[t] if store else None)
 
 
-def _combine_modes(H: np.ndarray, H_arg: np.ndarray, d: int, switch_cost_eur: float, out_v: np.ndarray,
+def _expected_next(tables: SdpTables, v_next: np.ndarray, ev: np.ndarray | None, t: int) -> np.ndarray:
+    """E_z V_{t+1} on the grids: V_{t+1} itself for SDPO, M_t V_{t+1}[k] per mode state k for SDPA (into ``ev``)."""
+    if tables.kind != "sdpa":
+        return v_next
+    K, nw, nc, ns = v_next.shape
+    for k in range(K):
+        np.matmul(tables.wmap[t], v_next[k].reshape(nw, nc * ns), out=ev[k].reshape(nw, nc * ns))
+    return ev
+
+
+def _combine_modes(H: np.ndarray, H_arg: np.ndarray | None, d: int, switch_cost_eur: float, out_v: np.ndarray,
                    out_arg: np.ndarray | None) -> None:
     """V_t[(p, r ≥ 1)] = H[(p, r − 1)]; V_t[(p, 0)] = min(H[(p, 0)], H[(1 − p, d − 1)] + K), keeping on a tie."""
     for p in (0, 1):
@@ -412,7 +425,26 @@ def solve_sdpa(problem, grids: Grids, law: MarkovLawLike, *, n_atoms: int | None
 
 
 def policy_at(result: SdpResult, problem, law, t: int, *, n_atoms: int | None = None) -> tuple[np.ndarray, np.ndarray]:
-    """(u^b kW, mode) on the offline grids at step t, recomputed from V_{t+1}: (n_w, n_c, n_s) each."""
+    """The offline policy at step t, recomputed from V_{t+1}.
+
+    Parameters
+    ----------
+    result : SdpResult
+        An SDPO or SDPA solve without the mode in the state.
+    problem : ems_core.station.Station or ems_core.dynamics.StageData
+        What was solved.
+    law
+        The law it was solved with (μ_of for SDPO, the conditional law for SDPA).
+    t : int
+        The step.
+    n_atoms : int or None
+        As in :func:`solve_sdpa`.
+
+    Returns
+    -------
+    ub_kw, mode : ndarray (n_w, n_c, n_s)
+        The first minimiser's battery power (kW) and mode at every grid state.
+    """
     data = as_stage_data(problem)
     if result.n_mode_states:
         raise ValueError("policy_at maps a policy without the mode in the state; solve with store_policy=True "
@@ -427,14 +459,11 @@ def policy_at(result: SdpResult, problem, law, t: int, *, n_atoms: int | None = 
         ev = result.values[t + 1]
     money = np.array(money)
     add_wear(money, data, grids)
-    cq, cphi = pm10_brackets(data, grids, t)
-    lam_c = data.pm10_price * (data.pm10_a[t][None, :] * grids.pm10_ugm3[:, None] + data.pm10_b[t][None, :])
-    sh = soc_shifts(data, grids)
-    v = np.empty((nw, nc, ns))
-    arg = np.empty((nw, nc, ns), dtype=np.int16)
-    _kernels.bellman_step(np.ascontiguousarray(ev), np.ascontiguousarray(money), lam_c, cq, cphi,
-                          sh.k, sh.theta, sh.lo, sh.hi, v, arg, True)
-    return result.decode(arg)
+    v = np.empty((1, nw, nc, ns))
+    arg = np.empty((1, nw, nc, ns), dtype=np.int16)
+    _kernels.bellman_step(np.ascontiguousarray(ev)[None], np.ascontiguousarray(money), pm10_step(data, grids, t),
+                          soc_shifts(data, grids), mode_table(data), v, arg, True)
+    return result.decode(arg[0])
 
 
 __all__: Sequence[str] = ("SdpResult", "SdpTables", "solve", "solve_sdpo", "solve_sdpa", "tabulate", "backward", "policy_at")

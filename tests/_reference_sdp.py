@@ -15,8 +15,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from ems_core.dynamics import SOC_ROUNDING_TOL_KWH
-from ems_core.sdp.grids import Grids, StageData, interpolate
+from ems_core.dynamics import SOC_ROUNDING_TOL_KWH, StageData
+from ems_core.sdp.grids import Grids, interpolate
 
 
 def _interp1(grid: np.ndarray, x: float) -> tuple[int, float]:
