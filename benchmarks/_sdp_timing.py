@@ -25,10 +25,11 @@ import numpy as np
 from threadpoolctl import threadpool_limits
 
 from ems_core import paper
+from ems_core.dynamics import as_stage_data
 from ems_core.outputs import write_json, write_table
 from ems_core.profiles import get_profile
 from ems_core.sdp.build import sdp_cache_dir, solve_cached
-from ems_core.sdp.grids import Grids, as_stage_data, make_grids
+from ems_core.sdp.grids import Grids, make_grids
 from ems_core.sdp.policy import SdpaPolicy, SdpoPolicy
 from ems_core.sdp.solve import backward, tabulate
 from ems_core.studies.sdp_study import paper_offline_s, time_online
@@ -78,78 +79,91 @@ def run_benchmark(profile: str = "quick", *, repeat: int = 3, growth: bool = Tru
     base = make_grids(station, prof.sdp, braking_samples_kwh=opt.braking_kwh, name=prof.name)
     out: dict = {"profile": profile, "grid": base.sizes(), "T": station.n_steps, "n_atoms_mu_of": prof.scenarios.n_atoms,
                  "cpu_count": os.cpu_count(), "load_average_start": os.getloadavg()}
-
-    # warm-up: JIT compilation (or loading numba's on-disk cache) excluded from every time below
-    for kind, lw in (("sdpo", law_of), ("sdpa", law)):
+    laws_of = (("sdpo", law_of), ("sdpa", law))
+    for kind, lw in laws_of:  # warm-up: JIT compilation (or numba's on-disk cache) excluded from every time
         small = make_grids(station, dataclasses.replace(prof.sdp, n_soc=5, n_pm10=5, n_w=3, n_ub=5),
                            braking_samples_kwh=opt.braking_kwh)
         backward(as_stage_data(station), small, tabulate(as_stage_data(station), small, lw, kind))
+    out["offline"] = offline_rows(station, base, laws_of, repeat, log)
+    out["cache"], (r0, r2) = cache_rows(station, prof, base, law_of, law, log)
+    out["online"] = online_rows(station, base, (SdpoPolicy(r0, station, law), SdpaPolicy(r2, station, law)),
+                                ass.braking_kwh[:n_days], log)
+    out["growth"] = growth_rows(station, prof, opt, laws_of, repeat, log) if growth else []
+    out["operable"] = operable_rows(profile, repeat=max(1, repeat - 1), n_days=n_days, log=log) if operable else []
+    out["load_average_end"] = os.getloadavg()
+    out["max_rss_MB"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1e3
+    return out
 
+
+def offline_rows(station, base: Grids, laws_of, repeat: int, log=print) -> list[dict]:
+    """Offline times on 1 and 2 threads, CPU times and peak memory, one row per method."""
     rows = []
-    for kind, lw in (("sdpo", law_of), ("sdpa", law)):
+    for kind, lw in laws_of:
         g = base if kind == "sdpa" else base.without_w()
         by_threads = {}
         for threads in (1, 2):
             r = time_offline(station, g, lw, kind, threads=threads, repeat=repeat)
             by_threads[threads] = r
             log(f"{kind} offline, {threads} thread(s): {r['wall_s']:.3f} s wall ({r['cpu_s']:.3f} s CPU)")
-        mem = peak_memory(station, g, lw, kind)
         rows.append({
             "method": kind.upper(), **g.sizes(),
             "offline_1thread_s": by_threads[1]["wall_s"], "offline_2threads_s": by_threads[2]["wall_s"],
             "speedup_2_over_1": by_threads[1]["wall_s"] / by_threads[2]["wall_s"],
             "bellman_2threads_s": by_threads[2]["bellman_s"], "tabulate_2threads_s": by_threads[2]["tabulate_s"],
             "cpu_1thread_s": by_threads[1]["cpu_s"], "cpu_2threads_s": by_threads[2]["cpu_s"],
-            "peak_numpy_MB": mem, "values_MB": (station.n_steps + 1) * int(np.prod(g.shape)) * 8 / 1e6,
+            "peak_numpy_MB": peak_memory(station, g, lw, kind),
+            "values_MB": (station.n_steps + 1) * int(np.prod(g.shape)) * 8 / 1e6,
         })
-    out["offline"] = rows
+    return rows
 
-    # cache: recompute vs save vs load (SDPA, the big one)
+
+def cache_rows(station, prof, base: Grids, law_of, law, log=print):
+    """SDPA recomputed against saved and loaded (the big one); returns (rows, (SDPO result, SDPA result))."""
     cdir = sdp_cache_dir(prof)
     numba.set_num_threads(numba.config.NUMBA_NUM_THREADS)
     r1 = solve_cached(station, base, law, "sdpa", cache_dir=cdir, recompute=True)
     r2 = solve_cached(station, base, law, "sdpa", cache_dir=cdir)
-    out["cache"] = [{"method": "SDPA", "values_MB": r1.values.nbytes / 1e6, "recompute_s": r1.timings["total_s"],
-                     "save_s": r1.timings.get("save_s", np.nan), "load_s": r2.timings["load_s"],
-                     "tabulate_on_hit_s": r2.timings["tabulate_now_s"]}]
+    rows = [{"method": "SDPA", "values_MB": r1.values.nbytes / 1e6, "recompute_s": r1.timings["total_s"],
+             "save_s": r1.timings.get("save_s", np.nan), "load_s": r2.timings["load_s"],
+             "tabulate_on_hit_s": r2.timings["tabulate_now_s"]}]
     log(f"cache: recompute {r1.timings['total_s']:.2f} s, save {r1.timings.get('save_s', 0):.2f} s, "
         f"load {r2.timings['load_s']:.2f} s ({r1.values.nbytes / 1e6:.0f} MB)")
     r0 = solve_cached(station, base.without_w(), law_of, "sdpo", cache_dir=cdir)
+    return rows, (r0, r2)
 
-    # online
-    online = []
-    for pol in (SdpoPolicy(r0, station, law), SdpaPolicy(r2, station, law)):
-        o = time_online(pol, station, ass.braking_kwh[:n_days])
-        online.append({"method": pol.name, "n_ub_online": base.ub_online_kw.size, **o})
+
+def online_rows(station, base: Grids, policies, braking_days, log=print) -> list[dict]:
+    """Per-decision times over closed-loop days (:func:`ems_core.studies.sdp_study.time_online`), one row per policy."""
+    rows = []
+    for pol in policies:
+        o = time_online(pol, station, braking_days)
+        rows.append({"method": pol.name, "n_ub_online": base.ub_online_kw.size, **o})
         log(f"{pol.name} online: median {o['online_median_ms']:.4f} ms, p99 {o['online_p99_ms']:.4f} ms")
-    out["online"] = online
+    return rows
 
-    # growth with each grid size (2 threads, best of repeat)
-    grow = []
-    if growth:
-        spec = prof.sdp
-        axes = {"sdpo": ("n_soc", "n_pm10", "n_ub"), "sdpa": ("n_soc", "n_w", "n_ub")}
-        for kind, lw in (("sdpo", law_of), ("sdpa", law)):
-            for axis in axes[kind]:
-                n0 = getattr(spec, axis)
-                for f in (0.5, 1.0, 2.0):
-                    n = max(3, int(round(n0 * f)) | 1) if axis != "n_w" else max(3, int(round(n0 * f)))
-                    if kind == "sdpa" and f == 2.0 and profile == "paper" and axis != "n_w":
-                        continue  # a 2.8 GB value array: skip on the paper grid
-                    if kind == "sdpa" and f == 1.0 and profile == "paper" and axis != "n_soc":
-                        continue  # the same base grid again: measured once (n_soc) on the paper grid
-                    s2 = dataclasses.replace(spec, **{axis: n})
-                    g = make_grids(station, s2, braking_samples_kwh=opt.braking_kwh, name="growth")
-                    g = g if kind == "sdpa" else g.without_w()
-                    r = time_offline(station, g, lw, kind, threads=2, repeat=max(1, repeat - 1))
-                    grow.append({"method": kind.upper(), "axis": axis, "n": n, "factor": f, "wall_s": r["wall_s"],
-                                 "bellman_s": r["bellman_s"], "cells_x_controls": int(np.prod(g.shape)) * g.ub_kw.size})
-                    log(f"growth {kind} {axis}={n}: {r['wall_s']:.3f} s")
-    out["growth"] = grow
-    out["operable"] = operable_rows(profile, repeat=max(1, repeat - 1), n_days=n_days, log=log) if operable else []
-    out["load_average_end"] = os.getloadavg()
-    out["max_rss_MB"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1e3
-    return out
+
+def growth_rows(station, prof, opt, laws_of, repeat: int, log=print) -> list[dict]:
+    """Offline time (2 threads) as each grid axis is halved and doubled."""
+    spec, paper = prof.sdp, prof.name == "paper"
+    axes = {"sdpo": ("n_soc", "n_pm10", "n_ub"), "sdpa": ("n_soc", "n_w", "n_ub")}
+    rows = []
+    for kind, lw in laws_of:
+        for axis in axes[kind]:
+            n0 = getattr(spec, axis)
+            for f in (0.5, 1.0, 2.0):
+                n = max(3, int(round(n0 * f)) | 1) if axis != "n_w" else max(3, int(round(n0 * f)))
+                if kind == "sdpa" and paper and axis != "n_w" and f == 2.0:
+                    continue  # a 2.8 GB value array: skip on the paper grid
+                if kind == "sdpa" and paper and axis != "n_soc" and f == 1.0:
+                    continue  # the same base grid again: measured once (n_soc) on the paper grid
+                g = make_grids(station, dataclasses.replace(spec, **{axis: n}), braking_samples_kwh=opt.braking_kwh,
+                               name="growth")
+                g = g if kind == "sdpa" else g.without_w()
+                r = time_offline(station, g, lw, kind, threads=2, repeat=max(1, repeat - 1))
+                rows.append({"method": kind.upper(), "axis": axis, "n": n, "factor": f, "wall_s": r["wall_s"],
+                             "bellman_s": r["bellman_s"], "cells_x_controls": int(np.prod(g.shape)) * g.ub_kw.size})
+                log(f"growth {kind} {axis}={n}: {r['wall_s']:.3f} s")
+    return rows
 
 
 #: the operating costs of the benchmark's rows with the mode in the state: a switching cost alone

@@ -32,9 +32,9 @@ from typing import Any
 import numpy as np
 
 from ems_core import __version__, fingerprint, outputs
-from ems_core.dynamics import SOC_ROUNDING_TOL_KWH
+from ems_core.dynamics import SOC_ROUNDING_TOL_KWH, as_stage_data
 from ems_core.laws import LogAR1
-from ems_core.sdp.grids import Grids, as_stage_data
+from ems_core.sdp.grids import Grids
 from ems_core.sdp.policy import SdpaPolicy, SdpoPolicy
 from ems_core.sdp.solve import SdpResult
 from ems_core.station import Station, StationError, from_dict
@@ -50,7 +50,8 @@ LAW_SCALARS = ("a", "centred", "a_stderr", "n_pairs", "n_scenarios", "mean_log_a
 LAW_ARRAYS = ("p_on_after_on", "p_on_after_off", "p_on", "mean_log", "residual_values", "residual_offsets",
               "residual_fallback", "positive_values", "positive_offsets")
 GRID_ARRAYS = ("soc_kwh", "pm10_ugm3", "ub_kw", "ub_online_kw", "w_kwh")
-#: The stage data the online search reads (ems_core.sdp.grids.StageData): arrays ("stage__") and scalars.
+#: The stage data the online search reads (ems_core.dynamics.StageData, sdp.policy.online_records):
+#: arrays ("stage__") and scalars.
 STAGE_ARRAYS = ("pm10_a", "pm10_b", "price_eur_per_kwh", "load_kwh")
 STAGE_SCALARS = ("dt_h", "charge_efficiency", "discharge_efficiency", "soc_min_kwh", "soc_max_kwh", "power_min_kw",
                  "power_max_kw", "pm10_price", "soc0_kwh", "pm10_0_ugm3")

@@ -386,8 +386,7 @@ def test_sdpo_with_the_mode_state_equals_brute_force_over_policies(switch_cost, 
         x = data.load_kwh[t, m] + data.dt_h * u
         return data.price_eur_per_kwh[t] * np.sum(law_of.probs[t + 1] * np.maximum(x - law_of.atoms_kwh[t + 1], 0.0))
 
-    j0 = T  # c0 is grid point T
-    n_allowed = 0
+    n_allowed = 0  # c0 is grid point T of the PM10 grid
     for i, s0 in enumerate(grids.soc_kwh):
         best = np.inf
         for modes in itertools.product((0, 1), repeat=T):

@@ -160,8 +160,8 @@ def _random_step(rng, nw=3, nc=7, ns=9, nu=5):
     return ev, money, pm10, soc_shifts(tiny_data(), tiny_grids(n_s=ns, n_u=nu))
 
 
-def test_parallel_and_serial_kernels_agree():
-    """The solvers pick a serial twin on small grids: both compilations must give the same numbers."""
+def test_the_bellman_step_and_its_serial_twin_agree():
+    """The solvers pick the serial twin of the Bellman step on small grids: both give the same numbers."""
     rng = np.random.default_rng(8)
     ev, money, pm10, sh = _random_step(rng)
     outs = []
@@ -171,16 +171,17 @@ def test_parallel_and_serial_kernels_agree():
         outs.append((v, a))
     np.testing.assert_array_equal(outs[0][0], outs[1][0])
     np.testing.assert_array_equal(outs[0][1], outs[1][1])
-    x = np.sort(rng.uniform(0, 5, (4, 6)), axis=1)
+    assert _kernels.bellman_for(_kernels.PARALLEL_MIN_WORK) is _kernels.bellman_step
+    assert _kernels.bellman_for(_kernels.PARALLEL_MIN_WORK - 1) is _kernels.bellman_step_serial
+
+
+def test_w_transition_interpolates_each_atom_linearly():
+    rng = np.random.default_rng(8)
     atoms, probs = rng.uniform(0, 5, (4, 30)), rng.dirichlet(np.ones(30), 4)
-    o1, o2 = np.empty_like(x), np.empty_like(x)
-    _kernels.expected_shortfall(x, atoms, probs, o1)
-    _kernels.expected_shortfall_serial(x, atoms, probs, o2)
-    np.testing.assert_array_equal(o1, o2)
     wg = np.array([0.0, 1.0, 2.5, 4.0])
     m1, m2 = np.empty((4, 4)), np.empty((4, 4))
     _kernels.w_transition(wg, _kernels.w_lookup(wg, 3), atoms, probs, m1)
-    _kernels.w_transition_serial(wg, _kernels.w_lookup(wg), atoms, probs, m2)
+    _kernels.w_transition(wg, _kernels.w_lookup(wg), atoms, probs, m2)
     np.testing.assert_array_equal(m1, m2)  # the lookup table's size changes nothing
     np.testing.assert_allclose(m1.sum(axis=1), 1.0, rtol=WEIGHT_SUM_RTOL)
     # each atom's weights interpolate it linearly: Σ_q M[l, q] w_q = E[clamp(atom)]

@@ -17,10 +17,9 @@ from ems_core._jit import jit
 from ems_core.dynamics import BatteryParams, power_range_kw, soc_change_kwh
 from ems_core.policies import first_within_tolerance
 
-#: Below this much work per call (state cells × controls, or rows × atoms), the
-#: serial twin of a kernel is used: a parallel region costs a fork/join per
-#: call (720 per solve), and on a loaded 2-core machine a join waits for a
-#: descheduled thread; above it the work amortizes both.
+#: Below this much work per call (cells × modes tried × powers), the Bellman step runs its
+#: serial twin: a parallel region costs a fork and a join per call (720 per solve), which
+#: small grids do not amortize (benchmarks/bench_sdp_threads.py, docs/sdp.md "Threads").
 PARALLEL_MIN_WORK = 200_000
 
 
@@ -75,9 +74,11 @@ class ModeChoice(NamedTuple):
 
 
 # -- tabulation ------------------------------------------------------------------------
+# Compiled serial (prange runs as range): threads do not pay on these loops at the profiles'
+# sizes (benchmarks/bench_sdp_threads.py compiles them both ways from this source).
 
 
-@jit(parallel=True)
+@jit
 def expected_shortfall(x, atoms, probs, out):
     """Tabulate E[(x − W)^+] row by row with running sums.
 
@@ -117,7 +118,7 @@ def expected_shortfall(x, atoms, probs, out):
             out[r, i] = v if v > 0.0 else 0.0
 
 
-@jit(parallel=True)
+@jit
 def expected_money_modes(du, du_step, load, atoms, probs, out):
     """Tabulate E[(load[m] + du[i] − W)^+] for both modes, each row of the law at once.
 
@@ -209,7 +210,7 @@ def _w_row(wgrid, lut, atoms, probs, out):
         out[hi] += p * psi
 
 
-@jit(parallel=True)
+@jit
 def w_transition(wgrid, lut, atoms, probs, out):
     """Tabulate the interpolation weights in w of E_z V(·, f^w(w_l, z)), one row per grid point.
 
@@ -528,12 +529,15 @@ def online_decision(t, soc_kwh, pm10_ugm3, atoms, probs, v_next, w, choice, grid
         out[2] = values[j]
 
 
-expected_shortfall_serial = _serial_twin(expected_shortfall, "expected_shortfall_serial")
-expected_money_modes_serial = _serial_twin(expected_money_modes, "expected_money_modes_serial")
-w_transition_serial = _serial_twin(w_transition, "w_transition_serial")
 bellman_step_serial = _serial_twin(bellman_step, "bellman_step_serial")
 
 
-def pick(kernel, serial, work: int):
-    """The parallel kernel for large work, its serial twin otherwise."""
-    return kernel if work >= PARALLEL_MIN_WORK else serial
+def bellman_for(work: int):
+    """The Bellman kernel for a step of ``work`` cells × modes tried × powers.
+
+    Returns
+    -------
+    function
+        :func:`bellman_step` from :data:`PARALLEL_MIN_WORK` on, its serial twin below.
+    """
+    return bellman_step if work >= PARALLEL_MIN_WORK else bellman_step_serial

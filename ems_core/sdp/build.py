@@ -1,10 +1,8 @@
 """Cached solves and the two policies of a profile, as the assessment builds them.
 
-``build_sdpo_policy(station, profile, opt_set)`` and
-``build_sdpa_policy(station, profile, opt_set)`` fit the laws on the
-optimization set (``ems_core.laws``), make the profile's named grids, solve
-offline (or read the cache, :mod:`ems_core.sdp.cache`) and return a
-:class:`~ems_core.policies.Policy`.
+The builders fit the laws on the optimization set (:mod:`ems_core.laws`), make the
+profile's grids, solve offline or read the cache (:mod:`ems_core.sdp.cache`) and return
+a :class:`~ems_core.policies.Policy`.
 """
 
 from __future__ import annotations
@@ -24,23 +22,37 @@ from ems_core.sdp.solve import SdpResult, backward, tabulate
 from ems_core.station import Station
 
 
-def solve_cached(
-    station: Station,
-    grids: Grids,
-    law,
-    kind: str,
-    *,
-    cache_dir: str | Path | None = None,
-    n_atoms: int | None = None,
-    store_policy: bool = False,
-    recompute: bool = False,
-) -> SdpResult:
-    """Solve SDPO/SDPA, reading and writing the cache in ``cache_dir`` (None: no cache).
+def solve_cached(station: Station, grids: Grids, law, kind: str, *, cache_dir: str | Path | None = None,
+                 n_atoms: int | None = None, store_policy: bool = False, recompute: bool = False) -> SdpResult:
+    """Solve SDPO or SDPA, reading and writing the value cache.
 
-    The laws are tabulated first (their arrays are part of the key); then a
-    sidecar with the same key is a hit, anything else recomputes. A hit whose
-    file is damaged is recomputed and overwritten, with a note saying so.
-    Policies are not cached (they are recomputed from the values online).
+    The laws are tabulated first (their arrays are part of the key); a sidecar with
+    the same key is a hit, anything else recomputes. A hit whose file is damaged is
+    recomputed and overwritten, with a note saying so. Policies are not cached.
+
+    Parameters
+    ----------
+    station : ems_core.station.Station or ems_core.dynamics.StageData
+        What to solve.
+    grids : Grids
+        The grids.
+    law
+        μ_of for SDPO, the conditional law for SDPA.
+    kind : {"sdpo", "sdpa"}
+        Which recursion.
+    cache_dir : path or None
+        The cache folder; None: no cache.
+    n_atoms : int or None
+        SDPA: passed to ``law.conditional``.
+    store_policy : bool
+        Keep the first minimisers (never read from the cache).
+    recompute : bool
+        Solve even on a hit, and overwrite.
+
+    Returns
+    -------
+    SdpResult
+        With the cache key, and ``from_cache`` set on a hit.
     """
     data = as_stage_data(station)
     t0 = time.perf_counter()
@@ -48,26 +60,13 @@ def solve_cached(
     g = grids if kind == "sdpa" else grids.without_w()
     key = _cache.input_key(
         station_dict=station.to_dict() if isinstance(station, Station) else None,
-        stage_fingerprint=data.fingerprint(),
-        grids=g,
-        law_digest=tables.law_digest,
-        kind=kind,
+        stage_fingerprint=data.fingerprint(), grids=g, law_digest=tables.law_digest, kind=kind,
         options={"n_atoms": n_atoms},
     )
     if cache_dir is not None and not recompute and not store_policy:
-        npz, side = _cache.paths_for(Path(cache_dir), kind, g)
-        info = _cache.read_sidecar(side)
-        if info is None and side.is_file():
-            progress.note(f"recomputing the {kind} value functions: their sidecar {side} is unreadable")
-        if info is not None and info.get("key") == key:
-            try:
-                values, load_s = _cache.load(npz, info)
-            except _cache.CacheCorruptedError as e:  # never used: say so, and recompute over it
-                progress.note(f"recomputing the {kind} value functions: {e}")
-            else:
-                timings = dict(info.get("timings", {}))
-                timings.update(load_s=load_s, tabulate_now_s=tables.tabulate_s)
-                return SdpResult(kind, g, values, None, timings, key=key, from_cache=True)
+        hit = _read_hit(Path(cache_dir), kind, g, key, tables.tabulate_s)
+        if hit is not None:
+            return hit
     values, policy, bellman_s = backward(data, grids, tables, store_policy=store_policy)
     timings = {"tabulate_s": tables.tabulate_s, "bellman_s": bellman_s, "total_s": time.perf_counter() - t0}
     if cache_dir is not None:
@@ -79,16 +78,36 @@ def solve_cached(
     return SdpResult(kind, g, values, policy, timings, key=key, from_cache=False)
 
 
+def _read_hit(cache_dir: Path, kind: str, g: Grids, key: str, tabulate_s: float) -> SdpResult | None:
+    """The cached result of ``key``, or None (a miss, or a damaged file, said so)."""
+    npz, side = _cache.paths_for(cache_dir, kind, g)
+    info = _cache.read_sidecar(side)
+    if info is None and side.is_file():
+        progress.note(f"recomputing the {kind} value functions: their sidecar {side} is unreadable")
+    if info is None or info.get("key") != key:
+        return None
+    try:
+        values, load_s = _cache.load(npz, info)
+    except _cache.CacheCorruptedError as e:  # never used: say so, and recompute over it
+        progress.note(f"recomputing the {kind} value functions: {e}")
+        return None
+    timings = dict(info.get("timings", {}))
+    timings.update(load_s=load_s, tabulate_now_s=tabulate_s)
+    return SdpResult(kind, g, values, None, timings, key=key, from_cache=True)
+
+
 def _profile(profile) -> Profile:
+    """A Profile from a profile or its name."""
     return get_profile(profile) if isinstance(profile, str) else profile
 
 
 def sdp_cache_dir(profile) -> Path:
+    """The value cache folder of a profile (a Profile or its name)."""
     return paths.cache_dir(_profile(profile).name, "sdp")
 
 
 def optimization_set(station: Station, profile, opt_set=None):
-    """The profile's optimization set (``scenarios.load_or_make_sets``) unless one is given."""
+    """``opt_set``, or the profile's optimization set if it is None (``scenarios.load_or_make_sets``)."""
     if opt_set is not None:
         return opt_set
     from ems_core.scenarios import load_or_make_sets
@@ -103,9 +122,19 @@ _LAWS_MAX = 2
 
 
 def fit_laws(opt_set, profile):
-    """(μ_of k-means law with K = profile atoms, the optimizers' log-AR(1)), fitted on the optimization set.
+    """The two laws of the SDP, fitted once per process for a given set (its checksum) and K.
 
-    Fitted once per process for a given set (its checksum) and K.
+    Parameters
+    ----------
+    opt_set : ems_core.scenarios.ScenarioSet
+        The optimization set.
+    profile : ems_core.profiles.Profile or str
+        Its ``scenarios.n_atoms`` is K.
+
+    Returns
+    -------
+    (DiscreteLaw, LogAR1)
+        μ_of (k-means, K atoms a step) and the optimizers' log-AR(1) (:func:`ems_core.laws.fit_for_optimizers`).
     """
     from ems_core import laws
 
@@ -150,10 +179,30 @@ def _remember(key, value):
 
 def build_sdpo_policy(station: Station, profile, opt_set=None, *, law_of=None, law_on=None,
                       cache: bool = True, recompute: bool = False) -> SdpoPolicy:
-    """SDPO for a profile: μ_of = k-means(K) offline, μ_on(w_t) = log-AR(1) with all residuals online.
+    """SDPO for a profile: μ_of = k-means(K) offline, μ_on(w_t) = the log-AR(1) with all residuals online.
 
     With the default laws, the solved result is remembered in this process
     (a fresh policy object is returned each call).
+
+    Parameters
+    ----------
+    station : ems_core.station.Station
+        The station.
+    profile : ems_core.profiles.Profile or str
+        Its grids and sizes.
+    opt_set : ems_core.scenarios.ScenarioSet or None
+        The optimization set (None: the profile's).
+    law_of, law_on
+        Laws replacing the fitted ones.
+    cache : bool
+        Read and write the value cache.
+    recompute : bool
+        Solve even on a cache hit.
+
+    Returns
+    -------
+    SdpoPolicy
+        The policy.
     """
     p = _profile(profile)
     memo = _memo_key("sdpo", station, p, opt_set) if (law_of is None and law_on is None and cache and not recompute) else None
@@ -172,6 +221,7 @@ def build_sdpo_policy(station: Station, profile, opt_set=None, *, law_of=None, l
 
 
 def sdpa_grids(station: Station, profile, opt_set) -> Grids:
+    """The profile's grids with the w grid placed on the optimization set's braking (:func:`make_grids`)."""
     return profile_grids(station, _profile(profile), braking_samples_kwh=np.asarray(opt_set.braking_kwh))
 
 
@@ -179,10 +229,27 @@ def build_sdpa_policy(station: Station, profile, opt_set=None, *, law=None, n_at
                       cache: bool = True, recompute: bool = False) -> SdpaPolicy:
     """SDPA for a profile: the log-AR(1) conditional law, offline on the w grid and online at w_t.
 
-    ``n_atoms=None`` (default) uses every residual sample, offline and online:
-    with the binned kernels this costs less than quantizing the 2 × 720
-    per-step laws by k-means (``n_atoms=K``), and it is the law itself rather
-    than an approximation.
+    Parameters
+    ----------
+    station : ems_core.station.Station
+        The station.
+    profile : ems_core.profiles.Profile or str
+        Its grids and sizes.
+    opt_set : ems_core.scenarios.ScenarioSet or None
+        The optimization set (None: the profile's).
+    law
+        A conditional law replacing the fitted log-AR(1).
+    n_atoms : int or None
+        Atoms of the law, offline and online; None (the default) uses every residual sample.
+    cache : bool
+        Read and write the value cache.
+    recompute : bool
+        Solve even on a cache hit.
+
+    Returns
+    -------
+    SdpaPolicy
+        The policy.
     """
     p = _profile(profile)
     memo = _memo_key("sdpa", station, p, opt_set) if (law is None and cache and not recompute) else None

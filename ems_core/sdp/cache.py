@@ -1,15 +1,8 @@
-"""The value-function cache: ``.npz`` (no pickle) + a JSON sidecar keyed by every input.
+"""The value-function cache: an ``.npz`` (no pickle) and a JSON sidecar keyed by every input.
 
-The key is a SHA-256 over: the station (its TOML dict), the stage arrays the
-recursion reads, the grids, the law arrays actually consumed (atoms and
-probabilities of every step), the solver options and the code version (the
-source of every module the solver can run, :func:`ems_core.fingerprint.code_digest`).
-A sidecar whose key differs means the inputs changed: the values are recomputed
-and the files overwritten (one file per kind and grid name, so stale value
-files, gigabytes on the paper grid, do not pile up). A file that does not match its sidecar (size, zip CRC-32,
-array shapes) raises :class:`CacheCorruptedError` in :func:`load`; the solver
-(:func:`ems_core.sdp.build.solve_cached`) then says so and recomputes: a
-damaged file is never used.
+A different key recomputes and overwrites (one file per kind and grid name); a file that
+does not match its sidecar raises :class:`CacheCorruptedError` and is recomputed, never
+used. What the key covers and why: docs/sdp.md ("The value cache").
 """
 
 from __future__ import annotations
@@ -38,6 +31,28 @@ def code_version() -> str:
 
 def input_key(*, station_dict: dict | None, stage_fingerprint: str, grids: Grids, law_digest: str,
               kind: str, options: dict) -> str:
+    """SHA-256 (hex) over the format, the kind, the station, the stage arrays, the grids, the law, the options and the code.
+
+    Parameters
+    ----------
+    station_dict : dict or None
+        The station's TOML dict (None for hand-built stage data).
+    stage_fingerprint : str
+        :meth:`ems_core.dynamics.StageData.fingerprint`.
+    grids : Grids
+        The grids solved on.
+    law_digest : str
+        :attr:`ems_core.sdp.solve.SdpTables.law_digest`.
+    kind : {"sdpo", "sdpa"}
+        Which recursion.
+    options : dict
+        The solver's options (JSON-serialisable).
+
+    Returns
+    -------
+    str
+        The key.
+    """
     payload = {
         "format": FORMAT_VERSION,
         "kind": kind,
@@ -52,6 +67,7 @@ def input_key(*, station_dict: dict | None, stage_fingerprint: str, grids: Grids
 
 
 def paths_for(cache_dir: Path, kind: str, grids: Grids) -> tuple[Path, Path]:
+    """The (values ``.npz``, sidecar ``.json``) paths of a kind and grid name in ``cache_dir``."""
     stem = Path(cache_dir) / f"{kind}_{grids.name}"
     return stem.with_suffix(".npz"), stem.with_suffix(".json")
 
@@ -77,6 +93,7 @@ def save(npz: Path, sidecar: Path, *, key: str, values: np.ndarray, timings: dic
 
 
 def read_sidecar(sidecar: Path) -> dict | None:
+    """The sidecar's entries, or None if it is missing or unreadable (a miss)."""
     if not sidecar.is_file():
         return None
     try:
@@ -87,7 +104,22 @@ def read_sidecar(sidecar: Path) -> dict | None:
 
 
 def load(npz: Path, info: dict) -> tuple[np.ndarray, float]:
-    """Values of a cache hit, checked against the sidecar; (values, seconds)."""
+    """The values of a cache hit, checked against the sidecar (size, CRC-32, shape, dtype).
+
+    Parameters
+    ----------
+    npz : Path
+        The values file.
+    info : dict
+        Its sidecar's entries.
+
+    Returns
+    -------
+    values : ndarray
+        The value functions (€).
+    seconds : float
+        Time to read them.
+    """
     t0 = time.perf_counter()
     if not npz.is_file():
         raise CacheCorruptedError(f"sidecar present but value file missing: {npz}; delete {npz.with_suffix('.json')} to recompute")

@@ -24,7 +24,7 @@ SHIFT_SNAP = 1e-9
 
 @dataclass(frozen=True)
 class Grids:
-    """The discretization of states and controls (see module doc)."""
+    """The discretization of states and controls: uniform SoC and PM10 grids, power grids, the w grid of SDPA."""
 
     soc_kwh: np.ndarray  # (n_s,) uniform on [soc_min, soc_max]
     pm10_ugm3: np.ndarray  # (n_c,) uniform on [c_lo, c_hi]
@@ -57,6 +57,7 @@ class Grids:
         return (nw, self.pm10_ugm3.size, self.soc_kwh.size)
 
     def sizes(self) -> dict[str, int]:
+        """The number of points of each grid (n_w = 0 without a w grid)."""
         return {
             "n_soc": int(self.soc_kwh.size),
             "n_pm10": int(self.pm10_ugm3.size),
@@ -66,9 +67,11 @@ class Grids:
         }
 
     def without_w(self) -> "Grids":
+        """The same grids without the w grid (SDPO's)."""
         return replace(self, w_kwh=None)
 
     def fingerprint(self) -> str:
+        """SHA-256 (hex) of every grid's points."""
         h = hashlib.sha256()
         for g in (self.soc_kwh, self.pm10_ugm3, self.ub_kw, self.ub_online_kw):
             h.update(np.asarray(g, dtype=float).tobytes())
@@ -79,7 +82,20 @@ class Grids:
 
 
 def power_grid(lo_kw: float, hi_kw: float, n: int) -> np.ndarray:
-    """``n`` uniform battery powers on [lo, hi], with 0 inserted if it is not a point."""
+    """Uniform battery powers on [lo_kw, hi_kw], with 0 inserted if it is not a point.
+
+    Parameters
+    ----------
+    lo_kw, hi_kw : float
+        The power bounds (kW), lo_kw ≤ 0 ≤ hi_kw.
+    n : int
+        The number of uniform points.
+
+    Returns
+    -------
+    ndarray
+        n or n + 1 increasing powers (kW), 0 among them.
+    """
     g = np.linspace(lo_kw, hi_kw, n)
     g[np.abs(g) < 1e-12 * max(1.0, hi_kw - lo_kw)] = 0.0
     if not np.any(g == 0.0):
@@ -88,9 +104,19 @@ def power_grid(lo_kw: float, hi_kw: float, n: int) -> np.ndarray:
 
 
 def pm10_reachable_range(station: Station | StageData, n_days: int = 3) -> tuple[float, float]:
-    """[min, max] of PM10 over ``n_days`` days from c_0, over every ventilation sequence: one interval for the grid.
+    """The lowest and highest PM10 reachable from c_0 over ``n_days`` days, over every ventilation sequence.
 
-    (:func:`ems_core.mpc.milp.pm10_envelope` gives the per-step bounds of one horizon instead.)
+    Parameters
+    ----------
+    station : ems_core.station.Station or ems_core.dynamics.StageData
+        The PM10 map and c_0.
+    n_days : int
+        Days to follow.
+
+    Returns
+    -------
+    (float, float)
+        [min, max] (µg/m³). :func:`ems_core.mpc.milp.pm10_envelope` gives the per-step bounds of one horizon.
     """
     d = as_stage_data(station)
     lo, hi = np.empty(d.n_steps + 1), np.empty(d.n_steps + 1)
@@ -103,7 +129,20 @@ def pm10_reachable_range(station: Station | StageData, n_days: int = 3) -> tuple
 
 
 def braking_grid(samples_kwh: np.ndarray, n_w: int) -> np.ndarray:
-    """0 and the quantiles at levels (k + ½)/(n_w − 1), k < n_w − 1, of the positive braking values (kWh)."""
+    """SDPA's w grid: 0 and the medians of n_w − 1 equal-probability bins of the positive braking values.
+
+    Parameters
+    ----------
+    samples_kwh : ndarray
+        Braking values (kWh), any shape.
+    n_w : int
+        Grid points, at least 2.
+
+    Returns
+    -------
+    ndarray (n_w,)
+        0, then the quantiles at levels (k + ½)/(n_w − 1), k < n_w − 1 (kWh).
+    """
     w = np.asarray(samples_kwh, dtype=float).ravel()
     pos = w[w > 0]
     if n_w < 2:
@@ -126,7 +165,26 @@ def make_grids(
     pm10_bounds_ugm3: tuple[float, float] | None = None,
     name: str = "custom",
 ) -> Grids:
-    """Grids of the sizes in ``spec`` (a profiles.SdpGrid); ``braking_samples_kwh`` gives the w grid."""
+    """The grids of the sizes in ``spec`` for a station.
+
+    Parameters
+    ----------
+    station : ems_core.station.Station
+        The battery's window and bounds, the PM10 map.
+    spec : ems_core.profiles.SdpGrid
+        The grid sizes.
+    braking_samples_kwh : ndarray or None
+        Braking values to place the w grid on (:func:`braking_grid`); None: no w grid.
+    pm10_bounds_ugm3 : (float, float) or None
+        The PM10 range; None: :func:`pm10_reachable_range` widened by 5 % of its span each side.
+    name : str
+        The grids' name (the cache file's).
+
+    Returns
+    -------
+    Grids
+        The grids.
+    """
     b = station.battery
     if pm10_bounds_ugm3 is None:
         lo, hi = pm10_reachable_range(station)
@@ -144,7 +202,7 @@ def make_grids(
 
 
 def profile_grids(station: Station, profile, braking_samples_kwh: np.ndarray | None = None) -> Grids:
-    """The named grid of a profile (``quick`` or ``paper``, profiles.SdpGrid)."""
+    """The grids of a profile (``"quick"``, ``"paper"`` or a Profile), named after it (:func:`make_grids`)."""
     from ems_core.profiles import get_profile
 
     p = get_profile(profile) if isinstance(profile, str) else profile
@@ -232,7 +290,22 @@ def pm10_step(data: StageData, grids: Grids, t: int) -> Pm10Step:
 
 
 def bracket_uniform(grid: np.ndarray, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Clamp x to a uniform grid's range; return (left index in [0, n-2], weight in [0, 1])."""
+    """Where points fall on a uniform grid, clamped to its range.
+
+    Parameters
+    ----------
+    grid : ndarray (n,)
+        A uniform grid.
+    x : ndarray
+        The points.
+
+    Returns
+    -------
+    q : ndarray int64
+        The left index, in 0..n − 2.
+    weight : ndarray
+        The weight of the right point, in [0, 1].
+    """
     h = grid[1] - grid[0]
     pos = (np.clip(x, grid[0], grid[-1]) - grid[0]) / h
     q = np.minimum(np.floor(pos).astype(np.int64), grid.size - 2)
@@ -240,7 +313,22 @@ def bracket_uniform(grid: np.ndarray, x: np.ndarray) -> tuple[np.ndarray, np.nda
 
 
 def interpolate(grids: Grids, values: np.ndarray, soc_kwh, pm10_ugm3, w_kwh=None) -> np.ndarray:
-    """Multilinear interpolation of one V_t (layout (n_w, n_c, n_s)); clamps outside the grids."""
+    """Multilinear interpolation of one V_t, clamped outside the grids.
+
+    Parameters
+    ----------
+    grids : Grids
+        The grids of ``values``.
+    values : ndarray (n_w, n_c, n_s) or (n_c, n_s)
+        V_t on the grids (€).
+    soc_kwh, pm10_ugm3, w_kwh : float or ndarray
+        The states (kWh, µg/m³, kWh; ``w_kwh`` only with a w axis); they broadcast.
+
+    Returns
+    -------
+    ndarray
+        The interpolated values (€).
+    """
     s, c = np.broadcast_arrays(np.asarray(soc_kwh, float), np.asarray(pm10_ugm3, float))
     qs, ts = bracket_uniform(grids.soc_kwh, s)
     qc, tc = bracket_uniform(grids.pm10_ugm3, c)

@@ -1,43 +1,7 @@
-"""SDPL: SDP whose information state is a smoothed braking level instead of the last noise.
+"""SDPL: SDP whose information state is a smoothed braking level ℓ_t instead of the last braking w_t.
 
-SDPA's extra state, the last braking ``w_t``, carries the braking's memory
-through a log-AR(1) whose coefficient is fitted on one-step pairs; when the
-braking's memory is long (a slowly varying line receptivity), that law
-forgets the day's level within a few steps (docs/sdpa_oracle.md). SDPL keeps
-instead an exponentially smoothed level of the braking relative to its
-per-step mean,
-
-    ℓ_t = β ℓ_{t-1} + (1 − β) W_t / m_t      (m_t > 0; m_t = mean of W_t over the optimization set)
-    ℓ_t = β ℓ_{t-1} + (1 − β)                (m_t = 0: no train, nothing observed, the level relaxes to 1)
-
-with ``ℓ_{-1} = 1``, and models the next braking multiplicatively,
-
-    W_{t+1} = ℓ_t^γ · V_{t+1},
-
-``V_{t+1}`` drawn from its empirical per-step law on the optimization set
-(``v = W_{t+1} / ℓ_t^γ`` over the scenarios, zeros included: no zero rule is
-needed, a step without braking is a zero sample of V). ``γ`` is the
-within-step least-squares slope of ``log W_{t+1}`` on ``log ℓ_t`` over
-positive values; ``β`` is chosen among :data:`BETAS` by the one-step squared
-error in kWh on a held-out fifth of the optimization set, then everything is
-refitted on the whole set (:func:`fit_level_law`). Under this law the level
-is a Markov state: ``ℓ_{t+1}`` is a function of ``(ℓ_t, W_{t+1})``, so the SDP
-recursion of SDPA applies with ``ℓ`` in place of ``w``:
-
-    V_t(s, c, ℓ) = min_{u^b, m} E[ L_t(s, c, u, W_{t+1}) + V_{t+1}(s', c', ℓ'(ℓ, W_{t+1})) ],
-
-where the expected money is tabulated at the atoms of ``W_{t+1}`` and the
-interpolation weights in ``ℓ`` at the atoms of ``ℓ'``: the same kernels as
-SDPA (:mod:`ems_core.sdp._kernels`), with the two sets of atoms kept apart.
-Online, the policy updates ``ℓ_t`` from each observed ``w_t`` (it sees
-``W_0..W_t`` only) and searches the controls at the atoms of
-``W_{t+1} | ℓ_t``; interpolating ``V_{t+1}`` at ``ℓ' = βℓ_t + (1 − β) a/m`` is
-interpolating at the braking atom ``a`` on the affinely mapped grid
-``(ℓ_q − βℓ_t) m/(1 − β)``, so :func:`_kernels.online_decision` serves
-unchanged.
-
-The ℓ grid is ``n_w`` bin medians of the levels the optimization set visits
-(the profile's ``n_w``); beyond its ends, ℓ is clamped.
+An extension beyond the paper. The law W_{t+1} = ℓ_t^γ V_{t+1}, its fit, and the
+recursion on the kernels of SDPA: docs/sdp.md ("SDPL") and docs/sdpa_oracle.md.
 """
 
 from __future__ import annotations
@@ -55,7 +19,7 @@ from ems_core.scenarios import ScenarioSet, require_optimization
 from ems_core.sdp import _kernels
 from ems_core.sdp.grids import Grids
 from ems_core.sdp.policy import _SdpPolicy
-from ems_core.sdp.solve import SdpResult, SdpTables, add_wear, backward
+from ems_core.sdp.solve import SdpResult, SdpTables, add_wear, backward, step_tables
 
 #: Smoothing factors β tried by fit_level_law (memories 1/(1 − β) of 2 to 100 steps).
 BETAS = (0.5, 0.7, 0.8, 0.9, 0.95, 0.97, 0.99)
@@ -105,7 +69,7 @@ def _v_samples(W: np.ndarray, L: np.ndarray, gamma: float) -> tuple[np.ndarray, 
 
 @dataclass(frozen=True, eq=False)
 class LevelLaw:
-    """The smoothed-level braking law of the module docstring; index t: W_t, ℓ_t after observing W_t."""
+    """The smoothed-level braking law (docs/sdp.md, "SDPL"); index t: W_t, and ℓ_t after observing W_t."""
 
     beta: float  # smoothing factor of the level
     gamma: float  # exponent of the level in W_{t+1} = ℓ_t^γ V_{t+1}
@@ -226,29 +190,21 @@ def level_grid(law: LevelLaw, opt_set: ScenarioSet, n_points: int) -> np.ndarray
 
 
 def tabulate_level(data: StageData, grids: Grids, law: LevelLaw) -> SdpTables:
-    """Money (T, n_l, 2, n_u) at the atoms of W_{t+1} | ℓ_l, and the ℓ-transition (T, n_l, n_l) at those of ℓ'."""
+    """SDPL's tables: the money at the atoms of W_{t+1} given ℓ_l, the ℓ transition at those of ℓ' (:func:`step_tables`)."""
     t0 = time.perf_counter()
     g = np.ascontiguousarray(grids.w_kwh, dtype=float)
     T, nl, nu = data.n_steps, g.size, grids.ub_kw.size
     if law.n_steps != T:
         raise ValueError(f"the level law has T = {law.n_steps}, the station T = {T}")
-    du = data.dt_h * grids.ub_kw
-    steps = np.diff(du)
-    du_step = float(steps[0]) if np.allclose(steps, steps[0], rtol=1e-12, atol=0) else 0.0
-    lut = _kernels.w_lookup(g)
     money = np.empty((T, nl, 2, nu))
     wmap = np.empty((T, nl, nl))
-    h = hashlib.sha256()
     for t in range(T):
         cond = law.conditional(t + 1, g)
         atoms, probs = np.ascontiguousarray(cond.atoms_kwh), np.ascontiguousarray(cond.probs)
         nxt = np.ascontiguousarray(law.next_level(t + 1, g[:, None], atoms))
-        work = 2 * atoms.size
-        _kernels.pick(_kernels.expected_money_modes, _kernels.expected_money_modes_serial, work)(
-            du, du_step, np.ascontiguousarray(data.load_kwh[t]), atoms, probs, money[t])
-        money[t] *= data.price_eur_per_kwh[t]
-        _kernels.pick(_kernels.w_transition, _kernels.w_transition_serial, 4 * atoms.size)(g, lut, nxt, probs, wmap[t])
+        money[t], wmap[t] = step_tables(data, grids, t, atoms, probs, nxt, g)
     add_wear(money, data, grids)
+    h = hashlib.sha256()
     h.update(money.tobytes())
     h.update(wmap.tobytes())
     return SdpTables("sdpa", money, wmap, h.hexdigest(), time.perf_counter() - t0)

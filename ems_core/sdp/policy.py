@@ -51,6 +51,7 @@ class _FwTables:
                                                     np.asarray(cols[1][2]))
 
     def law(self, t: int, w: float) -> tuple[np.ndarray, np.ndarray]:
+        """(atoms kWh, probabilities) of W_t given W_{t−1} = w: w^a e^{Z⁺} after w > 0, e^{Z⁰} after w = 0."""
         if w > 0:
             lo, hi = self.off_plus[t], self.off_plus[t + 1]
             return (w ** self.a) * self.ez_plus[lo:hi], self.p_plus[lo:hi]
@@ -59,6 +60,7 @@ class _FwTables:
 
 
 def _same_law(a1, p1, a2, p2, rtol: float) -> bool:
+    """Whether two discrete laws agree to ``rtol`` in mass, mean and expected shortfall at three quantiles."""
     m1, m2 = float(np.dot(p1, a1)), float(np.dot(p2, a2))
     if not np.isclose(p1.sum(), p2.sum(), rtol=rtol) or not np.isclose(m1, m2, rtol=rtol, atol=1e-12):
         return False
@@ -71,7 +73,23 @@ def _same_law(a1, p1, a2, p2, rtol: float) -> bool:
 
 
 def fw_tables(law, T: int, n_atoms: int | None) -> _FwTables | None:
-    """The fast-path tables of a law with z_law/f_w/a, checked against conditional; None otherwise."""
+    """Tabulate a log-AR(1) law once for the online search, checked against its ``conditional``.
+
+    Parameters
+    ----------
+    law
+        A law with ``z_law``, ``f_w``, ``a`` and ``conditional`` (:class:`ems_core.laws.LogAR1`).
+    T : int
+        The number of steps.
+    n_atoms : int or None
+        Passed to the law (None: every residual sample).
+
+    Returns
+    -------
+    _FwTables or None
+        The tables, or None if the law lacks the interface or its tables disagree with
+        ``conditional`` by more than :data:`FAST_LAW_RTOL` at the steps and values checked.
+    """
     if not all(hasattr(law, k) for k in ("z_law", "f_w", "a", "conditional")):
         return None
     try:
@@ -198,7 +216,21 @@ def online_records(grids: Grids, data: StageData) -> tuple[_kernels.OnlineGrid, 
 
 
 class SdpoPolicy(_SdpPolicy):
-    """SDPO online: V_{t+1}(s, c) of the offline solve, μ_on(w_t) with all residual samples."""
+    """SDPO online: V_{t+1}(s, c) of the offline solve against μ_on(w_t), the conditional law of W_{t+1}.
+
+    Parameters
+    ----------
+    result : SdpResult
+        An SDPO solve.
+    problem : ems_core.station.Station or ems_core.dynamics.StageData
+        What was solved.
+    law_on : MarkovLawLike
+        μ_on (``conditional``; the fast path with :class:`ems_core.laws.LogAR1`).
+    n_atoms : int or None
+        Passed to the law (None: every residual sample).
+    name : str or None
+        The strategy's name in the results.
+    """
 
     name = "SDPO"
 
@@ -209,7 +241,21 @@ class SdpoPolicy(_SdpPolicy):
 
 
 class SdpaPolicy(_SdpPolicy):
-    """SDPA online: V_{t+1}(s, c, w) of the offline solve at the atoms of W_{t+1} | w_t."""
+    """SDPA online: V_{t+1}(s, c, w) of the offline solve, interpolated in w at the atoms of W_{t+1} given w_t.
+
+    Parameters
+    ----------
+    result : SdpResult
+        An SDPA solve.
+    problem : ems_core.station.Station or ems_core.dynamics.StageData
+        What was solved.
+    law : MarkovLawLike
+        The conditional law (the fast path with :class:`ems_core.laws.LogAR1`).
+    n_atoms : int or None
+        Passed to the law (None: every residual sample).
+    name : str or None
+        The strategy's name in the results.
+    """
 
     name = "SDPA"
 

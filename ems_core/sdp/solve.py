@@ -1,75 +1,13 @@
-"""SDPO and SDPA offline: backward induction of the Bellman equation, paper §IV-B.
+"""SDPO and SDPA offline: the laws tabulated, then backward induction of the Bellman equation (paper §IV-B).
 
-SDPO, state x = (s, c), offline law μ_of (per-step discrete atoms)::
-
-    V_T = 0,   V_t(s, c) = min_{u^b, m} G_t(u^b, m) + λ c'(c, m) + V_{t+1}(s'(s, u^b), c'(c, m))
-
-SDPA, state (s, c, w), W_{t+1} | W_t = w from the conditional law::
-
-    V_t(s, c, w) = min_{u^b, m} G_t(w, u^b, m) + λ c'(c, m) + (E_z V_{t+1})(s', c', w)
-
-The factorizations that this module is built on:
-
-1. The next physical state does not depend on the braking noise; only the
-   money term does. So the expected money ``G_t(u, m) = p_{t+1} E[(Δ(d_{t+1}
-   + u^v_m + u) − W_{t+1})^+]`` is tabulated once per (t, u, m) (per (t, w, u,
-   m) for SDPA) by :func:`_kernels.expected_shortfall`, not once per state.
-2. ``c'`` depends on (c, m) only and ``s'`` on (s, u) only: PM10 brackets are
-   computed once per step, SoC shifts once per solve. With a uniform SoC
-   grid, ``s' = s_i + Δs(u)`` sits at index ``i + k_u + θ_u`` for every i:
-   interpolation along SoC is a fixed shift on a contiguous row.
-3. Interpolation is linear in V, so for SDPA ``(E_z V_{t+1})(·, ·, w_l) =
-   Σ_q M_t[l, q] V_{t+1}(·, ·, w_q)`` with an (n_w × n_w) matrix M_t (linear
-   interpolation in w at the atoms of W_{t+1} | w_l, :func:`_kernels.w_transition`),
-   applied once per step as one matrix product.
-
-Operation count per step (n_s SoC, n_c PM10, n_w w, n_u powers, 2 modes, K atoms):
-
-* SDPO: 2 n_c n_s (PM10 interpolation) + 2 n_u n_c n_s · 4 flops (two
-  multiply-adds, compare, select) ≈ 8 n_u n_c n_s; tabulation 2 (K log n_u
-  + n_u). On the paper grid (101 × 81, n_u = 41): ≈ 2.7 M flops per step,
-  1.9 G for T = 720.
-* SDPA: 2 n_w² n_c n_s (the matrix product) + n_w × the SDPO step;
-  tabulation 2 n_w K (each atom binned in O(1) on the uniform u^b grid and
-  on a lookup table of the w grid) + n_w (2 n_u + n_w). Paper grid with
-  n_w = 30 and all K ≈ 5,000 residual samples: ≈ 96 M flops per step and
-  0.3 M atom binnings, 69 G flops for T = 720.
-* The straightforward loop (state × control × atom, interpolating V at
-  every atom) costs n_w n_c n_s · 2 n_u · K · (8-point interpolation, ≈ 20
-  flops): for K = 5,000 about 1.4·10^15 flops on the same grid; even with
-  K = 20 atoms, ≈ 5.8·10^12, 85 times the factorized recursion.
-
-Ties between controls are broken by the first minimiser in the order
-(mode, u); values, not indices, are what two correct solvers share.
-
-**Operating costs** (the station's switching cost K, minimum dwell d and wear
-cost κ, docs/station.md). The wear cost κ |u| Δ depends on the control alone:
-it is added to the tabulated money ``G_t(u, m)`` and changes nothing else.
-Switching costs and the dwell make the last mode part of the state: with
-``K > 0`` or ``d > 1`` the state gains k = m·d + r, the last mode m and the
-steps r ∈ 0..d−1 for which it is still imposed (2d discrete states; the
-values become (T+1, 2d, n_w, n_c, n_s)). A choice of mode m leads to the
-next mode state k' = (m, r'), with r' = r − 1 when m is imposed, 0 when m
-is kept freely and d − 1 after a switch. The factorization extends: for each
-next mode state k', the inner minimum over the battery power
-
-    H_t[k'](·) = min_u G_t(u, m) + λ c'(c, m) + (E) V_{t+1}[k'](s', c' [, w])
-
-is a single-mode Bellman step, all 2d of them in one call
-(:func:`_kernels.bellman_step`, one parallel region per step), and
-
-    V_t[(p, r ≥ 1)] = H_t[(p, r − 1)],    V_t[(p, 0)] = min(H_t[(p, 0)], H_t[(1 − p, d − 1)] + K)
-
-(keep on a tie). A step therefore costs 2d single-mode passes, d times the
-two-mode pass without the mode state, plus 2d products with M_t for SDPA;
-memory is 2d times the values. The day's first step has no previous mode:
-its value is min_m V_0[(m, 0)] (no switch is paid and the first mode counts
-as already held). Without operating costs the recursion is the paper's,
-the same code and the same numbers as before they existed.
+The recursions, the factorizations they rest on, their operation counts and the mode
+state of the operating costs: docs/sdp.md ("The kernels", "Operation counts", "Switching
+cost, minimum dwell, battery wear").
 """
 
 from __future__ import annotations
 
+import hashlib
 import time
 from dataclasses import dataclass, field
 from typing import Protocol, Sequence
@@ -77,6 +15,7 @@ from typing import Protocol, Sequence
 import numpy as np
 
 from ems_core.dynamics import StageData, as_stage_data
+from ems_core.laws import PROB_SUM_TOL
 from ems_core.sdp import _kernels
 from ems_core.sdp.grids import Grids, interpolate, pm10_step, soc_shifts
 
@@ -84,28 +23,27 @@ from ems_core.sdp.grids import Grids, interpolate, pm10_step, soc_shifts
 
 
 class DiscreteLawLike(Protocol):
-    """μ_of: row t is the law of W_t (t = 0..T), atoms (T+1, K) and probabilities (T+1, K)."""
+    """μ_of, one discrete law per step: row t of atoms (kWh) and probabilities (T+1, K) is the law of W_t."""
 
     atoms_kwh: np.ndarray
     probs: np.ndarray
 
 
 class ConditionalLawLike(Protocol):
-    atoms_kwh: np.ndarray  # (n, K)
-    probs: np.ndarray  # (n, K)
+    """Discrete laws, one per row (n, K): atoms (kWh) and probabilities."""
+
+    atoms_kwh: np.ndarray
+    probs: np.ndarray
 
 
 class MarkovLawLike(Protocol):
-    """μ_on / f^w: conditional(t, w_prev, n_atoms) is the law of W_t given W_{t-1} = w_prev."""
+    """μ_on and f^w: ``conditional(t, w_prev, n_atoms)`` is the law of W_t given W_{t−1} = w_prev, one row per w_prev."""
 
     def conditional(self, t: int, w_prev_kwh: np.ndarray, n_atoms: int | None = None) -> ConditionalLawLike: ...
 
 
-#: Relative tolerance on Σ probs = 1 of a law handed to the solvers.
-PROB_SUM_TOL = 1e-9
-
-
 def _check_law_rows(atoms: np.ndarray, probs: np.ndarray, what: str) -> None:
+    """Refuse laws with mismatched shapes, non-finite or negative entries, or rows not summing to 1."""
     if atoms.shape != probs.shape:
         raise ValueError(f"{what}: atoms {atoms.shape} and probs {probs.shape} differ in shape")
     if not (np.all(np.isfinite(atoms)) and np.all(np.isfinite(probs))):
@@ -118,13 +56,12 @@ def _check_law_rows(atoms: np.ndarray, probs: np.ndarray, what: str) -> None:
 
 @dataclass
 class SdpResult:
-    """Value functions of one solve, with what made them.
+    """The value functions of one solve, with what made them.
 
-    ``values[t, l, j, i] = V_t(s_i, c_j, w_l)`` for t = 0..T (V_T = 0); SDPO has
-    n_w = 1 (no w axis). ``policy[t, l, j, i]`` (optional, int16) is the code
-    ``m * n_u + u`` of the first minimiser on the offline grids, −1 never.
-    With the mode in the state (operating costs), both gain an axis after t:
-    ``values[t, k, l, j, i]``, k = m·d + r (module doc).
+    ``values[t, l, j, i]`` is V_t(s_i, c_j, w_l) (€) for t = 0..T, V_T = 0; SDPO has
+    n_w = 1. ``policy`` (optional, int16) holds the code m · n_u + u of the first
+    minimiser on the offline grids. With the mode in the state both gain an axis
+    after t, the mode state k = m·d + r.
     """
 
     kind: str  # "sdpo" | "sdpa"
@@ -137,10 +74,12 @@ class SdpResult:
 
     @property
     def n_steps(self) -> int:
+        """T, the number of steps."""
         return self.values.shape[0] - 1
 
     @property
     def offline_time_s(self) -> float:
+        """Seconds the offline solve took (tabulation and recursion), NaN if unknown."""
         return float(self.timings.get("total_s", np.nan))
 
     @property
@@ -149,10 +88,22 @@ class SdpResult:
         return self.values.shape[1] if self.values.ndim == 5 else 0
 
     def value_at(self, t: int, soc_kwh, pm10_ugm3, w_kwh=None, mode_state: int | None = None) -> np.ndarray:
-        """V_t interpolated at states (clamped to the grids).
+        """V_t interpolated at states, clamped to the grids.
 
-        With the mode in the state, ``mode_state`` is k = m·d + r; None gives the
-        value of the day's start, with no previous mode: min_m V_t[(m, 0)].
+        Parameters
+        ----------
+        t : int
+            The step.
+        soc_kwh, pm10_ugm3, w_kwh : float or ndarray
+            The states (kWh, µg/m³, kWh; ``w_kwh`` for SDPA only); they broadcast.
+        mode_state : int or None
+            With the mode in the state, k = m·d + r; None gives the value of the
+            day's start, with no previous mode, min_m V_t[(m, 0)].
+
+        Returns
+        -------
+        ndarray
+            The values (€).
         """
         g = self.grids if self.kind == "sdpa" else self.grids.without_w()
         if not self.n_mode_states:
@@ -164,7 +115,7 @@ class SdpResult:
                           interpolate(g, self.values[t, d], soc_kwh, pm10_ugm3, w_kwh))
 
     def decode(self, codes: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """(u^b kW, mode) of policy codes."""
+        """The (u^b kW, mode) of policy codes m · n_u + u."""
         nu = self.grids.ub_kw.size
         codes = np.asarray(codes)
         return self.grids.ub_kw[codes % nu], codes // nu
@@ -173,13 +124,23 @@ class SdpResult:
 # -- tabulation -------------------------------------------------------------------------
 
 
-def _x_rows(data: StageData, grids: Grids, t: int) -> np.ndarray:
-    """(2, n_u): grid energy before braking, Δ(d_{t+1} + u^v_m + u), increasing in u."""
-    return data.load_kwh[t][:, None] + data.dt_h * grids.ub_kw[None, :]
-
-
 def tabulate_sdpo(data: StageData, grids: Grids, law_of: DiscreteLawLike) -> np.ndarray:
-    """G[t, m, u] = p_{t+1} E_{μ_of}[(Δ(d + u^v_m + u) − W_{t+1})^+], (T, 2, n_u)."""
+    """The expected money of SDPO, G[t, m, u] = p_{t+1} E_{μ_of}[(Δ(d_{t+1} + u^v_m + u) − W_{t+1})^+].
+
+    Parameters
+    ----------
+    data : ems_core.dynamics.StageData
+        The stage arrays.
+    grids : Grids
+        The offline power grid.
+    law_of : DiscreteLawLike
+        μ_of, T+1 rows.
+
+    Returns
+    -------
+    ndarray (T, 2, n_u)
+        G (€).
+    """
     T = data.n_steps
     atoms = np.asarray(law_of.atoms_kwh, dtype=float)
     probs = np.asarray(law_of.probs, dtype=float)
@@ -187,19 +148,76 @@ def tabulate_sdpo(data: StageData, grids: Grids, law_of: DiscreteLawLike) -> np.
         raise ValueError(f"μ_of must have T+1 = {T + 1} rows (row t: law of W_t), got atoms {atoms.shape}")
     _check_law_rows(atoms, probs, "μ_of")
     nu = grids.ub_kw.size
-    x = np.empty((T, 2, nu))
-    for t in range(T):
-        x[t] = _x_rows(data, grids, t)
+    x = data.load_kwh[:, :, None] + data.dt_h * grids.ub_kw[None, None, :]  # Δ(d + u^v_m + u), increasing in u
     out = np.empty((2 * T, nu))
     a2 = np.ascontiguousarray(np.repeat(atoms[1:], 2, axis=0))
     p2 = np.ascontiguousarray(np.repeat(probs[1:], 2, axis=0))
-    k = _kernels.pick(_kernels.expected_shortfall, _kernels.expected_shortfall_serial, a2.size)
-    k(x.reshape(2 * T, nu), a2, p2, out)
+    _kernels.expected_shortfall(np.ascontiguousarray(x.reshape(2 * T, nu)), a2, p2, out)
     return out.reshape(T, 2, nu) * data.price_eur_per_kwh[:, None, None]
 
 
-def tabulate_sdpa_step(data: StageData, grids: Grids, law, t: int, n_atoms: int | None):
-    """(G (n_w, 2, n_u), M (n_w, n_w), atoms, probs) for the transition t → t+1."""
+def step_tables(data: StageData, grids: Grids, t: int, atoms: np.ndarray, probs: np.ndarray,
+                next_w: np.ndarray, w_grid: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The expected money and the w transition of one step, from the law of W_{t+1} at each w grid point.
+
+    Parameters
+    ----------
+    data : ems_core.dynamics.StageData
+        The stage arrays.
+    grids : Grids
+        The offline power grid.
+    t : int
+        The step (the transition t → t+1).
+    atoms, probs : ndarray (n_w, K)
+        W_{t+1} given the state's w_l in row l (kWh, probabilities).
+    next_w : ndarray (n_w, K)
+        The next w state at each atom (``atoms`` for SDPA; the next level for SDPL).
+    w_grid : ndarray (n_w,)
+        The w grid.
+
+    Returns
+    -------
+    G : ndarray (n_w, 2, n_u)
+        The expected money (€).
+    M : ndarray (n_w, n_w)
+        The interpolation weights of E_z V(·, w') in w.
+    """
+    nw, nu = w_grid.size, grids.ub_kw.size
+    du = data.dt_h * grids.ub_kw
+    steps = np.diff(du)
+    du_step = float(steps[0]) if np.allclose(steps, steps[0], rtol=1e-12, atol=0) else 0.0
+    G = np.empty((nw, 2, nu))
+    _kernels.expected_money_modes(du, du_step, np.ascontiguousarray(data.load_kwh[t]), atoms, probs, G)
+    M = np.empty((nw, nw))
+    _kernels.w_transition(w_grid, _kernels.w_lookup(w_grid), next_w, probs, M)
+    return G * data.price_eur_per_kwh[t], M
+
+
+def tabulate_sdpa_step(data: StageData, grids: Grids, law: MarkovLawLike, t: int, n_atoms: int | None):
+    """The tables of SDPA's transition t → t+1, from ``law.conditional(t + 1, w grid, n_atoms)``.
+
+    Parameters
+    ----------
+    data : ems_core.dynamics.StageData
+        The stage arrays.
+    grids : Grids
+        The offline power and w grids.
+    law : MarkovLawLike
+        The conditional law.
+    t : int
+        The step.
+    n_atoms : int or None
+        Passed to ``law.conditional`` (None: every residual sample).
+
+    Returns
+    -------
+    G : ndarray (n_w, 2, n_u)
+        The expected money (€).
+    M : ndarray (n_w, n_w)
+        The interpolation weights in w.
+    atoms, probs : ndarray (n_w, K)
+        The law read.
+    """
     w = grids.w_kwh
     cond = law.conditional(t + 1, w, n_atoms)
     atoms = np.ascontiguousarray(cond.atoms_kwh, dtype=float)
@@ -207,34 +225,42 @@ def tabulate_sdpa_step(data: StageData, grids: Grids, law, t: int, n_atoms: int 
     if atoms.ndim != 2 or atoms.shape[0] != w.size:
         raise ValueError(f"conditional({t + 1}, w grid) must return one row per w point, got {atoms.shape}")
     _check_law_rows(atoms, probs, f"conditional law at t={t + 1}")
-    nw, nu = w.size, grids.ub_kw.size
-    du = data.dt_h * grids.ub_kw
-    steps = np.diff(du)
-    du_step = float(steps[0]) if np.allclose(steps, steps[0], rtol=1e-12, atol=0) else 0.0
-    G = np.empty((nw, 2, nu))
-    work = 2 * atoms.size
-    _kernels.pick(_kernels.expected_money_modes, _kernels.expected_money_modes_serial, work)(
-        du, du_step, np.ascontiguousarray(data.load_kwh[t]), atoms, probs, G)
-    M = np.empty((nw, nw))
-    _kernels.pick(_kernels.w_transition, _kernels.w_transition_serial, 4 * atoms.size)(
-        w, _kernels.w_lookup(w), atoms, probs, M)
-    return G * data.price_eur_per_kwh[t], M, atoms, probs
+    G, M = step_tables(data, grids, t, atoms, probs, atoms, w)
+    return G, M, atoms, probs
 
 
 @dataclass(frozen=True)
 class SdpTables:
     """What the backward recursion consumes, tabulated from the laws."""
 
-    kind: str
-    money: np.ndarray  # SDPO (T, 2, n_u); SDPA (T, n_w, 2, n_u)
+    kind: str  # "sdpo" | "sdpa"
+    money: np.ndarray  # SDPO (T, 2, n_u); SDPA (T, n_w, 2, n_u), €
     wmap: np.ndarray | None  # SDPA (T, n_w, n_w)
     law_digest: str  # sha256 of the law arrays (SDPO) or of the tables (SDPA) the recursion consumes
     tabulate_s: float
 
 
 def tabulate(data: StageData, grids: Grids, law, kind: str, n_atoms: int | None = None) -> SdpTables:
-    import hashlib
+    """Tabulate the expected money (and for SDPA the w transitions) of every step, wear included.
 
+    Parameters
+    ----------
+    data : ems_core.dynamics.StageData
+        The stage arrays.
+    grids : Grids
+        The grids (SDPA needs the w grid).
+    law : DiscreteLawLike or MarkovLawLike
+        μ_of for SDPO, the conditional law for SDPA.
+    kind : {"sdpo", "sdpa"}
+        Which recursion.
+    n_atoms : int or None
+        SDPA: passed to ``law.conditional``.
+
+    Returns
+    -------
+    SdpTables
+        The tables, with a digest of what they were made from.
+    """
     t0 = time.perf_counter()
     h = hashlib.sha256()
     if kind == "sdpo":
@@ -262,7 +288,17 @@ def tabulate(data: StageData, grids: Grids, law, kind: str, n_atoms: int | None 
 
 
 def add_wear(money: np.ndarray, data: StageData, grids: Grids) -> None:
-    """money[..., u] += κ |u| Δ, in place: the battery's wear is a cost of the control alone (none at κ = 0)."""
+    """Add the wear κ |u| Δ (€) of each offline power to the money tables, in place (nothing at κ = 0).
+
+    Parameters
+    ----------
+    money : ndarray (..., n_u)
+        Expected money (€), the power last.
+    data : ems_core.dynamics.StageData
+        Its κ and Δ.
+    grids : Grids
+        The offline power grid.
+    """
     if data.wear_cost_eur_per_kwh > 0:
         money += data.wear_cost_eur_per_kwh * data.dt_h * np.abs(grids.ub_kw)
 
@@ -355,8 +391,7 @@ def _backward_loop(data: StageData, grids: Grids, tables: SdpTables, modes: np.n
     H = np.empty((K, nw, nc, ns)) if combine else None
     H_arg = np.empty((K, nw, nc, ns), dtype=np.int16) if combine and store else None
     no_arg = np.empty((1, 1, 1, 1), dtype=np.int16)
-    step = _kernels.pick(_kernels.bellman_step, _kernels.bellman_step_serial,
-                         int(modes.sum()) * nw * nc * ns * grids.ub_kw.size)
+    step = _kernels.bellman_for(int(modes.sum()) * nw * nc * ns * grids.ub_kw.size)
     for t in range(T - 1, -1, -1):
         nxt = _expected_next(tables, values[t + 1], ev, t)
         money = tables.money[t] if tables.kind == "sdpa" else tables.money[t][None]
@@ -394,16 +429,30 @@ def _combine_modes(H: np.ndarray, H_arg: np.ndarray | None, d: int, switch_cost_
             np.copyto(out_arg[p * d], H_arg[(1 - p) * d + d - 1], where=better)
 
 
-def solve(
-    problem,
-    grids: Grids,
-    law,
-    kind: str,
-    *,
-    n_atoms: int | None = None,
-    store_policy: bool = False,
-) -> SdpResult:
-    """Solve SDPO (``law`` = μ_of) or SDPA (``law`` with ``conditional``) without any cache."""
+def solve(problem, grids: Grids, law, kind: str, *, n_atoms: int | None = None,
+          store_policy: bool = False) -> SdpResult:
+    """Solve SDPO or SDPA offline, without any cache.
+
+    Parameters
+    ----------
+    problem : ems_core.station.Station or ems_core.dynamics.StageData
+        What to solve.
+    grids : Grids
+        The grids (SDPA needs the w grid).
+    law : DiscreteLawLike or MarkovLawLike
+        μ_of for SDPO, the conditional law for SDPA.
+    kind : {"sdpo", "sdpa"}
+        Which recursion.
+    n_atoms : int or None
+        SDPA: passed to ``law.conditional``.
+    store_policy : bool
+        Keep the first minimiser of every state.
+
+    Returns
+    -------
+    SdpResult
+        The values, the policy if asked, the timings.
+    """
     data = as_stage_data(problem)
     t0 = time.perf_counter()
     tables = tabulate(data, grids, law, kind, n_atoms)
@@ -414,13 +463,13 @@ def solve(
 
 
 def solve_sdpo(problem, grids: Grids, law_of: DiscreteLawLike, *, store_policy: bool = False) -> SdpResult:
-    """SDPO offline: V_t(s, c) on grids.soc × grids.pm10 with the per-step law μ_of."""
+    """SDPO offline: V_t(s, c) on the SoC and PM10 grids with the per-step law μ_of (:func:`solve`)."""
     return solve(problem, grids, law_of, "sdpo", store_policy=store_policy)
 
 
 def solve_sdpa(problem, grids: Grids, law: MarkovLawLike, *, n_atoms: int | None = None,
                store_policy: bool = False) -> SdpResult:
-    """SDPA offline: V_t(s, c, w) with W_{t+1} | W_t = w from ``law.conditional(t+1, w_grid, n_atoms)``."""
+    """SDPA offline: V_t(s, c, w), W_{t+1} given W_t = w from ``law.conditional(t + 1, w grid, n_atoms)`` (:func:`solve`)."""
     return solve(problem, grids, law, "sdpa", n_atoms=n_atoms, store_policy=store_policy)
 
 
