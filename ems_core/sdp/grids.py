@@ -1,50 +1,19 @@
-"""The discretized problem: stage data (arrays from the station) and the grids.
+"""The grids of the SDP: SoC, PM10, battery power and last braking, and where a next state falls on them.
 
-:class:`StageData` holds every array the Bellman recursion reads, taken once
-from a :class:`~ems_core.station.Station` (tests build tiny ones by hand):
-kernels never see a station.
-
-:class:`Grids` holds the named grids of paper §IV-B:
-
-* **SoC** (kWh): ``n_soc`` uniform points on ``[soc_min, soc_max]``. Uniform
-  on purpose: ``s' − s`` depends on ``u^b`` alone, so interpolation along SoC
-  is one fixed shift ``(k, θ)`` per control and the SoC axis can be the
-  innermost, contiguous loop. Controls that would
-  leave ``[soc_min, soc_max]`` are excluded exactly (integer index
-  arithmetic on the shift; no clamping along SoC).
-* **PM10** (µg/m³): ``n_pm10`` uniform points on ``[c_lo, c_hi]``, by default
-  the *reachable envelope*: the interval reachable from ``c_0`` under any
-  sequence of ventilation modes over three days (:func:`pm10_reachable_range`),
-  widened by 5 % of its span on each side. Beyond it, PM10 is **clamped**
-  for interpolation (constant extrapolation of V); inside the envelope, which
-  contains every state the closed loop can visit, clamping never occurs
-  except for c' computed from grid points at the envelope's edge.
-* **u^b** (kW): ``n_ub`` uniform points on ``[power_min, power_max]``,
-  always containing 0 (inserted if the count is even), so that at every
-  state at least one control is feasible. The online grid may be finer
-  (``n_ub_online``).
-* **w** (kWh, SDPA only): 0 and the medians of ``n_w − 1`` equal-probability
-  bins of the positive braking values of the optimization set (quantiles at
-  levels ``(k + ½)/(n_w − 1)``), so the points sit where the braking mass is.
-  Not the sample's minimum and maximum: linear interpolation in w is a
-  randomized rounding of w' to its two neighbouring points, and under a
-  persistent law the smallest observed positive value is a state of long
-  drought; a point there sent the mass of every small braking value into it
-  and made SDPA's model lose a share of the day's usable braking
-  (``docs/sdpa_oracle.md``, tests/test_sdp.py). Between 0 and the first
-  point, V is interpolated linearly; beyond the last point, w is clamped
-  (constant extrapolation in w).
+:class:`Grids` holds the named grids of paper §IV-B; :func:`make_grids` builds them from
+a profile's sizes. Why each grid is laid out as it is: docs/sdp.md ("The grids").
 """
 
 from __future__ import annotations
 
 import hashlib
 from dataclasses import dataclass, replace
+from typing import NamedTuple
 
 import numpy as np
 
 from ems_core import dynamics
-from ems_core.dynamics import StageData, as_stage_data, stage_data  # noqa: F401  (re-exported: the one station record)
+from ems_core.dynamics import StageData, as_stage_data
 from ems_core.profiles import SdpGrid
 from ems_core.station import Station
 
@@ -55,7 +24,7 @@ SHIFT_SNAP = 1e-9
 
 @dataclass(frozen=True)
 class Grids:
-    """The discretization of states and controls (see module doc)."""
+    """The discretization of states and controls: uniform SoC and PM10 grids, power grids, the w grid of SDPA."""
 
     soc_kwh: np.ndarray  # (n_s,) uniform on [soc_min, soc_max]
     pm10_ugm3: np.ndarray  # (n_c,) uniform on [c_lo, c_hi]
@@ -88,6 +57,7 @@ class Grids:
         return (nw, self.pm10_ugm3.size, self.soc_kwh.size)
 
     def sizes(self) -> dict[str, int]:
+        """The number of points of each grid (n_w = 0 without a w grid)."""
         return {
             "n_soc": int(self.soc_kwh.size),
             "n_pm10": int(self.pm10_ugm3.size),
@@ -97,9 +67,11 @@ class Grids:
         }
 
     def without_w(self) -> "Grids":
+        """The same grids without the w grid (SDPO's)."""
         return replace(self, w_kwh=None)
 
     def fingerprint(self) -> str:
+        """SHA-256 (hex) of every grid's points."""
         h = hashlib.sha256()
         for g in (self.soc_kwh, self.pm10_ugm3, self.ub_kw, self.ub_online_kw):
             h.update(np.asarray(g, dtype=float).tobytes())
@@ -110,7 +82,20 @@ class Grids:
 
 
 def power_grid(lo_kw: float, hi_kw: float, n: int) -> np.ndarray:
-    """``n`` uniform battery powers on [lo, hi], with 0 inserted if it is not a point."""
+    """Uniform battery powers on [lo_kw, hi_kw], with 0 inserted if it is not a point.
+
+    Parameters
+    ----------
+    lo_kw, hi_kw : float
+        The power bounds (kW), lo_kw ≤ 0 ≤ hi_kw.
+    n : int
+        The number of uniform points.
+
+    Returns
+    -------
+    ndarray
+        n or n + 1 increasing powers (kW), 0 among them.
+    """
     g = np.linspace(lo_kw, hi_kw, n)
     g[np.abs(g) < 1e-12 * max(1.0, hi_kw - lo_kw)] = 0.0
     if not np.any(g == 0.0):
@@ -119,9 +104,19 @@ def power_grid(lo_kw: float, hi_kw: float, n: int) -> np.ndarray:
 
 
 def pm10_reachable_range(station: Station | StageData, n_days: int = 3) -> tuple[float, float]:
-    """[min, max] of PM10 over ``n_days`` days from c_0, over every ventilation sequence: one interval for the grid.
+    """The lowest and highest PM10 reachable from c_0 over ``n_days`` days, over every ventilation sequence.
 
-    (:func:`ems_core.mpc.milp.pm10_envelope` gives the per-step bounds of one horizon instead.)
+    Parameters
+    ----------
+    station : ems_core.station.Station or ems_core.dynamics.StageData
+        The PM10 map and c_0.
+    n_days : int
+        Days to follow.
+
+    Returns
+    -------
+    (float, float)
+        [min, max] (µg/m³). :func:`ems_core.mpc.milp.pm10_envelope` gives the per-step bounds of one horizon.
     """
     d = as_stage_data(station)
     lo, hi = np.empty(d.n_steps + 1), np.empty(d.n_steps + 1)
@@ -134,7 +129,20 @@ def pm10_reachable_range(station: Station | StageData, n_days: int = 3) -> tuple
 
 
 def braking_grid(samples_kwh: np.ndarray, n_w: int) -> np.ndarray:
-    """0 and the quantiles at levels (k + ½)/(n_w − 1), k < n_w − 1, of the positive braking values (kWh)."""
+    """SDPA's w grid: 0 and the medians of n_w − 1 equal-probability bins of the positive braking values.
+
+    Parameters
+    ----------
+    samples_kwh : ndarray
+        Braking values (kWh), any shape.
+    n_w : int
+        Grid points, at least 2.
+
+    Returns
+    -------
+    ndarray (n_w,)
+        0, then the quantiles at levels (k + ½)/(n_w − 1), k < n_w − 1 (kWh).
+    """
     w = np.asarray(samples_kwh, dtype=float).ravel()
     pos = w[w > 0]
     if n_w < 2:
@@ -157,7 +165,26 @@ def make_grids(
     pm10_bounds_ugm3: tuple[float, float] | None = None,
     name: str = "custom",
 ) -> Grids:
-    """Grids of the sizes in ``spec`` (a profiles.SdpGrid); ``braking_samples_kwh`` gives the w grid."""
+    """The grids of the sizes in ``spec`` for a station.
+
+    Parameters
+    ----------
+    station : ems_core.station.Station
+        The battery's window and bounds, the PM10 map.
+    spec : ems_core.profiles.SdpGrid
+        The grid sizes.
+    braking_samples_kwh : ndarray or None
+        Braking values to place the w grid on (:func:`braking_grid`); None: no w grid.
+    pm10_bounds_ugm3 : (float, float) or None
+        The PM10 range; None: :func:`pm10_reachable_range` widened by 5 % of its span each side.
+    name : str
+        The grids' name (the cache file's).
+
+    Returns
+    -------
+    Grids
+        The grids.
+    """
     b = station.battery
     if pm10_bounds_ugm3 is None:
         lo, hi = pm10_reachable_range(station)
@@ -175,25 +202,41 @@ def make_grids(
 
 
 def profile_grids(station: Station, profile, braking_samples_kwh: np.ndarray | None = None) -> Grids:
-    """The named grid of a profile (``quick`` or ``paper``, profiles.SdpGrid)."""
+    """The grids of a profile (``"quick"``, ``"paper"`` or a Profile), named after it (:func:`make_grids`)."""
     from ems_core.profiles import get_profile
 
     p = get_profile(profile) if isinstance(profile, str) else profile
     return make_grids(station, p.sdp, braking_samples_kwh=braking_samples_kwh, name=p.name)
 
 
-@dataclass(frozen=True)
-class SocShifts:
-    """Per offline control: s' sits at index position i + k + θ, feasible for i in [lo, hi]."""
+class SocShifts(NamedTuple):
+    """Where s' = s_i + Δs(u) falls on the uniform SoC grid, per offline power u (one Numba argument).
+
+    s' sits at index position i + k[u] + theta[u], and power u is feasible from index i
+    exactly when lo[u] <= i <= hi[u] (hi < lo: never feasible).
+    """
 
     k: np.ndarray  # (n_u,) int64
     theta: np.ndarray  # (n_u,) float in [0, 1)
     lo: np.ndarray  # (n_u,) int64, first feasible SoC index
-    hi: np.ndarray  # (n_u,) int64, last feasible SoC index (hi < lo: never feasible)
+    hi: np.ndarray  # (n_u,) int64, last feasible SoC index
 
 
 def soc_shifts(data: StageData, grids: Grids) -> SocShifts:
-    """Exact feasibility and SoC interpolation weights, once per solve (uniform SoC grid)."""
+    """The SoC shift and exact feasibility of every offline power, once per solve.
+
+    Parameters
+    ----------
+    data : ems_core.dynamics.StageData
+        The battery's numbers.
+    grids : Grids
+        Its SoC grid must span [soc_min, soc_max] exactly.
+
+    Returns
+    -------
+    SocShifts
+        Index shifts, weights and feasible index ranges.
+    """
     s = grids.soc_kwh
     hs = s[1] - s[0]
     if abs(s[0] - data.soc_min_kwh) > 1e-9 or abs(s[-1] - data.soc_max_kwh) > 1e-9:
@@ -211,15 +254,58 @@ def soc_shifts(data: StageData, grids: Grids) -> SocShifts:
     return SocShifts(k, theta, lo.astype(np.int64), hi.astype(np.int64))
 
 
-def pm10_brackets(data: StageData, grids: Grids, t: int) -> tuple[np.ndarray, np.ndarray]:
-    """(q, φ), each (n_c, 2): c'(c_j, m) clamped to the grid lies at index q + φ."""
+class Pm10Step(NamedTuple):
+    """Where c' = A_t[m] c_j + B_t[m] falls on the PM10 grid at step t, and its price (one Numba argument).
+
+    Each field is (n_c, 2) over (grid point j, mode m): c', clamped to the grid, sits
+    at index q + phi; lam_c is its discomfort λ c' (€).
+    """
+
+    q: np.ndarray  # (n_c, 2) int64
+    phi: np.ndarray  # (n_c, 2) in [0, 1]
+    lam_c: np.ndarray  # (n_c, 2) €
+
+
+def pm10_step(data: StageData, grids: Grids, t: int) -> Pm10Step:
+    """The next PM10 of every grid point and mode at step t, on the grid and priced.
+
+    Parameters
+    ----------
+    data : ems_core.dynamics.StageData
+        The PM10 map (A, B) and λ.
+    grids : Grids
+        The PM10 grid.
+    t : int
+        The step.
+
+    Returns
+    -------
+    Pm10Step
+        Left indices, weights and λ c'.
+    """
     c = grids.pm10_ugm3
     nxt = data.pm10_a[t][None, :] * c[:, None] + data.pm10_b[t][None, :]
-    return bracket_uniform(c, nxt)
+    q, phi = bracket_uniform(c, nxt)
+    return Pm10Step(q, phi, data.pm10_price * nxt)
 
 
 def bracket_uniform(grid: np.ndarray, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Clamp x to a uniform grid's range; return (left index in [0, n-2], weight in [0, 1])."""
+    """Where points fall on a uniform grid, clamped to its range.
+
+    Parameters
+    ----------
+    grid : ndarray (n,)
+        A uniform grid.
+    x : ndarray
+        The points.
+
+    Returns
+    -------
+    q : ndarray int64
+        The left index, in 0..n − 2.
+    weight : ndarray
+        The weight of the right point, in [0, 1].
+    """
     h = grid[1] - grid[0]
     pos = (np.clip(x, grid[0], grid[-1]) - grid[0]) / h
     q = np.minimum(np.floor(pos).astype(np.int64), grid.size - 2)
@@ -227,7 +313,22 @@ def bracket_uniform(grid: np.ndarray, x: np.ndarray) -> tuple[np.ndarray, np.nda
 
 
 def interpolate(grids: Grids, values: np.ndarray, soc_kwh, pm10_ugm3, w_kwh=None) -> np.ndarray:
-    """Multilinear interpolation of one V_t (layout (n_w, n_c, n_s)); clamps outside the grids."""
+    """Multilinear interpolation of one V_t, clamped outside the grids.
+
+    Parameters
+    ----------
+    grids : Grids
+        The grids of ``values``.
+    values : ndarray (n_w, n_c, n_s) or (n_c, n_s)
+        V_t on the grids (€).
+    soc_kwh, pm10_ugm3, w_kwh : float or ndarray
+        The states (kWh, µg/m³, kWh; ``w_kwh`` only with a w axis); they broadcast.
+
+    Returns
+    -------
+    ndarray
+        The interpolated values (€).
+    """
     s, c = np.broadcast_arrays(np.asarray(soc_kwh, float), np.asarray(pm10_ugm3, float))
     qs, ts = bracket_uniform(grids.soc_kwh, s)
     qc, tc = bracket_uniform(grids.pm10_ugm3, c)
