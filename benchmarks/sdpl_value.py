@@ -4,13 +4,13 @@
         [--n 300] [--settings default,ar0.99] [--pm10-price 0.001] [--control]
 
 For each braking setting (``benchmarks/sdpa_oracle.py``'s ``SETTINGS``), SDPO,
-SDPA and SDPL (``ems_core.sdp.level``) are built on the generator's
+SDPA and SDPL (``ems_core.beyond.sdpl``) are built on the generator's
 optimization set (the profile's) and played on ``--n`` sealed assessment
 scenarios of the same generator. Writes ``sdpl_value.md/.csv/.json`` to
 ``paths.figures_dir(profile)``: the paired differences of the daily criterion
 (money + λ·PM10) with their 95 % Student intervals and win counts, and the
 level law's fitted β and γ. ``--control`` also plays SDPL on the memoryless
-control of its law (``ems_core.sdp.level.memoryless``: γ = 0, each step's
+control of its law (``ems_core.beyond.sdpl.memoryless``: γ = 0, each step's
 empirical marginal whatever the level), column ``sdpl_gamma0_minus_sdpo_eur``.
 """
 
@@ -25,7 +25,7 @@ from ems_core.beyond import oracle, paths
 from ems_core.outputs import markdown_table, write_json, write_table
 from ems_core.profiles import get_profile
 from ems_core.sdp import build_sdpa_policy, build_sdpo_policy
-from ems_core.sdp.level import build_sdpl_policy, memoryless
+from ems_core.beyond.sdpl import build_sdpl_policy, memoryless
 from ems_core.station import default_station
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))

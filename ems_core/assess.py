@@ -43,7 +43,7 @@ STRATEGIES: dict[str, str | Callable[[Station, Profile], Policy]] = {
     "mpc": "ems_core.mpc:build_mpc_policy",
     "sdpo": "ems_core.sdp.build:build_sdpo_policy",
     "sdpa": "ems_core.sdp.build:build_sdpa_policy",
-    "sdpl": "ems_core.sdp.level:build_sdpl_policy",
+    "sdpl": "ems_core.beyond.sdpl:build_sdpl_policy",
     "perfect_foresight": "ems_core.beyond.foresight:build_foresight_bracket_policy",
     "foresight_milp": "ems_core.beyond.foresight.check:build_foresight_milp_policy",
 }

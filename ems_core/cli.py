@@ -576,8 +576,8 @@ def scenarios_import_command(args) -> int:
 
 
 def policy_export_command(args) -> int:
-    """``policy export``: a profile's SDPO or SDPA as a policy file (:mod:`ems_core.policy_file`); the exit status."""
-    from ems_core import policy_file
+    """``policy export``: a profile's SDPO or SDPA as a policy file (:mod:`ems_core.beyond.policy_file`); the exit status."""
+    from ems_core.beyond import policy_file
     from ems_core.outputs import OutputError, check_writable
     from ems_core.scenarios import ScenarioFileError, ScenarioSet
     from ems_core.station import StationError, load_station
@@ -609,7 +609,7 @@ def decide_command(args) -> int:
     """``decide``: one decision of a policy file, as JSON on stdout; the exit status."""
     import json
 
-    from ems_core import policy_file
+    from ems_core.beyond import policy_file
     from ems_core.station import StationError, load_station
 
     try:

@@ -170,7 +170,8 @@ def test_scenarios_import_force_on_a_full_disk_keeps_the_old_sets(tmp_path, full
 
 
 def test_policy_export_on_a_full_disk_keeps_the_old_file(tmp_path, full_disk):
-    from ems_core import laws, policy_file
+    from ems_core import laws
+    from ems_core.beyond import policy_file
     from ems_core.profiles import SdpGrid
     from ems_core.sdp import SdpoPolicy, make_grids, solve_cached
 

@@ -45,7 +45,7 @@ def test_each_module_imports_only_those_above_it():
 
 
 @pytest.mark.parametrize("entry", ["ems_core.laws", "ems_core.sdp.build", "ems_core.mpc.forecast",
-                                   "ems_core.policy_file", "ems_core.beyond.oracle"])
+                                   "ems_core.beyond.policy_file", "ems_core.beyond.oracle"])
 def test_cache_keys_cover_every_law_module_and_no_study(entry):
     """A change to any module of the package changes the keys of what uses it (through the package's
     re-exports), and the study that chose the options is outside the core's closure."""

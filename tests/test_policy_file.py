@@ -5,7 +5,8 @@ import json
 import numpy as np
 import pytest
 
-from ems_core import laws, paths, policy_file
+from ems_core import laws, paths
+from ems_core.beyond import policy_file
 from ems_core.cli import main
 from ems_core.policies import run_day
 from ems_core.profiles import ScenarioSizes, SdpGrid

@@ -1,4 +1,4 @@
-"""SDPL (ems_core.sdp.level): the smoothed-level law, its offline recursion and its online decision.
+"""SDPL (ems_core.beyond.sdpl): the smoothed-level law, its offline recursion and its online decision.
 
 Oracles: the level recursion by hand; the fit on series drawn from the model
 itself (γ within standard errors, β found); the offline values against the
@@ -17,7 +17,7 @@ from ems_core.dynamics import StageData
 from ems_core.scenarios import ScenarioSet, SealedSetError
 from ems_core.sdp import Grids
 from ems_core.sdp.grids import interpolate, power_grid
-from ems_core.sdp.level import LevelLaw, SdplPolicy, build_sdpl_policy, fit_level_law, level_grid, solve_level
+from ems_core.beyond.sdpl import LevelLaw, SdplPolicy, build_sdpl_policy, fit_level_law, level_grid, solve_level
 
 #: kernel vs the textbook loop: same formulas, other summation orders (see tests/test_sdp.py).
 KERNEL_RTOL = 1e-12
@@ -210,7 +210,7 @@ def test_build_sdpl_policy_plays_a_day_on_the_quick_profile():
 
 
 def test_memoryless_control_is_the_empirical_marginal_whatever_the_level():
-    from ems_core.sdp.level import memoryless
+    from ems_core.beyond.sdpl import memoryless
 
     W = draw_level_model(200, 30, 0.8, 0.6, np.random.default_rng(3))
     opt = ScenarioSet.from_array(W)

@@ -72,7 +72,7 @@ def station_digest(station: Station) -> str:
 
 def code_version() -> str:
     """:func:`ems_core.fingerprint.code_digest` of this module and every module it can run."""
-    return fingerprint.code_digest("ems_core.policy_file")
+    return fingerprint.code_digest("ems_core.beyond.policy_file")
 
 
 def _sha(a: np.ndarray) -> str:
