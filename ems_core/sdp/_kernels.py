@@ -1,8 +1,7 @@
 """The jitted loops of the SDP: tabulation, the Bellman step, the online search.
 
-Arrays in, arrays out (``out`` arguments); constants travel in small named tuples, one
-Numba argument each. Value arrays are (K, n_w, n_c, n_s), SoC innermost. The
-derivations are in docs/sdp.md ("The kernels").
+Arrays in, ``out`` arrays out; constants in small named tuples, one Numba argument each.
+Value arrays are (K, n_w, n_c, n_s), SoC innermost. Derivations: docs/sdp.md ("The kernels").
 """
 
 from __future__ import annotations
@@ -24,7 +23,7 @@ PARALLEL_MIN_WORK = 200_000
 
 
 def _serial_twin(kernel, name: str):
-    """The same loop compiled without threads (prange runs as range), under its own cache name."""
+    """The same loop compiled without threads, under its own cache name."""
     f = kernel.py_func
     code = f.__code__.replace(co_name=name, co_qualname=name)
     g = types.FunctionType(code, f.__globals__, name, f.__defaults__, f.__closure__)
@@ -37,7 +36,7 @@ def _serial_twin(kernel, name: str):
 
 
 class OnlineGrid(NamedTuple):
-    """The grids of the online search: powers (kW), and the uniform SoC (kWh) and PM10 (µg/m³) axes."""
+    """The online powers (kW) and the uniform SoC (kWh) and PM10 (µg/m³) axes."""
 
     ub_kw: np.ndarray  # (n_uo,) online battery powers, increasing
     ub_step_kw: float  # their step if uniform, else 0
@@ -48,7 +47,7 @@ class OnlineGrid(NamedTuple):
 
 
 class OnlineStage(NamedTuple):
-    """The stage arrays of :class:`ems_core.dynamics.StageData` that a decision reads, and its prices."""
+    """The stage arrays and prices a decision reads (:class:`ems_core.dynamics.StageData`)."""
 
     pm10_a: np.ndarray  # (T, 2)
     pm10_b: np.ndarray  # (T, 2) µg/m³
@@ -59,14 +58,14 @@ class OnlineStage(NamedTuple):
 
 
 class WAxis(NamedTuple):
-    """The w grid V_{t+1} is tabulated on (kWh, increasing; unused when n_w = 1), with its :func:`w_lookup` table."""
+    """The w grid of V_{t+1} (kWh, increasing; unused when n_w = 1) and its :func:`w_lookup` table."""
 
     grid_kwh: np.ndarray
     lut: np.ndarray
 
 
 class ModeChoice(NamedTuple):
-    """Per mode, what choosing it costs now (€) and whether it is allowed; the tie rule's relative tolerance."""
+    """Per mode, its cost now (€) and whether it is allowed; the tie rule's relative tolerance."""
 
     cost_eur: np.ndarray  # (2,)
     allowed: np.ndarray  # (2,) bool
@@ -80,16 +79,14 @@ class ModeChoice(NamedTuple):
 
 @jit
 def expected_shortfall(x, atoms, probs, out):
-    """Tabulate E[(x − W)^+] row by row with running sums.
+    """Tabulate ``out[r, i]`` = E[(x[r, i] − W)^+] (kWh) row by row, with running sums.
 
     Parameters
     ----------
     x : ndarray (n, n_x)
-        Grid energies (kWh), each row sorted ascending.
+        Energies (kWh), each row ascending.
     atoms, probs : ndarray (n, K)
         The law of W per row (kWh, probabilities).
-    out : ndarray (n, n_x)
-        Receives Σ_k probs[r, k] (x[r, i] − atoms[r, k])^+ (kWh).
     """
     n, nx = x.shape
     K = atoms.shape[1]
@@ -120,20 +117,18 @@ def expected_shortfall(x, atoms, probs, out):
 
 @jit
 def expected_money_modes(du, du_step, load, atoms, probs, out):
-    """Tabulate E[(load[m] + du[i] − W)^+] for both modes, each row of the law at once.
+    """Tabulate ``out[r, m, i]`` = E[(load[m] + du[i] − W)^+] (kWh), both modes.
 
     Parameters
     ----------
     du : ndarray (n_u,)
         Δ u^b on the power grid (kWh), increasing.
     du_step : float
-        Its step if uniform (then each atom is binned in O(1)), else 0.
+        Its step if uniform (each atom then binned in O(1)), else 0.
     load : ndarray (2,)
         Grid energy at u^b = 0 per mode (kWh).
     atoms, probs : ndarray (n, K)
         The law of W per row (kWh, probabilities).
-    out : ndarray (n, 2, n_u)
-        Receives the expected shortfalls (kWh).
     """
     n, K = atoms.shape
     nu = du.size
@@ -180,7 +175,7 @@ def expected_money_modes(du, du_step, load, atoms, probs, out):
 
 @jit
 def _w_row(wgrid, lut, atoms, probs, out):
-    """out[q] = Σ_k probs[k] × (weight of w_q when interpolating linearly at atoms[k], clamped to the grid)."""
+    """out[q] = Σ_k probs[k] × the weight of w_q in linear interpolation at atoms[k], clamped."""
     nw = wgrid.size
     L = lut.size
     w0 = wgrid[0]
@@ -212,7 +207,9 @@ def _w_row(wgrid, lut, atoms, probs, out):
 
 @jit
 def w_transition(wgrid, lut, atoms, probs, out):
-    """Tabulate the interpolation weights in w of E_z V(·, f^w(w_l, z)), one row per grid point.
+    """Tabulate ``out[l, q]``, the interpolation weights in w of E_z V(·, f^w(w_l, z)).
+
+    Row l sums to Σ_k probs[l, k].
 
     Parameters
     ----------
@@ -221,29 +218,14 @@ def w_transition(wgrid, lut, atoms, probs, out):
     lut : ndarray (L,) int64
         From :func:`w_lookup`.
     atoms, probs : ndarray (n_w, K)
-        The law of W_{t+1} given W_t = w_l in row l (kWh, probabilities).
-    out : ndarray (n_w, n_w)
-        Receives the weights; row l sums to Σ_k probs[l, k].
+        W_{t+1} given W_t = w_l in row l (kWh, probabilities).
     """
     for l in prange(atoms.shape[0]):
         _w_row(wgrid, lut, atoms[l], probs[l], out[l])
 
 
 def w_lookup(wgrid: np.ndarray, n_cells: int = 4096) -> np.ndarray:
-    """Map uniform cells of [w_0, w_{n−1}] to the grid interval holding each cell's left edge.
-
-    Parameters
-    ----------
-    wgrid : ndarray (n_w,)
-        The w grid (kWh), increasing.
-    n_cells : int
-        Number of uniform cells.
-
-    Returns
-    -------
-    ndarray (n_cells,) int64
-        Interval indices in 0..n_w − 2.
-    """
+    """The grid interval (0..n_w − 2, int64) of the left edge of each of ``n_cells`` uniform cells of [w_0, w_{n−1}]."""
     edges = wgrid[0] + (wgrid[-1] - wgrid[0]) * np.arange(n_cells) / n_cells
     return np.clip(np.searchsorted(wgrid, edges, side="right") - 1, 0, wgrid.size - 2).astype(np.int64)
 
@@ -253,7 +235,7 @@ def w_lookup(wgrid: np.ndarray, n_cells: int = 4096) -> np.ndarray:
 
 @jit
 def _ev_row(ev_lw, q, phi, row):
-    """row[i] = E V at (s_i, c') with c' at PM10 index q + φ; row[n_s] repeats the last (read with weight 0)."""
+    """row[i] = E V at (s_i, c') with c' at PM10 index q + φ; row[n_s] repeats the last."""
     ns = row.size - 1
     e0 = ev_lw[q]
     e1 = ev_lw[q + 1]
@@ -264,7 +246,7 @@ def _ev_row(ev_lw, q, phi, row):
 
 @jit
 def _min_over_powers(row, money_m, lam_c, shifts, code0, best, arg, store_arg):
-    """best[i] ← min(best[i], money_m[u] + λc' + E V(s_i + Δs(u), c')) over the feasible powers u, first minimiser kept."""
+    """best[i] ← min(best[i], money + λc' + E V(s_i + Δs(u), c')) over feasible u, first kept."""
     for u in range(money_m.size):
         lo = shifts.lo[u]
         hi = shifts.hi[u]
@@ -294,30 +276,25 @@ def _min_over_powers(row, money_m, lam_c, shifts, code0, best, arg, store_arg):
 
 @jit(parallel=True)
 def bellman_step(ev, money, pm10, shifts, modes, out_v, out_arg, store_arg):
-    """One backward step: the minimum over the allowed modes and every power, per state.
+    """One backward step: per state, the minimum over the allowed modes and every power.
 
     ``out_v[k, l, j, i] = min_{m: modes[k, m]} min_u money[l, m, u] + λ c'(c_j, m)
-    + EV[k, l](s_i + Δs(u), c'(c_j, m))``. Without the mode in the state, K = 1 and
-    both modes are allowed (the paper's recursion).
+    + EV[k, l](s_i + Δs(u), c'(c_j, m))``; the paper's recursion is K = 1, both modes.
 
     Parameters
     ----------
     ev : ndarray (K, n_w, n_c, n_s)
-        E_z V_{t+1} on the grids (€), per mode state k reached.
+        E_z V_{t+1} (€) per mode state reached.
     money : ndarray (n_w, 2, n_u)
-        Expected money of each (w, mode, power) (€); n_w = 1 for SDPO.
+        Expected money (€); n_w = 1 for SDPO.
     pm10 : ems_core.sdp.grids.Pm10Step
-        Where c' falls on the PM10 grid, and λ c'.
     shifts : ems_core.sdp.grids.SocShifts
-        Where s' falls on the SoC grid per power, and which SoC indices may use it.
     modes : ndarray (K, 2) bool
-        The modes tried for each output state k.
+        The modes tried for each output state.
     out_v : ndarray (K, n_w, n_c, n_s)
         Receives the minima (€).
     out_arg : ndarray (K, n_w, n_c, n_s) int16
-        Receives the code m · n_u + u of the first minimiser, in the order (m, u), if ``store_arg``.
-    store_arg : bool
-        Whether to write ``out_arg``.
+        Receives the first minimiser's code m · n_u + u, if ``store_arg``.
     """
     K, nw, nc, ns = ev.shape
     nu = shifts.k.size
@@ -344,7 +321,7 @@ def bellman_step(ev, money, pm10, shifts, modes, out_v, out_arg, store_arg):
 
 @jit
 def _bin(y, grid, step):
-    """First i with grid[i] > y (0..n); O(1) when the grid is uniform with ``step`` > 0."""
+    """First i with grid[i] > y (0..n); O(1) on a uniform grid of ``step`` > 0."""
     n = grid.size
     if step > 0.0:
         f = (y - grid[0]) / step
@@ -366,10 +343,7 @@ def _bin(y, grid, step):
 
 @jit
 def _candidate_powers(soc_kwh, ub_kw, battery):
-    """The powers searched, in order: the lower bound, the grid powers strictly inside, the upper bound.
-
-    Returns (powers kW, grid index or −1 for a bound power).
-    """
+    """(powers kW, grid index or −1) searched: the lower bound, the grid inside, the upper bound."""
     lo_u, hi_u = power_range_kw(soc_kwh, battery.dt_h, battery.charge_efficiency, battery.discharge_efficiency,
                                 battery.soc_min_kwh, battery.soc_max_kwh, battery.power_min_kw, battery.power_max_kw)
     nu = ub_kw.size
@@ -392,7 +366,7 @@ def _candidate_powers(soc_kwh, ub_kw, battery):
 
 @jit
 def _soc_brackets(soc_kwh, u, grid, battery, ns):
-    """(left SoC index, weight of the right one) of s' = s + Δs(u) for each power, clamped to the grid."""
+    """(left SoC index, right weight) of s' = s + Δs(u) per power, clamped to the grid."""
     qi = np.empty(u.size, dtype=np.int64)
     th = np.empty(u.size)
     lo, h = grid.soc_lo_kwh, grid.soc_step_kwh
@@ -406,7 +380,7 @@ def _soc_brackets(soc_kwh, u, grid, battery, ns):
 
 @jit
 def _shortfalls(atoms, probs, load_kwh, grid, dt_h, u, idx):
-    """E[(load + Δu − W_{t+1})^+] (kWh) at each candidate power: binned running sums on the grid, direct sums at the bounds."""
+    """E[(load + Δu − W_{t+1})^+] (kWh) per candidate power."""
     nu = grid.ub_kw.size
     du = dt_h * grid.ub_kw
     P = np.zeros(nu + 1)
@@ -440,7 +414,7 @@ def _shortfalls(atoms, probs, load_kwh, grid, dt_h, u, idx):
 
 @jit
 def _next_value_row(vnext, wvec, c1, grid):
-    """E_w V_{t+1}(s_i, c1) along SoC: weights ``wvec`` in w, linear in PM10 (clamped to the grid)."""
+    """E_w V_{t+1}(s_i, c1) along SoC: weights ``wvec`` in w, linear in PM10, clamped."""
     nw, nc, ns = vnext.shape
     lo, h = grid.pm10_lo_ugm3, grid.pm10_step_ugm3
     pos = (min(max(c1, lo), lo + h * (nc - 1)) - lo) / h
@@ -458,7 +432,7 @@ def _next_value_row(vnext, wvec, c1, grid):
 
 @jit
 def _candidate_values(short, row, qi, th, u, price, lam_c, extra_eur, wear_eur_per_kw, out):
-    """out[c] = p short[c] + λc' + V_{t+1}(s'_c) (+ the mode's cost, + wear), for each candidate power."""
+    """out[c] = p short[c] + λc' + V_{t+1}(s'_c), plus the mode's cost and wear."""
     for c in range(u.size):
         v = price * short[c] + lam_c + (1.0 - th[c]) * row[qi[c]] + th[c] * row[qi[c] + 1]
         if extra_eur != 0.0:  # without operating costs the sum is the paper's, bit for bit
@@ -472,31 +446,24 @@ def _candidate_values(short, row, qi, th, u, price, lam_c, extra_eur, wear_eur_p
 def online_decision(t, soc_kwh, pm10_ugm3, atoms, probs, v_next, w, choice, grid, stage, battery, out):
     """The best (u^b, mode) at one state against a discrete law of W_{t+1}, by exhaustive search.
 
-    Candidates are searched mode 0 then mode 1, and in a mode the lower bound power,
-    the grid powers upwards, the upper bound power; the decision is the first within
-    ``choice.tie_rtol`` of the minimum (:func:`ems_core.policies.first_within_tolerance`).
-    Each record may be passed as itself or as ``tuple(record)``, which Numba types faster.
+    The search goes mode 0 then 1, in a mode the lower bound power, the grid upwards, the
+    upper bound; the decision is the first within ``choice.tie_rtol`` of the minimum
+    (:func:`ems_core.policies.first_within_tolerance`). Records may be passed as
+    ``tuple(record)``, which Numba types faster.
 
     Parameters
     ----------
-    t : int
-        The step.
     soc_kwh, pm10_ugm3 : float
         The state (kWh, µg/m³).
     atoms, probs : ndarray (K,)
         The law of W_{t+1} (kWh, probabilities).
     v_next : tuple of two ndarray (n_w, n_c, n_s)
-        V_{t+1} (€) after choosing mode 0 and mode 1.
+        V_{t+1} (€) after mode 0 and after mode 1.
     w : WAxis
-        The w grid of V_{t+1}.
     choice : ModeChoice
-        The modes' costs now, which are allowed, the tie tolerance.
     grid : OnlineGrid
-        The online powers and the SoC and PM10 grids.
     stage : OnlineStage
-        The stage arrays and prices.
     battery : ems_core.dynamics.BatteryParams
-        The battery.
     out : ndarray (3,)
         Receives (u^b kW, mode, expected cost-to-go €); (0, 1, inf) if no mode is allowed.
     """
@@ -533,11 +500,5 @@ bellman_step_serial = _serial_twin(bellman_step, "bellman_step_serial")
 
 
 def bellman_for(work: int):
-    """The Bellman kernel for a step of ``work`` cells × modes tried × powers.
-
-    Returns
-    -------
-    function
-        :func:`bellman_step` from :data:`PARALLEL_MIN_WORK` on, its serial twin below.
-    """
+    """The Bellman kernel for ``work`` cells × modes × powers: serial below :data:`PARALLEL_MIN_WORK`."""
     return bellman_step if work >= PARALLEL_MIN_WORK else bellman_step_serial

@@ -1,7 +1,7 @@
-"""The grids of the SDP: SoC, PM10, battery power and last braking, and where a next state falls on them.
+"""The grids of the SDP (SoC, PM10, battery power, last braking) and where a next state falls on them.
 
-:class:`Grids` holds the named grids of paper §IV-B; :func:`make_grids` builds them from
-a profile's sizes. Why each grid is laid out as it is: docs/sdp.md ("The grids").
+:class:`Grids` holds the grids of paper §IV-B, :func:`make_grids` builds them from a
+profile's sizes; why each is laid out so: docs/sdp.md ("The grids").
 """
 
 from __future__ import annotations
@@ -24,7 +24,7 @@ SHIFT_SNAP = 1e-9
 
 @dataclass(frozen=True)
 class Grids:
-    """The discretization of states and controls: uniform SoC and PM10 grids, power grids, the w grid of SDPA."""
+    """The discretization of states and controls: uniform SoC and PM10, power grids, SDPA's w grid."""
 
     soc_kwh: np.ndarray  # (n_s,) uniform on [soc_min, soc_max]
     pm10_ugm3: np.ndarray  # (n_c,) uniform on [c_lo, c_hi]
@@ -52,7 +52,7 @@ class Grids:
 
     @property
     def shape(self) -> tuple[int, ...]:
-        """(n_w, n_c, n_s): the layout of the value arrays (n_w = 1 without w)."""
+        """(n_w, n_c, n_s), the layout of the value arrays (n_w = 1 without w)."""
         nw = 1 if self.w_kwh is None else self.w_kwh.size
         return (nw, self.pm10_ugm3.size, self.soc_kwh.size)
 
@@ -82,20 +82,7 @@ class Grids:
 
 
 def power_grid(lo_kw: float, hi_kw: float, n: int) -> np.ndarray:
-    """Uniform battery powers on [lo_kw, hi_kw], with 0 inserted if it is not a point.
-
-    Parameters
-    ----------
-    lo_kw, hi_kw : float
-        The power bounds (kW), lo_kw ≤ 0 ≤ hi_kw.
-    n : int
-        The number of uniform points.
-
-    Returns
-    -------
-    ndarray
-        n or n + 1 increasing powers (kW), 0 among them.
-    """
+    """``n`` uniform powers on [lo_kw, hi_kw] (kW, lo_kw ≤ 0 ≤ hi_kw), with 0 inserted if not a point."""
     g = np.linspace(lo_kw, hi_kw, n)
     g[np.abs(g) < 1e-12 * max(1.0, hi_kw - lo_kw)] = 0.0
     if not np.any(g == 0.0):
@@ -104,19 +91,9 @@ def power_grid(lo_kw: float, hi_kw: float, n: int) -> np.ndarray:
 
 
 def pm10_reachable_range(station: Station | StageData, n_days: int = 3) -> tuple[float, float]:
-    """The lowest and highest PM10 reachable from c_0 over ``n_days`` days, over every ventilation sequence.
+    """The lowest and highest PM10 (µg/m³) reachable from c_0 over ``n_days`` days, any ventilation.
 
-    Parameters
-    ----------
-    station : ems_core.station.Station or ems_core.dynamics.StageData
-        The PM10 map and c_0.
-    n_days : int
-        Days to follow.
-
-    Returns
-    -------
-    (float, float)
-        [min, max] (µg/m³). :func:`ems_core.mpc.milp.pm10_envelope` gives the per-step bounds of one horizon.
+    Per-step bounds of one horizon: :func:`ems_core.mpc.milp.pm10_envelope`.
     """
     d = as_stage_data(station)
     lo, hi = np.empty(d.n_steps + 1), np.empty(d.n_steps + 1)
@@ -129,19 +106,9 @@ def pm10_reachable_range(station: Station | StageData, n_days: int = 3) -> tuple
 
 
 def braking_grid(samples_kwh: np.ndarray, n_w: int) -> np.ndarray:
-    """SDPA's w grid: 0 and the medians of n_w − 1 equal-probability bins of the positive braking values.
+    """SDPA's w grid (kWh): 0 and the medians of n_w − 1 equal-probability bins of the positive ``samples_kwh``.
 
-    Parameters
-    ----------
-    samples_kwh : ndarray
-        Braking values (kWh), any shape.
-    n_w : int
-        Grid points, at least 2.
-
-    Returns
-    -------
-    ndarray (n_w,)
-        0, then the quantiles at levels (k + ½)/(n_w − 1), k < n_w − 1 (kWh).
+    The medians are the quantiles at levels (k + ½)/(n_w − 1), k < n_w − 1; ``n_w`` ≥ 2.
     """
     w = np.asarray(samples_kwh, dtype=float).ravel()
     pos = w[w > 0]
@@ -169,21 +136,12 @@ def make_grids(
 
     Parameters
     ----------
-    station : ems_core.station.Station
-        The battery's window and bounds, the PM10 map.
-    spec : ems_core.profiles.SdpGrid
-        The grid sizes.
     braking_samples_kwh : ndarray or None
-        Braking values to place the w grid on (:func:`braking_grid`); None: no w grid.
+        Braking values (kWh) to place the w grid on (:func:`braking_grid`); None: no w grid.
     pm10_bounds_ugm3 : (float, float) or None
-        The PM10 range; None: :func:`pm10_reachable_range` widened by 5 % of its span each side.
+        The PM10 range (µg/m³); None: :func:`pm10_reachable_range` widened by 5 % of its span each side.
     name : str
-        The grids' name (the cache file's).
-
-    Returns
-    -------
-    Grids
-        The grids.
+        The grids' name, the cache file's.
     """
     b = station.battery
     if pm10_bounds_ugm3 is None:
@@ -202,7 +160,7 @@ def make_grids(
 
 
 def profile_grids(station: Station, profile, braking_samples_kwh: np.ndarray | None = None) -> Grids:
-    """The grids of a profile (``"quick"``, ``"paper"`` or a Profile), named after it (:func:`make_grids`)."""
+    """The grids of a profile, named after it (:func:`make_grids`)."""
     from ems_core.profiles import get_profile
 
     p = get_profile(profile) if isinstance(profile, str) else profile
@@ -210,10 +168,9 @@ def profile_grids(station: Station, profile, braking_samples_kwh: np.ndarray | N
 
 
 class SocShifts(NamedTuple):
-    """Where s' = s_i + Δs(u) falls on the uniform SoC grid, per offline power u (one Numba argument).
+    """Where s' = s_i + Δs(u) falls on the uniform SoC grid per offline power u.
 
-    s' sits at index position i + k[u] + theta[u], and power u is feasible from index i
-    exactly when lo[u] <= i <= hi[u] (hi < lo: never feasible).
+    s' is at index position i + k[u] + theta[u]; u is feasible from i exactly when lo[u] ≤ i ≤ hi[u] (never if hi < lo).
     """
 
     k: np.ndarray  # (n_u,) int64
@@ -223,20 +180,7 @@ class SocShifts(NamedTuple):
 
 
 def soc_shifts(data: StageData, grids: Grids) -> SocShifts:
-    """The SoC shift and exact feasibility of every offline power, once per solve.
-
-    Parameters
-    ----------
-    data : ems_core.dynamics.StageData
-        The battery's numbers.
-    grids : Grids
-        Its SoC grid must span [soc_min, soc_max] exactly.
-
-    Returns
-    -------
-    SocShifts
-        Index shifts, weights and feasible index ranges.
-    """
+    """The SoC shift and exact feasibility of every offline power; the SoC grid must span [soc_min, soc_max]."""
     s = grids.soc_kwh
     hs = s[1] - s[0]
     if abs(s[0] - data.soc_min_kwh) > 1e-9 or abs(s[-1] - data.soc_max_kwh) > 1e-9:
@@ -255,10 +199,9 @@ def soc_shifts(data: StageData, grids: Grids) -> SocShifts:
 
 
 class Pm10Step(NamedTuple):
-    """Where c' = A_t[m] c_j + B_t[m] falls on the PM10 grid at step t, and its price (one Numba argument).
+    """Where c' = A_t[m] c_j + B_t[m] falls on the PM10 grid, and its price.
 
-    Each field is (n_c, 2) over (grid point j, mode m): c', clamped to the grid, sits
-    at index q + phi; lam_c is its discomfort λ c' (€).
+    Fields are (n_c, 2) over (grid point j, mode m): c', clamped, sits at index q + phi; lam_c is λ c' (€).
     """
 
     q: np.ndarray  # (n_c, 2) int64
@@ -267,22 +210,7 @@ class Pm10Step(NamedTuple):
 
 
 def pm10_step(data: StageData, grids: Grids, t: int) -> Pm10Step:
-    """The next PM10 of every grid point and mode at step t, on the grid and priced.
-
-    Parameters
-    ----------
-    data : ems_core.dynamics.StageData
-        The PM10 map (A, B) and λ.
-    grids : Grids
-        The PM10 grid.
-    t : int
-        The step.
-
-    Returns
-    -------
-    Pm10Step
-        Left indices, weights and λ c'.
-    """
+    """The next PM10 of every grid point and mode at step t, on the grid and priced."""
     c = grids.pm10_ugm3
     nxt = data.pm10_a[t][None, :] * c[:, None] + data.pm10_b[t][None, :]
     q, phi = bracket_uniform(c, nxt)
@@ -290,21 +218,14 @@ def pm10_step(data: StageData, grids: Grids, t: int) -> Pm10Step:
 
 
 def bracket_uniform(grid: np.ndarray, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Where points fall on a uniform grid, clamped to its range.
-
-    Parameters
-    ----------
-    grid : ndarray (n,)
-        A uniform grid.
-    x : ndarray
-        The points.
+    """Where points ``x`` fall on a uniform grid, clamped to it.
 
     Returns
     -------
     q : ndarray int64
-        The left index, in 0..n − 2.
+        Left index, in 0..n − 2.
     weight : ndarray
-        The weight of the right point, in [0, 1].
+        Weight of the right point, in [0, 1].
     """
     h = grid[1] - grid[0]
     pos = (np.clip(x, grid[0], grid[-1]) - grid[0]) / h
@@ -313,21 +234,14 @@ def bracket_uniform(grid: np.ndarray, x: np.ndarray) -> tuple[np.ndarray, np.nda
 
 
 def interpolate(grids: Grids, values: np.ndarray, soc_kwh, pm10_ugm3, w_kwh=None) -> np.ndarray:
-    """Multilinear interpolation of one V_t, clamped outside the grids.
+    """Multilinear interpolation of one V_t (€), clamped outside the grids.
 
     Parameters
     ----------
-    grids : Grids
-        The grids of ``values``.
     values : ndarray (n_w, n_c, n_s) or (n_c, n_s)
         V_t on the grids (€).
     soc_kwh, pm10_ugm3, w_kwh : float or ndarray
-        The states (kWh, µg/m³, kWh; ``w_kwh`` only with a w axis); they broadcast.
-
-    Returns
-    -------
-    ndarray
-        The interpolated values (€).
+        States (kWh, µg/m³, kWh; ``w_kwh`` only with a w axis); they broadcast.
     """
     s, c = np.broadcast_arrays(np.asarray(soc_kwh, float), np.asarray(pm10_ugm3, float))
     qs, ts = bracket_uniform(grids.soc_kwh, s)

@@ -1,8 +1,7 @@
-"""SDPO and SDPA offline: the laws tabulated, then backward induction of the Bellman equation (paper §IV-B).
+"""SDPO and SDPA offline: the laws tabulated, then backward induction (paper §IV-B).
 
-The recursions, the factorizations they rest on, their operation counts and the mode
-state of the operating costs: docs/sdp.md ("The kernels", "Operation counts", "Switching
-cost, minimum dwell, battery wear").
+The recursions, their factorizations and costs, and the mode state: docs/sdp.md ("The
+kernels", "Operation counts", "Switching cost, minimum dwell, battery wear").
 """
 
 from __future__ import annotations
@@ -23,21 +22,21 @@ from ems_core.sdp.grids import Grids, interpolate, pm10_step, soc_shifts
 
 
 class DiscreteLawLike(Protocol):
-    """μ_of, one discrete law per step: row t of atoms (kWh) and probabilities (T+1, K) is the law of W_t."""
+    """μ_of: row t of ``atoms_kwh`` (kWh) and ``probs``, shape (T+1, K), is the law of W_t."""
 
     atoms_kwh: np.ndarray
     probs: np.ndarray
 
 
 class ConditionalLawLike(Protocol):
-    """Discrete laws, one per row (n, K): atoms (kWh) and probabilities."""
+    """Discrete laws, one per row (n, K): ``atoms_kwh`` (kWh) and ``probs``."""
 
     atoms_kwh: np.ndarray
     probs: np.ndarray
 
 
 class MarkovLawLike(Protocol):
-    """μ_on and f^w: ``conditional(t, w_prev, n_atoms)`` is the law of W_t given W_{t−1} = w_prev, one row per w_prev."""
+    """μ_on and f^w: ``conditional(t, w_prev, n_atoms)`` is the law of W_t given W_{t−1}, a row per w_prev."""
 
     def conditional(self, t: int, w_prev_kwh: np.ndarray, n_atoms: int | None = None) -> ConditionalLawLike: ...
 
@@ -58,10 +57,9 @@ def _check_law_rows(atoms: np.ndarray, probs: np.ndarray, what: str) -> None:
 class SdpResult:
     """The value functions of one solve, with what made them.
 
-    ``values[t, l, j, i]`` is V_t(s_i, c_j, w_l) (€) for t = 0..T, V_T = 0; SDPO has
-    n_w = 1. ``policy`` (optional, int16) holds the code m · n_u + u of the first
-    minimiser on the offline grids. With the mode in the state both gain an axis
-    after t, the mode state k = m·d + r.
+    ``values[t, l, j, i]`` is V_t(s_i, c_j, w_l) (€), V_T = 0, n_w = 1 for SDPO; ``policy`` holds
+    the first minimiser's code m · n_u + u. With the mode in the state both gain an axis
+    k = m·d + r after t.
     """
 
     kind: str  # "sdpo" | "sdpa"
@@ -79,31 +77,23 @@ class SdpResult:
 
     @property
     def offline_time_s(self) -> float:
-        """Seconds the offline solve took (tabulation and recursion), NaN if unknown."""
+        """Seconds of the offline solve, NaN if unknown."""
         return float(self.timings.get("total_s", np.nan))
 
     @property
     def n_mode_states(self) -> int:
-        """2d with the mode in the state (values[t, k, ...]), 0 without."""
+        """2d with the mode in the state, 0 without."""
         return self.values.shape[1] if self.values.ndim == 5 else 0
 
     def value_at(self, t: int, soc_kwh, pm10_ugm3, w_kwh=None, mode_state: int | None = None) -> np.ndarray:
-        """V_t interpolated at states, clamped to the grids.
+        """V_t interpolated at states, clamped to the grids (€).
 
         Parameters
         ----------
-        t : int
-            The step.
         soc_kwh, pm10_ugm3, w_kwh : float or ndarray
-            The states (kWh, µg/m³, kWh; ``w_kwh`` for SDPA only); they broadcast.
+            States (kWh, µg/m³, kWh; ``w_kwh`` for SDPA only); they broadcast.
         mode_state : int or None
-            With the mode in the state, k = m·d + r; None gives the value of the
-            day's start, with no previous mode, min_m V_t[(m, 0)].
-
-        Returns
-        -------
-        ndarray
-            The values (€).
+            k = m·d + r with the mode in the state; None: the day's start, min_m V_t[(m, 0)].
         """
         g = self.grids if self.kind == "sdpa" else self.grids.without_w()
         if not self.n_mode_states:
@@ -125,14 +115,10 @@ class SdpResult:
 
 
 def tabulate_sdpo(data: StageData, grids: Grids, law_of: DiscreteLawLike) -> np.ndarray:
-    """The expected money of SDPO, G[t, m, u] = p_{t+1} E_{μ_of}[(Δ(d_{t+1} + u^v_m + u) − W_{t+1})^+].
+    """SDPO's expected money G[t, m, u] = p_{t+1} E_{μ_of}[(Δ(d_{t+1} + u^v_m + u) − W_{t+1})^+].
 
     Parameters
     ----------
-    data : ems_core.dynamics.StageData
-        The stage arrays.
-    grids : Grids
-        The offline power grid.
     law_of : DiscreteLawLike
         μ_of, T+1 rows.
 
@@ -158,29 +144,22 @@ def tabulate_sdpo(data: StageData, grids: Grids, law_of: DiscreteLawLike) -> np.
 
 def step_tables(data: StageData, grids: Grids, t: int, atoms: np.ndarray, probs: np.ndarray,
                 next_w: np.ndarray, w_grid: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """The expected money and the w transition of one step, from the law of W_{t+1} at each w grid point.
+    """The expected money and the w transition of step t → t+1.
 
     Parameters
     ----------
-    data : ems_core.dynamics.StageData
-        The stage arrays.
-    grids : Grids
-        The offline power grid.
-    t : int
-        The step (the transition t → t+1).
     atoms, probs : ndarray (n_w, K)
-        W_{t+1} given the state's w_l in row l (kWh, probabilities).
+        W_{t+1} given w_l in row l (kWh, probabilities).
     next_w : ndarray (n_w, K)
-        The next w state at each atom (``atoms`` for SDPA; the next level for SDPL).
+        The next w at each atom (``atoms`` for SDPA; the next level for SDPL).
     w_grid : ndarray (n_w,)
-        The w grid.
 
     Returns
     -------
     G : ndarray (n_w, 2, n_u)
-        The expected money (€).
+        Expected money (€).
     M : ndarray (n_w, n_w)
-        The interpolation weights of E_z V(·, w') in w.
+        Interpolation weights of E_z V(·, w') in w.
     """
     nw, nu = w_grid.size, grids.ub_kw.size
     du = data.dt_h * grids.ub_kw
@@ -194,29 +173,12 @@ def step_tables(data: StageData, grids: Grids, t: int, atoms: np.ndarray, probs:
 
 
 def tabulate_sdpa_step(data: StageData, grids: Grids, law: MarkovLawLike, t: int, n_atoms: int | None):
-    """The tables of SDPA's transition t → t+1, from ``law.conditional(t + 1, w grid, n_atoms)``.
-
-    Parameters
-    ----------
-    data : ems_core.dynamics.StageData
-        The stage arrays.
-    grids : Grids
-        The offline power and w grids.
-    law : MarkovLawLike
-        The conditional law.
-    t : int
-        The step.
-    n_atoms : int or None
-        Passed to ``law.conditional`` (None: every residual sample).
+    """SDPA's tables of step t → t+1, from ``law.conditional(t + 1, w grid, n_atoms)``.
 
     Returns
     -------
-    G : ndarray (n_w, 2, n_u)
-        The expected money (€).
-    M : ndarray (n_w, n_w)
-        The interpolation weights in w.
-    atoms, probs : ndarray (n_w, K)
-        The law read.
+    G, M, atoms, probs
+        As :func:`step_tables`, with the law read, (n_w, K).
     """
     w = grids.w_kwh
     cond = law.conditional(t + 1, w, n_atoms)
@@ -241,25 +203,15 @@ class SdpTables:
 
 
 def tabulate(data: StageData, grids: Grids, law, kind: str, n_atoms: int | None = None) -> SdpTables:
-    """Tabulate the expected money (and for SDPA the w transitions) of every step, wear included.
+    """Tabulate the expected money of every step (and SDPA's w transitions), wear included.
 
     Parameters
     ----------
-    data : ems_core.dynamics.StageData
-        The stage arrays.
-    grids : Grids
-        The grids (SDPA needs the w grid).
     law : DiscreteLawLike or MarkovLawLike
         μ_of for SDPO, the conditional law for SDPA.
     kind : {"sdpo", "sdpa"}
-        Which recursion.
     n_atoms : int or None
         SDPA: passed to ``law.conditional``.
-
-    Returns
-    -------
-    SdpTables
-        The tables, with a digest of what they were made from.
     """
     t0 = time.perf_counter()
     h = hashlib.sha256()
@@ -288,17 +240,7 @@ def tabulate(data: StageData, grids: Grids, law, kind: str, n_atoms: int | None 
 
 
 def add_wear(money: np.ndarray, data: StageData, grids: Grids) -> None:
-    """Add the wear κ |u| Δ (€) of each offline power to the money tables, in place (nothing at κ = 0).
-
-    Parameters
-    ----------
-    money : ndarray (..., n_u)
-        Expected money (€), the power last.
-    data : ems_core.dynamics.StageData
-        Its κ and Δ.
-    grids : Grids
-        The offline power grid.
-    """
+    """Add the wear κ |u| Δ (€) of each offline power to ``money`` (..., n_u), in place."""
     if data.wear_cost_eur_per_kwh > 0:
         money += data.wear_cost_eur_per_kwh * data.dt_h * np.abs(grids.ub_kw)
 
@@ -309,16 +251,10 @@ def add_wear(money: np.ndarray, data: StageData, grids: Grids) -> None:
 def mode_table(data: StageData) -> np.ndarray:
     """The modes the Bellman step tries for each output state.
 
-    Parameters
-    ----------
-    data : ems_core.dynamics.StageData
-        Its switching cost and dwell say whether the mode is in the state.
-
     Returns
     -------
     ndarray (K, 2) bool
-        Without the mode in the state, one row allowing both modes (the paper's
-        recursion); with it, K = 2d rows, row k = m·d + r allowing mode m alone.
+        One row of both modes without the mode in the state; else K = 2d rows, row m·d + r allowing m.
     """
     if not data.mode_in_state:
         return np.ones((1, 2), dtype=np.bool_)
@@ -331,23 +267,12 @@ def mode_table(data: StageData) -> np.ndarray:
 def backward(data: StageData, grids: Grids, tables: SdpTables, *, store_policy: bool = False):
     """Backward induction from V_T = 0.
 
-    Parameters
-    ----------
-    data : ems_core.dynamics.StageData
-        The stage arrays.
-    grids : Grids
-        The grids (the w grid is used only for SDPA tables).
-    tables : SdpTables
-        The tabulated laws, from :func:`tabulate`.
-    store_policy : bool
-        Whether to keep the first minimiser of every state.
-
     Returns
     -------
     values : ndarray
         V_t (€), (T+1, n_w, n_c, n_s), or (T+1, 2d, n_w, n_c, n_s) with the mode in the state.
     policy : ndarray or None
-        The codes m · n_u + u (int16), with the shape of ``values`` less one step.
+        Codes m · n_u + u (int16) of the first minimisers if ``store_policy``, one step fewer.
     seconds : float
         Wall time of the recursion.
     """
@@ -370,7 +295,7 @@ def backward(data: StageData, grids: Grids, tables: SdpTables, *, store_policy: 
 
 
 def _blas_threads(n: int):
-    """Limit the BLAS pool during the recursion (why: docs/sdp.md, "Threads")."""
+    """Limit the BLAS pool during the recursion (docs/sdp.md, "Threads")."""
     try:
         from threadpoolctl import threadpool_limits
 
@@ -383,7 +308,7 @@ def _blas_threads(n: int):
 
 def _backward_loop(data: StageData, grids: Grids, tables: SdpTables, modes: np.ndarray, values: np.ndarray,
                    policy: np.ndarray | None) -> None:
-    """Fill values[t] (and policy[t]) for t = T−1..0, one Bellman step each, mode states combined after."""
+    """Fill values[t] (and policy[t]) for t = T−1..0, mode states combined after each step."""
     T, combine, store = data.n_steps, data.mode_in_state, policy is not None
     K, nw, nc, ns = values.shape[1:]
     sh = soc_shifts(data, grids)
@@ -403,7 +328,7 @@ def _backward_loop(data: StageData, grids: Grids, tables: SdpTables, modes: np.n
 
 
 def _expected_next(tables: SdpTables, v_next: np.ndarray, ev: np.ndarray | None, t: int) -> np.ndarray:
-    """E_z V_{t+1} on the grids: V_{t+1} itself for SDPO, M_t V_{t+1}[k] per mode state k for SDPA (into ``ev``)."""
+    """E_z V_{t+1}: V_{t+1} for SDPO, M_t V_{t+1}[k] per mode state for SDPA (into ``ev``)."""
     if tables.kind != "sdpa":
         return v_next
     K, nw, nc, ns = v_next.shape
@@ -414,7 +339,7 @@ def _expected_next(tables: SdpTables, v_next: np.ndarray, ev: np.ndarray | None,
 
 def _combine_modes(H: np.ndarray, H_arg: np.ndarray | None, d: int, switch_cost_eur: float, out_v: np.ndarray,
                    out_arg: np.ndarray | None) -> None:
-    """V_t[(p, r ≥ 1)] = H[(p, r − 1)]; V_t[(p, 0)] = min(H[(p, 0)], H[(1 − p, d − 1)] + K), keeping on a tie."""
+    """V_t[(p, r ≥ 1)] = H[(p, r − 1)], V_t[(p, 0)] = min(H[(p, 0)], H[(1 − p, d − 1)] + K), keep on a tie."""
     for p in (0, 1):
         if d > 1:
             out_v[p * d + 1:(p + 1) * d] = H[p * d:(p + 1) * d - 1]
@@ -431,27 +356,18 @@ def _combine_modes(H: np.ndarray, H_arg: np.ndarray | None, d: int, switch_cost_
 
 def solve(problem, grids: Grids, law, kind: str, *, n_atoms: int | None = None,
           store_policy: bool = False) -> SdpResult:
-    """Solve SDPO or SDPA offline, without any cache.
+    """Solve SDPO or SDPA offline, without a cache.
 
     Parameters
     ----------
     problem : ems_core.station.Station or ems_core.dynamics.StageData
-        What to solve.
-    grids : Grids
-        The grids (SDPA needs the w grid).
     law : DiscreteLawLike or MarkovLawLike
         μ_of for SDPO, the conditional law for SDPA.
     kind : {"sdpo", "sdpa"}
-        Which recursion.
     n_atoms : int or None
         SDPA: passed to ``law.conditional``.
     store_policy : bool
         Keep the first minimiser of every state.
-
-    Returns
-    -------
-    SdpResult
-        The values, the policy if asked, the timings.
     """
     data = as_stage_data(problem)
     t0 = time.perf_counter()
@@ -463,31 +379,18 @@ def solve(problem, grids: Grids, law, kind: str, *, n_atoms: int | None = None,
 
 
 def solve_sdpo(problem, grids: Grids, law_of: DiscreteLawLike, *, store_policy: bool = False) -> SdpResult:
-    """SDPO offline: V_t(s, c) on the SoC and PM10 grids with the per-step law μ_of (:func:`solve`)."""
+    """SDPO offline: V_t(s, c) with the per-step law μ_of (:func:`solve`)."""
     return solve(problem, grids, law_of, "sdpo", store_policy=store_policy)
 
 
 def solve_sdpa(problem, grids: Grids, law: MarkovLawLike, *, n_atoms: int | None = None,
                store_policy: bool = False) -> SdpResult:
-    """SDPA offline: V_t(s, c, w), W_{t+1} given W_t = w from ``law.conditional(t + 1, w grid, n_atoms)`` (:func:`solve`)."""
+    """SDPA offline: V_t(s, c, w) with ``law.conditional(t + 1, w grid, n_atoms)`` (:func:`solve`)."""
     return solve(problem, grids, law, "sdpa", n_atoms=n_atoms, store_policy=store_policy)
 
 
 def policy_at(result: SdpResult, problem, law, t: int, *, n_atoms: int | None = None) -> tuple[np.ndarray, np.ndarray]:
-    """The offline policy at step t, recomputed from V_{t+1}.
-
-    Parameters
-    ----------
-    result : SdpResult
-        An SDPO or SDPA solve without the mode in the state.
-    problem : ems_core.station.Station or ems_core.dynamics.StageData
-        What was solved.
-    law
-        The law it was solved with (μ_of for SDPO, the conditional law for SDPA).
-    t : int
-        The step.
-    n_atoms : int or None
-        As in :func:`solve_sdpa`.
+    """The offline policy at step t, recomputed from V_{t+1} of a solve without the mode in the state.
 
     Returns
     -------
