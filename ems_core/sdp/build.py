@@ -1,8 +1,7 @@
 """Cached solves and the two policies of a profile, as the assessment builds them.
 
-The builders fit the laws on the optimization set (:mod:`ems_core.laws`), make the
-profile's grids, solve offline or read the cache (:mod:`ems_core.sdp.cache`) and return
-a :class:`~ems_core.policies.Policy`.
+The builders fit the laws on the optimization set, make the profile's grids, solve or
+read the value cache and return a :class:`~ems_core.policies.Policy`; docs/sdp.md.
 """
 
 from __future__ import annotations
@@ -24,35 +23,26 @@ from ems_core.station import Station
 
 def solve_cached(station: Station, grids: Grids, law, kind: str, *, cache_dir: str | Path | None = None,
                  n_atoms: int | None = None, store_policy: bool = False, recompute: bool = False) -> SdpResult:
-    """Solve SDPO or SDPA, reading and writing the value cache.
+    """Solve SDPO or SDPA through the value cache (policies are never cached).
 
-    The laws are tabulated first (their arrays are part of the key); a sidecar with
-    the same key is a hit, anything else recomputes. A hit whose file is damaged is
-    recomputed and overwritten, with a note saying so. Policies are not cached.
+    The laws are tabulated first, since their arrays are part of the key; a damaged hit is
+    recomputed and overwritten, with a note (docs/sdp.md, "The value cache"). A hit sets
+    ``from_cache``.
 
     Parameters
     ----------
     station : ems_core.station.Station or ems_core.dynamics.StageData
-        What to solve.
-    grids : Grids
-        The grids.
     law
         μ_of for SDPO, the conditional law for SDPA.
     kind : {"sdpo", "sdpa"}
-        Which recursion.
     cache_dir : path or None
-        The cache folder; None: no cache.
+        None: no cache.
     n_atoms : int or None
         SDPA: passed to ``law.conditional``.
     store_policy : bool
-        Keep the first minimisers (never read from the cache).
+        Keep the first minimisers (then the cache is not read).
     recompute : bool
         Solve even on a hit, and overwrite.
-
-    Returns
-    -------
-    SdpResult
-        With the cache key, and ``from_cache`` set on a hit.
     """
     data = as_stage_data(station)
     t0 = time.perf_counter()
@@ -79,7 +69,7 @@ def solve_cached(station: Station, grids: Grids, law, kind: str, *, cache_dir: s
 
 
 def _read_hit(cache_dir: Path, kind: str, g: Grids, key: str, tabulate_s: float) -> SdpResult | None:
-    """The cached result of ``key``, or None (a miss, or a damaged file, said so)."""
+    """The cached result of ``key``, or None (a miss, or a damaged file, with a note)."""
     npz, side = _cache.paths_for(cache_dir, kind, g)
     info = _cache.read_sidecar(side)
     if info is None and side.is_file():
@@ -102,12 +92,12 @@ def _profile(profile) -> Profile:
 
 
 def sdp_cache_dir(profile) -> Path:
-    """The value cache folder of a profile (a Profile or its name)."""
+    """The value cache folder of a profile."""
     return paths.cache_dir(_profile(profile).name, "sdp")
 
 
 def optimization_set(station: Station, profile, opt_set=None):
-    """``opt_set``, or the profile's optimization set if it is None (``scenarios.load_or_make_sets``)."""
+    """``opt_set``, or the profile's optimization set if it is None."""
     if opt_set is not None:
         return opt_set
     from ems_core.scenarios import load_or_make_sets
@@ -122,19 +112,9 @@ _LAWS_MAX = 2
 
 
 def fit_laws(opt_set, profile):
-    """The two laws of the SDP, fitted once per process for a given set (its checksum) and K.
+    """μ_of (k-means, K = ``profile.scenarios.n_atoms`` atoms a step) and the optimizers' log-AR(1) of a set.
 
-    Parameters
-    ----------
-    opt_set : ems_core.scenarios.ScenarioSet
-        The optimization set.
-    profile : ems_core.profiles.Profile or str
-        Its ``scenarios.n_atoms`` is K.
-
-    Returns
-    -------
-    (DiscreteLaw, LogAR1)
-        μ_of (k-means, K atoms a step) and the optimizers' log-AR(1) (:func:`ems_core.laws.fit_for_optimizers`).
+    Fitted once per process per set checksum and K (:func:`ems_core.laws.fit_for_optimizers`).
     """
     from ems_core import laws
 
@@ -156,6 +136,7 @@ _BUILT_MAX = 2
 
 
 def _memo_key(kind: str, station: Station, p: Profile, opt_set) -> tuple | None:
+    """The key of a default build in :data:`_BUILT`, or None (not memoized)."""
     import hashlib
     import json
 
@@ -169,6 +150,7 @@ def _memo_key(kind: str, station: Station, p: Profile, opt_set) -> tuple | None:
 
 
 def _remember(key, value):
+    """Store ``value`` under ``key`` in :data:`_BUILT` (not if None) and return it."""
     if key is None:
         return value
     if len(_BUILT) >= _BUILT_MAX:
@@ -181,28 +163,18 @@ def build_sdpo_policy(station: Station, profile, opt_set=None, *, law_of=None, l
                       cache: bool = True, recompute: bool = False) -> SdpoPolicy:
     """SDPO for a profile: μ_of = k-means(K) offline, μ_on(w_t) = the log-AR(1) with all residuals online.
 
-    With the default laws, the solved result is remembered in this process
-    (a fresh policy object is returned each call).
+    With the default laws the solve is remembered in this process (a fresh policy each call).
 
     Parameters
     ----------
-    station : ems_core.station.Station
-        The station.
-    profile : ems_core.profiles.Profile or str
-        Its grids and sizes.
     opt_set : ems_core.scenarios.ScenarioSet or None
-        The optimization set (None: the profile's).
+        None: the profile's optimization set.
     law_of, law_on
         Laws replacing the fitted ones.
     cache : bool
         Read and write the value cache.
     recompute : bool
         Solve even on a cache hit.
-
-    Returns
-    -------
-    SdpoPolicy
-        The policy.
     """
     p = _profile(profile)
     memo = _memo_key("sdpo", station, p, opt_set) if (law_of is None and law_on is None and cache and not recompute) else None
@@ -221,7 +193,7 @@ def build_sdpo_policy(station: Station, profile, opt_set=None, *, law_of=None, l
 
 
 def sdpa_grids(station: Station, profile, opt_set) -> Grids:
-    """The profile's grids with the w grid placed on the optimization set's braking (:func:`make_grids`)."""
+    """The profile's grids with the w grid on the optimization set's braking (:func:`make_grids`)."""
     return profile_grids(station, _profile(profile), braking_samples_kwh=np.asarray(opt_set.braking_kwh))
 
 
@@ -231,25 +203,16 @@ def build_sdpa_policy(station: Station, profile, opt_set=None, *, law=None, n_at
 
     Parameters
     ----------
-    station : ems_core.station.Station
-        The station.
-    profile : ems_core.profiles.Profile or str
-        Its grids and sizes.
     opt_set : ems_core.scenarios.ScenarioSet or None
-        The optimization set (None: the profile's).
+        None: the profile's optimization set.
     law
         A conditional law replacing the fitted log-AR(1).
     n_atoms : int or None
-        Atoms of the law, offline and online; None (the default) uses every residual sample.
+        Atoms of the law, offline and online; None (default): every residual sample.
     cache : bool
         Read and write the value cache.
     recompute : bool
         Solve even on a cache hit.
-
-    Returns
-    -------
-    SdpaPolicy
-        The policy.
     """
     p = _profile(profile)
     memo = _memo_key("sdpa", station, p, opt_set) if (law is None and cache and not recompute) else None

@@ -1,8 +1,6 @@
 """The value-function cache: an ``.npz`` (no pickle) and a JSON sidecar keyed by every input.
 
-A different key recomputes and overwrites (one file per kind and grid name); a file that
-does not match its sidecar raises :class:`CacheCorruptedError` and is recomputed, never
-used. What the key covers and why: docs/sdp.md ("The value cache").
+What the key covers, and why a damaged file is recomputed: docs/sdp.md ("The value cache").
 """
 
 from __future__ import annotations
@@ -25,13 +23,13 @@ class CacheCorruptedError(RuntimeError):
 
 
 def code_version() -> str:
-    """The source of every module the Bellman solver can run, hashed."""
+    """The hashed source of every module the Bellman solver can run."""
     return fingerprint.code_digest("ems_core.sdp.solve", "ems_core.sdp.grids")
 
 
 def input_key(*, station_dict: dict | None, stage_fingerprint: str, grids: Grids, law_digest: str,
               kind: str, options: dict) -> str:
-    """SHA-256 (hex) over the format, the kind, the station, the stage arrays, the grids, the law, the options and the code.
+    """SHA-256 (hex) over the format, kind, station, stage arrays, grids, law, options and code.
 
     Parameters
     ----------
@@ -39,19 +37,10 @@ def input_key(*, station_dict: dict | None, stage_fingerprint: str, grids: Grids
         The station's TOML dict (None for hand-built stage data).
     stage_fingerprint : str
         :meth:`ems_core.dynamics.StageData.fingerprint`.
-    grids : Grids
-        The grids solved on.
     law_digest : str
         :attr:`ems_core.sdp.solve.SdpTables.law_digest`.
-    kind : {"sdpo", "sdpa"}
-        Which recursion.
     options : dict
-        The solver's options (JSON-serialisable).
-
-    Returns
-    -------
-    str
-        The key.
+        The solver's options, JSON-serialisable.
     """
     payload = {
         "format": FORMAT_VERSION,
@@ -67,13 +56,13 @@ def input_key(*, station_dict: dict | None, stage_fingerprint: str, grids: Grids
 
 
 def paths_for(cache_dir: Path, kind: str, grids: Grids) -> tuple[Path, Path]:
-    """The (values ``.npz``, sidecar ``.json``) paths of a kind and grid name in ``cache_dir``."""
+    """The (values ``.npz``, sidecar ``.json``) paths of a kind and grid name."""
     stem = Path(cache_dir) / f"{kind}_{grids.name}"
     return stem.with_suffix(".npz"), stem.with_suffix(".json")
 
 
 def save(npz: Path, sidecar: Path, *, key: str, values: np.ndarray, timings: dict, meta: dict) -> None:
-    """Write values then the sidecar (the sidecar last: a crash leaves no valid pair)."""
+    """Write the values, then the sidecar: a crash leaves no valid pair."""
     # per-process temporaries, then atomic renames (outputs.atomic_file): several
     # assessment workers may solve and write the same key at once
     with outputs.atomic_file(npz, "wb") as f:
@@ -104,21 +93,12 @@ def read_sidecar(sidecar: Path) -> dict | None:
 
 
 def load(npz: Path, info: dict) -> tuple[np.ndarray, float]:
-    """The values of a cache hit, checked against the sidecar (size, CRC-32, shape, dtype).
+    """The values (€) of a hit and the seconds to read them, checked against the sidecar ``info``.
 
-    Parameters
-    ----------
-    npz : Path
-        The values file.
-    info : dict
-        Its sidecar's entries.
-
-    Returns
-    -------
-    values : ndarray
-        The value functions (€).
-    seconds : float
-        Time to read them.
+    Raises
+    ------
+    CacheCorruptedError
+        The file is missing, or its size, CRC-32, shape or dtype differ from the sidecar's.
     """
     t0 = time.perf_counter()
     if not npz.is_file():

@@ -1,8 +1,7 @@
-"""The online SDP policies SDPO and SDPA on the :class:`ems_core.policies.Policy` interface (paper §IV-B).
+"""The online policies SDPO and SDPA on the :class:`ems_core.policies.Policy` interface (paper §IV-B).
 
-Each decision is an exhaustive search (:func:`ems_core.sdp._kernels.online_decision`)
-against the conditional law of W_{t+1}, read from V_{t+1} of the offline solve. How the
-search is done, and the tabulated law that makes it fast: docs/sdp.md ("Online").
+Each decision is an exhaustive search against the law of W_{t+1}, reading V_{t+1} of the
+offline solve (:func:`ems_core.sdp._kernels.online_decision`); docs/sdp.md ("Online").
 """
 
 from __future__ import annotations
@@ -20,7 +19,7 @@ FAST_LAW_RTOL = 1e-9
 
 
 def _merge_equal(values: np.ndarray, probs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """One atom per distinct value (probabilities summed): a coupled column repeats values."""
+    """One atom per distinct value, probabilities summed."""
     order = np.argsort(values, kind="stable")
     v, p = values[order], probs[order]
     if v.size == 0:
@@ -30,7 +29,7 @@ def _merge_equal(values: np.ndarray, probs: np.ndarray) -> tuple[np.ndarray, np.
 
 
 class _FwTables:
-    """Per step t = 1..T: the law of e^{Z⁺} (used after w > 0) and of e^{Z⁰} (after w = 0), flat with offsets."""
+    """Per step t = 1..T, the laws of e^{Z⁺} (after w > 0) and e^{Z⁰} (after w = 0), flat with offsets."""
 
     def __init__(self, law, T: int, n_atoms: int | None):
         self.a = float(law.a)
@@ -51,7 +50,7 @@ class _FwTables:
                                                     np.asarray(cols[1][2]))
 
     def law(self, t: int, w: float) -> tuple[np.ndarray, np.ndarray]:
-        """(atoms kWh, probabilities) of W_t given W_{t−1} = w: w^a e^{Z⁺} after w > 0, e^{Z⁰} after w = 0."""
+        """(atoms kWh, probabilities) of W_t given W_{t−1} = w: w^a e^{Z⁺} after w > 0, else e^{Z⁰}."""
         if w > 0:
             lo, hi = self.off_plus[t], self.off_plus[t + 1]
             return (w ** self.a) * self.ez_plus[lo:hi], self.p_plus[lo:hi]
@@ -60,7 +59,7 @@ class _FwTables:
 
 
 def _same_law(a1, p1, a2, p2, rtol: float) -> bool:
-    """Whether two discrete laws agree to ``rtol`` in mass, mean and expected shortfall at three quantiles."""
+    """Whether two discrete laws agree to ``rtol`` in mass, mean and shortfall at three quantiles."""
     m1, m2 = float(np.dot(p1, a1)), float(np.dot(p2, a2))
     if not np.isclose(p1.sum(), p2.sum(), rtol=rtol) or not np.isclose(m1, m2, rtol=rtol, atol=1e-12):
         return False
@@ -75,20 +74,11 @@ def _same_law(a1, p1, a2, p2, rtol: float) -> bool:
 def fw_tables(law, T: int, n_atoms: int | None) -> _FwTables | None:
     """Tabulate a log-AR(1) law once for the online search, checked against its ``conditional``.
 
-    Parameters
-    ----------
-    law
-        A law with ``z_law``, ``f_w``, ``a`` and ``conditional`` (:class:`ems_core.laws.LogAR1`).
-    T : int
-        The number of steps.
-    n_atoms : int or None
-        Passed to the law (None: every residual sample).
-
     Returns
     -------
     _FwTables or None
-        The tables, or None if the law lacks the interface or its tables disagree with
-        ``conditional`` by more than :data:`FAST_LAW_RTOL` at the steps and values checked.
+        None if the law lacks ``z_law``, ``f_w``, ``a`` or ``conditional``, or its tables differ
+        from ``conditional`` by more than :data:`FAST_LAW_RTOL`.
     """
     if not all(hasattr(law, k) for k in ("z_law", "f_w", "a", "conditional")):
         return None
@@ -107,7 +97,7 @@ def fw_tables(law, T: int, n_atoms: int | None) -> _FwTables | None:
 
 
 class _SdpPolicy(Policy):
-    """The online search of SDPO and SDPA: V_{t+1} of an offline solve, the conditional law of W_{t+1}."""
+    """The online search of SDPO and SDPA: V_{t+1} of an offline solve, the law of W_{t+1}."""
 
     def __init__(self, result: SdpResult, problem, law, *, n_atoms: int | None = None, name: str | None = None):
         super().__init__()
@@ -145,7 +135,7 @@ class _SdpPolicy(Policy):
         self.last_value = np.nan  # the minimised expected cost-to-go of the last decision
 
     def _next_values(self, t: int) -> tuple[np.ndarray, np.ndarray]:
-        """V_{t+1} after mode 0 and after mode 1; with the mode in the state, set the modes' costs and dwell too."""
+        """V_{t+1} after mode 0 and mode 1; with the mode in the state, sets the modes' costs and dwell."""
         V = self.result.values[t + 1]
         if not self._modes:
             return V, V
@@ -173,38 +163,25 @@ class _SdpPolicy(Policy):
         return np.asarray(cond.atoms_kwh, dtype=float)[0], np.asarray(cond.probs, dtype=float)[0]
 
     def _search(self, t: int, soc_kwh, pm10_ugm3, atoms: np.ndarray, probs: np.ndarray, w: tuple) -> tuple[float, int]:
-        """The online search at one state against (atoms, probs) on the w axis ``w``; its value goes to :attr:`last_value`."""
+        """The online search at one state on the w axis ``w``; its value goes to :attr:`last_value`."""
         _kernels.online_decision(t, float(soc_kwh), float(pm10_ugm3), atoms, probs, self._next_values(t), w,
                                  self._choice, self._online_grid, self._online_stage, self._battery, self._out)
         self.last_value = self._out[2]
         return float(self._out[0]), int(self._out[1])
 
     def decide(self, t, soc_kwh, pm10_ugm3, last_braking_kwh):
-        """The decision (u^b kW, mode) at step t in state (SoC kWh, PM10 µg/m³) after braking W_t (kWh)."""
+        """The (u^b kW, mode) at step t in state (SoC kWh, PM10 µg/m³) after braking W_t (kWh)."""
         atoms, probs = self._law(t, float(last_braking_kwh))
         return self._search(t, soc_kwh, pm10_ugm3, atoms, probs, self._w)
 
     @property
     def uses_fw_tables(self) -> bool:
-        """True when decisions use the tabulated f^w law instead of calling law.conditional."""
+        """True when decisions use the tabulated f^w law, not ``law.conditional``."""
         return self._fw is not None
 
 
 def online_records(grids: Grids, data: StageData) -> tuple[_kernels.OnlineGrid, _kernels.OnlineStage]:
-    """The constant records of the online search.
-
-    Parameters
-    ----------
-    grids : Grids
-        The offline grids, with the online power grid.
-    data : ems_core.dynamics.StageData
-        The stage arrays.
-
-    Returns
-    -------
-    OnlineGrid, OnlineStage
-        For :func:`ems_core.sdp._kernels.online_decision`.
-    """
+    """The constant records (OnlineGrid, OnlineStage) of :func:`ems_core.sdp._kernels.online_decision`."""
     ub = np.ascontiguousarray(grids.ub_online_kw, dtype=float)
     steps = np.diff(ub)
     ub_step = float(steps[0]) if np.allclose(steps, steps[0], rtol=1e-12, atol=0) else 0.0
@@ -216,20 +193,17 @@ def online_records(grids: Grids, data: StageData) -> tuple[_kernels.OnlineGrid, 
 
 
 class SdpoPolicy(_SdpPolicy):
-    """SDPO online: V_{t+1}(s, c) of the offline solve against μ_on(w_t), the conditional law of W_{t+1}.
+    """SDPO online: V_{t+1}(s, c) of the offline solve against μ_on(w_t), the law of W_{t+1} given w_t.
 
     Parameters
     ----------
     result : SdpResult
         An SDPO solve.
     problem : ems_core.station.Station or ems_core.dynamics.StageData
-        What was solved.
     law_on : MarkovLawLike
-        μ_on (``conditional``; the fast path with :class:`ems_core.laws.LogAR1`).
+        μ_on; tabulated once when it is an :class:`ems_core.laws.LogAR1`.
     n_atoms : int or None
         Passed to the law (None: every residual sample).
-    name : str or None
-        The strategy's name in the results.
     """
 
     name = "SDPO"
@@ -248,13 +222,10 @@ class SdpaPolicy(_SdpPolicy):
     result : SdpResult
         An SDPA solve.
     problem : ems_core.station.Station or ems_core.dynamics.StageData
-        What was solved.
     law : MarkovLawLike
-        The conditional law (the fast path with :class:`ems_core.laws.LogAR1`).
+        The conditional law; tabulated once when it is an :class:`ems_core.laws.LogAR1`.
     n_atoms : int or None
         Passed to the law (None: every residual sample).
-    name : str or None
-        The strategy's name in the results.
     """
 
     name = "SDPA"
