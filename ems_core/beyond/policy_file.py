@@ -1,22 +1,8 @@
-"""A solved SDP policy as a file to take away: export, load, decide (``docs/policy-format.md``).
+"""A solved SDPO or SDPA as a file to take away: export, load, decide.
 
-:func:`export_policy` writes an :class:`~ems_core.sdp.SdpoPolicy` or
-:class:`~ems_core.sdp.SdpaPolicy` as one ``.npz`` file, without pickle: the
-value functions and grids, the arrays of the online law (the fitted
-:class:`~ems_core.laws.LogAR1`) and a JSON header with the station itself,
-its digest, the code version and the format version. :func:`load_policy`
-reads it back into the same policy objects, so that the online decision is
-the project's own search (``SdpoPolicy.decide``), bit for bit, and
-:meth:`ExportedPolicy.decide` gives it with the expected cost-to-go.
-
-A file is refused (:class:`PolicyFileError`, saying why) when its format is
-not this one, its header does not match its checksum (``header_sha256``, over
-every entry of the header, the arrays' own checksums among them), its arrays
-do not match their checksums, its code version is not this code's (unless ``check_code=False``: another version of the online
-search may decide otherwise), or, when the caller names the station it
-means to run, the file was solved for another station.
-
-``python -m ems_core policy export`` and ``python -m ems_core decide`` are
+One ``.npz`` without pickle, read back into the project's own policy objects so that a
+loaded policy decides bit for bit as the exported one; the format and when a file is
+refused: docs/policy-format.md. The CLI's ``policy export`` and ``decide`` call
 :func:`export_for_station` and :meth:`ExportedPolicy.decide`.
 """
 
@@ -64,29 +50,29 @@ class PolicyFileError(ValueError):
 
 
 def station_digest(station: Station) -> str:
-    """sha256 of the station's values (sections :data:`STATION_SECTIONS`), canonical JSON."""
+    """SHA-256 of the station's sections :data:`STATION_SECTIONS`, as canonical JSON."""
     d = station.to_dict()
     payload = {sec: d[sec] for sec in STATION_SECTIONS}
     return hashlib.sha256(json.dumps(payload, sort_keys=True).encode()).hexdigest()
 
 
 def code_version() -> str:
-    """:func:`ems_core.fingerprint.code_digest` of this module and every module it can run."""
+    """The code digest of this module and every module it can run."""
     return fingerprint.code_digest("ems_core.beyond.policy_file")
 
 
 def _sha(a: np.ndarray) -> str:
+    """SHA-256 (hex) of an array's bytes."""
     return hashlib.sha256(np.ascontiguousarray(a).tobytes()).hexdigest()
 
 
 def header_checksum(header: dict[str, Any]) -> str:
-    """``header_sha256``: :func:`ems_core.fingerprint.digest` (sha256 of the canonical JSON, sorted keys) of
-    every entry of the header but itself, as the header's JSON reads back."""
+    """``header_sha256``: the digest of every other entry of the header, as its JSON reads back."""
     return fingerprint.digest({k: v for k, v in header.items() if k != "header_sha256"}, length=64)
 
 
 def _differences(a: dict, b: dict) -> list[str]:
-    """Dotted fields whose values differ between two station dicts, with both values."""
+    """The dotted fields that differ between two station dicts, with both values."""
     out = []
     for sec in STATION_SECTIONS:
         for k in sorted(set(a.get(sec, {})) | set(b.get(sec, {}))):
@@ -101,10 +87,9 @@ def _differences(a: dict, b: dict) -> list[str]:
 
 def export_policy(policy: SdpoPolicy | SdpaPolicy, path: str | Path, *, station: Station,
                   built_from: dict[str, Any] | None = None) -> Path:
-    """Write ``policy`` (solved for ``station``) to ``path``; see ``docs/policy-format.md``.
+    """Write ``policy``, solved for ``station``, to ``path`` whole or not at all (docs/policy-format.md).
 
-    ``built_from`` is recorded as it is (profile, optimization set, λ rule).
-    The file is written to a temporary name and renamed: never half a file.
+    ``built_from`` (profile, optimization set, λ rule) is recorded as given.
     """
     kind = next((k for k, cls in _KINDS.items() if type(policy) is cls), None)
     if kind is None:
@@ -161,13 +146,17 @@ def export_policy(policy: SdpoPolicy | SdpaPolicy, path: str | Path, *, station:
 
 def export_for_station(strategy: str, station: Station, profile, path: str | Path, *, pm10_price: str | float = "tuned",
                        opt_set=None, force: bool = False) -> Path:
-    """Build a profile's SDPO or SDPA (``ems_core.sdp.build``, through its caches) and export it.
+    """Build a profile's SDPO or SDPA (:mod:`ems_core.sdp.build`, through its caches) and export it.
 
-    ``pm10_price``: ``"tuned"`` (default) sets λ by the assessment's rule
-    (:mod:`ems_core.tuning`), so the file holds the policy the assessment
-    runs; ``"station"`` keeps the station's λ; a number sets it. ``opt_set``:
-    an optimization set (e.g. imported by ``scenarios import``) instead of
-    the profile's generated one.
+    Parameters
+    ----------
+    strategy : {"sdpo", "sdpa"}
+    pm10_price : "tuned", "station" or float
+        λ: the assessment's rule (:mod:`ems_core.tuning`, default), the station's own, or this value.
+    opt_set : ems_core.scenarios.ScenarioSet or None
+        An optimization set, from ``scenarios import`` say, instead of the profile's.
+    force : bool
+        Overwrite an existing ``path``.
     """
     from ems_core import tuning
     from ems_core.profiles import get_profile
@@ -217,11 +206,12 @@ class Decision:
     strategy: str  # "SDPO" | "SDPA"
 
     def as_dict(self) -> dict[str, Any]:
+        """The fields as a dict."""
         return asdict(self)
 
 
 class ExportedPolicy:
-    """A policy read from a file: ``.policy`` is the SdpoPolicy/SdpaPolicy, ``.station`` its station."""
+    """A policy read from a file: ``.policy`` the SdpoPolicy or SdpaPolicy, ``.station`` its station."""
 
     def __init__(self, policy: SdpoPolicy | SdpaPolicy, station: Station, header: dict[str, Any], path: Path):
         self.policy = policy
@@ -231,15 +221,18 @@ class ExportedPolicy:
 
     @property
     def n_steps(self) -> int:
+        """T, the number of steps."""
         return self.policy.result.n_steps
 
     def decide(self, t: int, soc_kwh: float, pm10_ugm3: float, w_kwh: float) -> Decision:
-        """The decision at step ``t`` in state (SoC kWh, PM10 µg/m³) after a last braking of ``w_kwh`` kWh.
+        """The decision at step ``t`` in state (SoC kWh, PM10 µg/m³) after the braking W_t = ``w_kwh`` (kWh).
 
-        ``w_kwh`` is W_t, the energy braked on [(t-1)Δ, tΔ): both strategies
-        predict W_{t+1} from it. PM10 beyond the grid is clamped by the
-        search, as in the closed loop; a SoC outside the battery's window is
-        an error.
+        W_t is the energy braked on [(t−1)Δ, tΔ). PM10 beyond the grid is clamped, as in the closed loop.
+
+        Raises
+        ------
+        ValueError
+            ``t`` outside 0..T−1, a SoC outside the battery's window, a negative or non-finite PM10 or w.
         """
         T = self.n_steps
         if isinstance(t, bool) or int(t) != t or not (0 <= t < T):
@@ -257,15 +250,24 @@ class ExportedPolicy:
 
 
 def _refuse(path: Path, why: str) -> PolicyFileError:
+    """A PolicyFileError naming the file."""
     return PolicyFileError(f"policy file {path}: {why}")
 
 
 def load_policy(path: str | Path, *, station: Station | None = None, check_code: bool = True) -> ExportedPolicy:
     """Read a file written by :func:`export_policy` into the project's own policy objects.
 
-    ``station``: the station the caller means to run; a file solved for
-    another one is refused, naming the values that differ. ``check_code``:
-    refuse a file written by another code version (the default).
+    Parameters
+    ----------
+    station : Station or None
+        The station the caller means to run: a file solved for another is refused.
+    check_code : bool
+        Refuse a file written by another code version.
+
+    Raises
+    ------
+    PolicyFileError
+        The file is damaged, changed, of another format or code, or for another station.
     """
     path = Path(path)
     if not path.is_file():

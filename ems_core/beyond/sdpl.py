@@ -1,7 +1,7 @@
 """SDPL: SDP whose information state is a smoothed braking level ℓ_t instead of the last braking w_t.
 
-An extension beyond the paper. The law W_{t+1} = ℓ_t^γ V_{t+1}, its fit, and the
-recursion on the kernels of SDPA: docs/sdp.md ("SDPL") and docs/sdpa_oracle.md.
+Beyond the paper. The law W_{t+1} = ℓ_t^γ V_{t+1}, its fit and the recursion on SDPA's
+kernels: docs/sdp.md ("SDPL") and docs/sdpa_oracle.md.
 """
 
 from __future__ import annotations
@@ -30,7 +30,7 @@ ONLINE_LUT_CELLS = 64
 
 
 def _levels(W: np.ndarray, step_mean: np.ndarray, beta: float) -> np.ndarray:
-    """ℓ_t for t = 0..T of each scenario (rows of W), from ℓ_{-1} = 1."""
+    """ℓ_t, t = 0..T, of each scenario (rows of W), from ℓ_{-1} = 1."""
     n, T1 = W.shape
     out = np.empty((n, T1))
     prev = np.ones(n)
@@ -42,7 +42,7 @@ def _levels(W: np.ndarray, step_mean: np.ndarray, beta: float) -> np.ndarray:
 
 
 def _fit_gamma(W: np.ndarray, L: np.ndarray) -> float:
-    """Within-step slope of log W_{t+1} on log ℓ_t over positive W_{t+1} (per-step intercepts)."""
+    """γ, the within-step slope of log W_{t+1} on log ℓ_t over positive W_{t+1}."""
     y, x = W[:, 1:], np.log(L[:, :-1])
     pos = y > 0
     cnt = pos.sum(axis=0)
@@ -59,7 +59,7 @@ def _fit_gamma(W: np.ndarray, L: np.ndarray) -> float:
 
 
 def _v_samples(W: np.ndarray, L: np.ndarray, gamma: float) -> tuple[np.ndarray, np.ndarray]:
-    """Per step t = 1..T, the samples v = W_t / ℓ_{t-1}^γ, sorted; flat with offsets (T+2,), step 0 empty."""
+    """Per step t = 1..T, the sorted samples v = W_t / ℓ_{t-1}^γ, flat with offsets (T+2,)."""
     V = W[:, 1:] / L[:, :-1] ** gamma
     V = np.sort(V, axis=0)
     n, T = V.shape
@@ -82,23 +82,24 @@ class LevelLaw:
 
     @property
     def n_steps(self) -> int:
+        """T, the number of steps."""
         return self.step_mean_kwh.size - 1
 
     def levels(self, braking_kwh: np.ndarray) -> np.ndarray:
-        """ℓ_t, t = 0..T, of each scenario (rows of ``braking_kwh``, shape (n, T+1))."""
+        """ℓ_t, t = 0..T, of each scenario, a row of ``braking_kwh`` (n, T+1)."""
         W = np.atleast_2d(np.asarray(braking_kwh, dtype=float))
         if W.shape[1] != self.n_steps + 1:
             raise ValueError(f"scenarios of T+1 = {self.n_steps + 1} values expected, got shape {W.shape}")
         return _levels(W, self.step_mean_kwh, self.beta)
 
     def next_level(self, t: int, level_prev, w_kwh):
-        """ℓ_t from ℓ_{t-1} and the observed W_t (broadcasts)."""
+        """ℓ_t from ℓ_{t-1} and the observed W_t (kWh); broadcasts."""
         m = self.step_mean_kwh[t]
         r = np.asarray(w_kwh, dtype=float) / m if m > 0 else 1.0
         return self.beta * np.asarray(level_prev, dtype=float) + (1.0 - self.beta) * r
 
     def v_law(self, t: int) -> tuple[np.ndarray, np.ndarray]:
-        """(values, probs) of V_t, 1 ≤ t ≤ T: the samples, equal values merged (the zeros into one atom)."""
+        """(values, probs) of V_t, 1 ≤ t ≤ T: its samples, equal values merged."""
         if isinstance(t, bool) or int(t) != t or not (1 <= t <= self.n_steps):
             raise ValueError(f"t must be an integer step in 1..T={self.n_steps}, got {t!r}")
         key = ("v", int(t))
@@ -109,7 +110,7 @@ class LevelLaw:
         return self._cache[key]
 
     def conditional(self, t: int, level_prev, n_atoms: int | None = None) -> ConditionalLaw:
-        """The law of W_t given ℓ_{t-1} = level_prev[i] (row i), 1 ≤ t ≤ T; ``n_atoms`` is ignored."""
+        """The law of W_t given ℓ_{t-1} = level_prev[i] in row i, 1 ≤ t ≤ T; ``n_atoms`` is ignored."""
         lv = np.atleast_1d(np.asarray(level_prev, dtype=float))
         if lv.ndim != 1 or not np.all(np.isfinite(lv)) or np.any(lv <= 0):
             raise ValueError("level_prev must be a finite, positive scalar or 1-D array")
@@ -117,17 +118,19 @@ class LevelLaw:
         return ConditionalLaw(lv[:, None] ** self.gamma * v[None, :], np.broadcast_to(p, (lv.size, p.size)).copy())
 
     def one_step_mean(self, braking_kwh: np.ndarray) -> np.ndarray:
-        """E[W_t | ℓ_{t-1}] for t = 1..T of each scenario: an (n, T) array."""
+        """E[W_t | ℓ_{t-1}] (kWh), t = 1..T, of each scenario: an (n, T) array."""
         L = self.levels(braking_kwh)
         ev = np.array([float(np.dot(*self.v_law(t)[::-1])) for t in range(1, self.n_steps + 1)])
         return L[:, :-1] ** self.gamma * ev[None, :]
 
     def describe(self) -> dict[str, Any]:
+        """β, γ, the held-out scores of each β, T and the source, as a dict."""
         return {"beta": self.beta, "gamma": self.gamma, "beta_scores": dict(self.beta_scores), "T": self.n_steps,
                 "source": dict(self.source)}
 
 
 def _fit_one(W: np.ndarray, beta: float) -> LevelLaw:
+    """The level law of smoothing factor ``beta`` fitted on the scenarios W."""
     step_mean = W.mean(axis=0)
     L = _levels(W, step_mean, beta)
     gamma = _fit_gamma(W, L)
@@ -138,7 +141,7 @@ def _fit_one(W: np.ndarray, beta: float) -> LevelLaw:
 
 
 def fit_level_law(opt_set: ScenarioSet, betas=BETAS, holdout_fraction: float = HOLDOUT_FRACTION) -> LevelLaw:
-    """Fit the smoothed-level law on the optimization set (β chosen on its held-out part)."""
+    """Fit the smoothed-level law on the optimization set, β chosen among ``betas`` on its held-out part."""
     from ems_core.laws import holdout_split
 
     require_optimization(opt_set)
@@ -159,11 +162,9 @@ def fit_level_law(opt_set: ScenarioSet, betas=BETAS, holdout_fraction: float = H
 
 
 def memoryless(law: LevelLaw, opt_set: ScenarioSet) -> LevelLaw:
-    """The control of ``law``: the same β and level, γ = 0, so V_t = W_t, each step's empirical marginal.
+    """The control of ``law``: the same β and level with γ = 0, so V_t = W_t, each step's empirical marginal.
 
-    SDPL on this law sees the level but its law ignores it: the gap to SDPL on
-    ``law`` is the value of the information the level carries, not of the
-    change from SDPO's k-means law to the empirical one.
+    SDPL's gap between this law and ``law`` is the worth of the level's information, not of the change of law.
     """
     require_optimization(opt_set)
     W = opt_set.braking_kwh
@@ -175,7 +176,7 @@ def memoryless(law: LevelLaw, opt_set: ScenarioSet) -> LevelLaw:
 
 
 def level_grid(law: LevelLaw, opt_set: ScenarioSet, n_points: int) -> np.ndarray:
-    """``n_points`` bin medians of the levels ℓ_t (t < T) the optimization set visits."""
+    """``n_points`` ≥ 2 bin medians of the levels ℓ_t (t < T) the optimization set visits."""
     require_optimization(opt_set)
     if isinstance(n_points, bool) or int(n_points) != n_points or n_points < 2:
         raise ValueError(f"the level grid needs at least 2 points, got {n_points!r}")
@@ -190,7 +191,7 @@ def level_grid(law: LevelLaw, opt_set: ScenarioSet, n_points: int) -> np.ndarray
 
 
 def tabulate_level(data: StageData, grids: Grids, law: LevelLaw) -> SdpTables:
-    """SDPL's tables: the money at the atoms of W_{t+1} given ℓ_l, the ℓ transition at those of ℓ' (:func:`step_tables`)."""
+    """SDPL's tables: money at the atoms of W_{t+1} | ℓ_l, the ℓ transition at those of ℓ' (:func:`step_tables`)."""
     t0 = time.perf_counter()
     g = np.ascontiguousarray(grids.w_kwh, dtype=float)
     T, nl, nu = data.n_steps, g.size, grids.ub_kw.size
@@ -211,7 +212,7 @@ def tabulate_level(data: StageData, grids: Grids, law: LevelLaw) -> SdpTables:
 
 
 def solve_level(problem, grids: Grids, law: LevelLaw) -> SdpResult:
-    """SDPL offline: V_t(s, c, ℓ) on grids.soc × grids.pm10 × grids.w_kwh (the ℓ grid, no unit)."""
+    """SDPL offline: V_t(s, c, ℓ) on the SoC × PM10 × ``grids.w_kwh`` grids, ℓ without unit."""
     data = as_stage_data(problem)
     if grids.w_kwh is None:
         raise ValueError("SDPL needs a level grid (Grids.w_kwh holds ℓ)")
@@ -242,6 +243,7 @@ class SdplPolicy(_SdpPolicy):
         self._t = -1
 
     def start_day(self, braking_kwh: np.ndarray | None = None) -> None:
+        """Reset the level to ℓ_{-1} = 1."""
         self._level, self._t = 1.0, -1
 
     @property
@@ -250,6 +252,7 @@ class SdplPolicy(_SdpPolicy):
         return self._level
 
     def decide(self, t, soc_kwh, pm10_ugm3, last_braking_kwh):
+        """The (u^b kW, mode) at step t, which must follow t − 1 within a day."""
         if t != self._t + 1:
             raise RuntimeError(f"SDPL tracks the braking level: decide t = 0, 1, ... in order "
                                f"(after {self._t}, got {t}); call start_day before each day")
@@ -271,7 +274,7 @@ class SdplPolicy(_SdpPolicy):
 def build_sdpl_policy(station, profile, opt_set: ScenarioSet | None = None, *, law: LevelLaw | None = None) -> SdplPolicy:
     """SDPL for a profile: the level law fitted on the optimization set, the profile's grids with n_w levels.
 
-    ``law`` replaces the fitted law (e.g. :func:`memoryless`); the level grid is made from it.
+    ``law`` replaces the fitted law (:func:`memoryless`, say); the level grid is made from it.
     """
     from ems_core.sdp.build import _profile, optimization_set
     from ems_core.sdp.grids import profile_grids
