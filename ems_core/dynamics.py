@@ -576,6 +576,7 @@ class StageData:
 
     @property
     def n_steps(self) -> int:
+        """T, the number of steps."""
         return self.pm10_a.shape[0]
 
     @property
@@ -606,6 +607,7 @@ class StageData:
                              self.charge_efficiency, self.discharge_efficiency)
 
     def fingerprint(self) -> str:
+        """SHA-256 (hex) of every array and number the optimizers read."""
         h = hashlib.sha256()
         for name in ("pm10_a", "pm10_b", "price_eur_per_kwh", "load_kwh"):
             h.update(np.ascontiguousarray(getattr(self, name), dtype=float).tobytes())
@@ -620,7 +622,13 @@ class StageData:
 
 @lru_cache(maxsize=32)
 def stage_data(station: Station) -> StageData:
-    """The arrays of f_t and L_t (paper §III) for the recursion."""
+    """The arrays of f_t and L_t (paper §III) for the recursion, cached per station.
+
+    Raises
+    ------
+    ValueError
+        The PM10 map c ↦ A c + B is not increasing (A ≤ 0): the time step is too long.
+    """
     A, B = pm10_coefficients(station)
     if np.any(A <= 0):
         raise ValueError("PM10 map c -> A c + B must be increasing (A > 0); reduce the time step")
@@ -652,4 +660,5 @@ def stage_data(station: Station) -> StageData:
 
 
 def as_stage_data(problem: Station | StageData) -> StageData:
+    """``problem`` itself if it is a StageData, else :func:`stage_data` of the station."""
     return problem if isinstance(problem, StageData) else stage_data(problem)
