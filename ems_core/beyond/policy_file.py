@@ -62,7 +62,6 @@ def code_version() -> str:
 
 
 def _sha(a: np.ndarray) -> str:
-    """SHA-256 (hex) of an array's bytes."""
     return hashlib.sha256(np.ascontiguousarray(a).tobytes()).hexdigest()
 
 
@@ -250,7 +249,6 @@ class ExportedPolicy:
 
 
 def _refuse(path: Path, why: str) -> PolicyFileError:
-    """A PolicyFileError naming the file."""
     return PolicyFileError(f"policy file {path}: {why}")
 
 

@@ -130,7 +130,6 @@ class LevelLaw:
 
 
 def _fit_one(W: np.ndarray, beta: float) -> LevelLaw:
-    """The level law of smoothing factor ``beta`` fitted on the scenarios W."""
     step_mean = W.mean(axis=0)
     L = _levels(W, step_mean, beta)
     gamma = _fit_gamma(W, L)

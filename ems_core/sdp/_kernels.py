@@ -459,11 +459,8 @@ def online_decision(t, soc_kwh, pm10_ugm3, atoms, probs, v_next, w, choice, grid
         The law of W_{t+1} (kWh, probabilities).
     v_next : tuple of two ndarray (n_w, n_c, n_s)
         V_{t+1} (€) after mode 0 and after mode 1.
-    w : WAxis
-    choice : ModeChoice
-    grid : OnlineGrid
-    stage : OnlineStage
-    battery : ems_core.dynamics.BatteryParams
+    w, choice, grid, stage, battery : records
+        :class:`WAxis`, :class:`ModeChoice`, :class:`OnlineGrid`, :class:`OnlineStage`, :class:`~ems_core.dynamics.BatteryParams`.
     out : ndarray (3,)
         Receives (u^b kW, mode, expected cost-to-go €); (0, 1, inf) if no mode is allowed.
     """

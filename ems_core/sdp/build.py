@@ -23,11 +23,10 @@ from ems_core.station import Station
 
 def solve_cached(station: Station, grids: Grids, law, kind: str, *, cache_dir: str | Path | None = None,
                  n_atoms: int | None = None, store_policy: bool = False, recompute: bool = False) -> SdpResult:
-    """Solve SDPO or SDPA through the value cache (policies are never cached).
+    """Solve SDPO or SDPA through the value cache; a hit sets ``from_cache``.
 
-    The laws are tabulated first, since their arrays are part of the key; a damaged hit is
-    recomputed and overwritten, with a note (docs/sdp.md, "The value cache"). A hit sets
-    ``from_cache``.
+    The laws are tabulated first, their arrays being part of the key; a damaged hit is
+    recomputed and overwritten, with a note (docs/sdp.md, "The value cache").
 
     Parameters
     ----------
@@ -39,10 +38,8 @@ def solve_cached(station: Station, grids: Grids, law, kind: str, *, cache_dir: s
         None: no cache.
     n_atoms : int or None
         SDPA: passed to ``law.conditional``.
-    store_policy : bool
-        Keep the first minimisers (then the cache is not read).
-    recompute : bool
-        Solve even on a hit, and overwrite.
+    store_policy, recompute : bool
+        Keep the first minimisers (policies are never cached); solve even on a hit.
     """
     data = as_stage_data(station)
     t0 = time.perf_counter()
@@ -150,7 +147,6 @@ def _memo_key(kind: str, station: Station, p: Profile, opt_set) -> tuple | None:
 
 
 def _remember(key, value):
-    """Store ``value`` under ``key`` in :data:`_BUILT` (not if None) and return it."""
     if key is None:
         return value
     if len(_BUILT) >= _BUILT_MAX:
@@ -171,10 +167,8 @@ def build_sdpo_policy(station: Station, profile, opt_set=None, *, law_of=None, l
         None: the profile's optimization set.
     law_of, law_on
         Laws replacing the fitted ones.
-    cache : bool
-        Read and write the value cache.
-    recompute : bool
-        Solve even on a cache hit.
+    cache, recompute : bool
+        Read and write the value cache; solve even on a hit.
     """
     p = _profile(profile)
     memo = _memo_key("sdpo", station, p, opt_set) if (law_of is None and law_on is None and cache and not recompute) else None
@@ -209,10 +203,8 @@ def build_sdpa_policy(station: Station, profile, opt_set=None, *, law=None, n_at
         A conditional law replacing the fitted log-AR(1).
     n_atoms : int or None
         Atoms of the law, offline and online; None (default): every residual sample.
-    cache : bool
-        Read and write the value cache.
-    recompute : bool
-        Solve even on a cache hit.
+    cache, recompute : bool
+        Read and write the value cache; solve even on a hit.
     """
     p = _profile(profile)
     memo = _memo_key("sdpa", station, p, opt_set) if (law is None and cache and not recompute) else None

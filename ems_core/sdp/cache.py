@@ -35,10 +35,8 @@ def input_key(*, station_dict: dict | None, stage_fingerprint: str, grids: Grids
     ----------
     station_dict : dict or None
         The station's TOML dict (None for hand-built stage data).
-    stage_fingerprint : str
-        :meth:`ems_core.dynamics.StageData.fingerprint`.
-    law_digest : str
-        :attr:`ems_core.sdp.solve.SdpTables.law_digest`.
+    stage_fingerprint, law_digest : str
+        :meth:`ems_core.dynamics.StageData.fingerprint`, :attr:`ems_core.sdp.solve.SdpTables.law_digest`.
     options : dict
         The solver's options, JSON-serialisable.
     """

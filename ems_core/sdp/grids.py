@@ -218,15 +218,7 @@ def pm10_step(data: StageData, grids: Grids, t: int) -> Pm10Step:
 
 
 def bracket_uniform(grid: np.ndarray, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Where points ``x`` fall on a uniform grid, clamped to it.
-
-    Returns
-    -------
-    q : ndarray int64
-        Left index, in 0..n − 2.
-    weight : ndarray
-        Weight of the right point, in [0, 1].
-    """
+    """Where points ``x`` fall on a uniform grid, clamped: (left index in 0..n − 2, int64; right weight in [0, 1])."""
     h = grid[1] - grid[0]
     pos = (np.clip(x, grid[0], grid[-1]) - grid[0]) / h
     q = np.minimum(np.floor(pos).astype(np.int64), grid.size - 2)

@@ -193,13 +193,10 @@ def online_records(grids: Grids, data: StageData) -> tuple[_kernels.OnlineGrid, 
 
 
 class SdpoPolicy(_SdpPolicy):
-    """SDPO online: V_{t+1}(s, c) of the offline solve against μ_on(w_t), the law of W_{t+1} given w_t.
+    """SDPO online: V_{t+1}(s, c) of the SDPO solve ``result`` against μ_on(w_t), the law of W_{t+1} given w_t.
 
     Parameters
     ----------
-    result : SdpResult
-        An SDPO solve.
-    problem : ems_core.station.Station or ems_core.dynamics.StageData
     law_on : MarkovLawLike
         μ_on; tabulated once when it is an :class:`ems_core.laws.LogAR1`.
     n_atoms : int or None
@@ -215,13 +212,10 @@ class SdpoPolicy(_SdpPolicy):
 
 
 class SdpaPolicy(_SdpPolicy):
-    """SDPA online: V_{t+1}(s, c, w) of the offline solve, interpolated in w at the atoms of W_{t+1} given w_t.
+    """SDPA online: V_{t+1}(s, c, w) of the SDPA solve ``result``, interpolated in w at the atoms of W_{t+1} | w_t.
 
     Parameters
     ----------
-    result : SdpResult
-        An SDPA solve.
-    problem : ems_core.station.Station or ems_core.dynamics.StageData
     law : MarkovLawLike
         The conditional law; tabulated once when it is an :class:`ems_core.laws.LogAR1`.
     n_atoms : int or None

@@ -115,17 +115,9 @@ class SdpResult:
 
 
 def tabulate_sdpo(data: StageData, grids: Grids, law_of: DiscreteLawLike) -> np.ndarray:
-    """SDPO's expected money G[t, m, u] = p_{t+1} E_{μ_of}[(Δ(d_{t+1} + u^v_m + u) − W_{t+1})^+].
+    """SDPO's expected money G[t, m, u] = p_{t+1} E_{μ_of}[(Δ(d_{t+1} + u^v_m + u) − W_{t+1})^+] (€).
 
-    Parameters
-    ----------
-    law_of : DiscreteLawLike
-        μ_of, T+1 rows.
-
-    Returns
-    -------
-    ndarray (T, 2, n_u)
-        G (€).
+    ``law_of`` has T+1 rows, row t the law of W_t; G has shape (T, 2, n_u).
     """
     T = data.n_steps
     atoms = np.asarray(law_of.atoms_kwh, dtype=float)
@@ -173,13 +165,7 @@ def step_tables(data: StageData, grids: Grids, t: int, atoms: np.ndarray, probs:
 
 
 def tabulate_sdpa_step(data: StageData, grids: Grids, law: MarkovLawLike, t: int, n_atoms: int | None):
-    """SDPA's tables of step t → t+1, from ``law.conditional(t + 1, w grid, n_atoms)``.
-
-    Returns
-    -------
-    G, M, atoms, probs
-        As :func:`step_tables`, with the law read, (n_w, K).
-    """
+    """SDPA's (G, M, atoms, probs) of step t → t+1 (:func:`step_tables`), from ``law.conditional(t + 1, w grid, n_atoms)``."""
     w = grids.w_kwh
     cond = law.conditional(t + 1, w, n_atoms)
     atoms = np.ascontiguousarray(cond.atoms_kwh, dtype=float)
@@ -249,12 +235,9 @@ def add_wear(money: np.ndarray, data: StageData, grids: Grids) -> None:
 
 
 def mode_table(data: StageData) -> np.ndarray:
-    """The modes the Bellman step tries for each output state.
+    """The modes the Bellman step tries per output state, a (K, 2) bool array.
 
-    Returns
-    -------
-    ndarray (K, 2) bool
-        One row of both modes without the mode in the state; else K = 2d rows, row m·d + r allowing m.
+    Without the mode in the state one row of both modes; with it K = 2d rows, row m·d + r allowing m alone.
     """
     if not data.mode_in_state:
         return np.ones((1, 2), dtype=np.bool_)
