@@ -102,9 +102,21 @@ def export_policy(policy: SdpoPolicy | SdpaPolicy, path: str | Path, *, station:
     data = as_stage_data(station)
     if data.fingerprint() != policy.data.fingerprint():
         raise ValueError(f"this policy was not solved for station {station.name!r}: their stage data differ")
-    res = policy.result
-    arrays: dict[str, np.ndarray] = {"values": np.ascontiguousarray(res.values, dtype=np.float64)}
-    grids = policy.result.grids
+    arrays = _arrays(policy, data)
+    header = _header(policy, kind, station, data, arrays, built_from)
+    header = json.loads(json.dumps(header, allow_nan=True))  # the checksum of the header as a reader parses it
+    header["header_sha256"] = header_checksum(header)
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with outputs.atomic_file(path, "wb") as f:  # whole, or the old file kept
+        np.savez(f, header=np.array(json.dumps(header, allow_nan=True)), **arrays)
+    return path
+
+
+def _arrays(policy, data) -> dict[str, np.ndarray]:
+    """The file's arrays: the value functions, the grids, the online law's tables and the stage data."""
+    law, grids = policy.law, policy.result.grids
+    arrays: dict[str, np.ndarray] = {"values": np.ascontiguousarray(policy.result.values, dtype=np.float64)}
     for name in GRID_ARRAYS:
         g = getattr(grids, name)
         if g is not None:
@@ -113,7 +125,13 @@ def export_policy(policy: SdpoPolicy | SdpaPolicy, path: str | Path, *, station:
         arrays[f"law__{name}"] = np.ascontiguousarray(getattr(law, name))
     for name in STAGE_ARRAYS:
         arrays[f"stage__{name}"] = np.ascontiguousarray(getattr(data, name), dtype=np.float64)
-    header = {
+    return arrays
+
+
+def _header(policy, kind: str, station: Station, data, arrays: dict, built_from) -> dict:
+    """The file's JSON header, with every array's checksum (the header's own is added by the caller)."""
+    res, grids, law = policy.result, policy.result.grids, policy.law
+    return {
         "format": FORMAT,
         "format_version": FORMAT_VERSION,
         "kind": kind,
@@ -134,13 +152,6 @@ def export_policy(policy: SdpoPolicy | SdpaPolicy, path: str | Path, *, station:
         "built_from": built_from or {},
         "arrays": {k: {"dtype": str(v.dtype), "shape": list(v.shape), "sha256": _sha(v)} for k, v in arrays.items()},
     }
-    header = json.loads(json.dumps(header, allow_nan=True))  # the checksum of the header as a reader parses it
-    header["header_sha256"] = header_checksum(header)
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    with outputs.atomic_file(path, "wb") as f:  # whole, or the old file kept
-        np.savez(f, header=np.array(json.dumps(header, allow_nan=True)), **arrays)
-    return path
 
 
 def export_for_station(strategy: str, station: Station, profile, path: str | Path, *, pm10_price: str | float = "tuned",
@@ -268,6 +279,20 @@ def load_policy(path: str | Path, *, station: Station | None = None, check_code:
         The file is damaged, changed, of another format or code, or for another station.
     """
     path = Path(path)
+    header, arrays = _read(path)
+    _check_header(path, header, arrays, check_code)
+    st = _check_station(path, header, station)
+    policy = _rebuild(path, header, arrays, st)
+    stored = {k: arrays.get(f"stage__{k}") for k in STAGE_ARRAYS}
+    if policy.data.fingerprint() != header.get("stage_fingerprint") or not all(
+        v is not None and np.array_equal(v, getattr(policy.data, k)) for k, v in stored.items()
+    ):
+        raise _refuse(path, "the station's stage data computed here differ from the file's (another dynamics code?)")
+    return ExportedPolicy(policy, st, header, path)
+
+
+def _read(path: Path) -> tuple[dict, dict[str, np.ndarray]]:
+    """The file's header (a dict) and its other arrays, or :class:`PolicyFileError`."""
     if not path.is_file():
         raise PolicyFileError(f"policy file not found: {path}")
     try:
@@ -282,6 +307,11 @@ def load_policy(path: str | Path, *, station: Station | None = None, check_code:
         raise _refuse(path, f"truncated or corrupted (its header: {e})") from e
     if not isinstance(header, dict):
         raise _refuse(path, "not a policy file (its header is not a JSON object)")
+    return header, arrays
+
+
+def _check_header(path: Path, header: dict, arrays: dict, check_code: bool) -> None:
+    """Refuse another format, a changed header or array, or (``check_code``) another code version."""
     if header.get("format") != FORMAT:
         raise _refuse(path, f"format {header.get('format')!r}, expected {FORMAT!r}")
     if header.get("format_version") != FORMAT_VERSION:
@@ -299,6 +329,10 @@ def load_policy(path: str | Path, *, station: Station | None = None, check_code:
             raise _refuse(path, f"array {k!r} is missing or does not match its checksum: the file was changed")
     if set(arrays) != set(header.get("arrays", {})):
         raise _refuse(path, f"arrays {sorted(set(arrays) - set(header.get('arrays', {})))} are not in the header")
+
+
+def _check_station(path: Path, header: dict, station: Station | None) -> Station:
+    """The file's own station, refused if invalid, changed, or not ``station`` (when given)."""
     try:
         st = from_dict(header["station"])
     except StationError as e:
@@ -309,6 +343,11 @@ def load_policy(path: str | Path, *, station: Station | None = None, check_code:
         diff = _differences(header["station"], station.to_dict())
         raise _refuse(path, f"solved for another station ({st.name!r}, {header['station_sha256'][:12]}...), not "
                             f"{station.name!r} ({station_digest(station)[:12]}...): " + "; ".join(diff))
+    return st
+
+
+def _rebuild(path: Path, header: dict, arrays: dict, st: Station):
+    """The :class:`SdpoPolicy` or :class:`SdpaPolicy` the header and arrays describe."""
     kind = header.get("kind")
     if kind not in _KINDS:
         raise _refuse(path, f"kind {kind!r}, expected one of {sorted(_KINDS)}")
@@ -330,9 +369,4 @@ def load_policy(path: str | Path, *, station: Station | None = None, check_code:
         raise _refuse(path, f"its header or arrays lack what the policy needs ({type(e).__name__}: {e})") from None
     if policy.name != header.get("strategy"):
         raise _refuse(path, f"kind {kind!r} makes {policy.name}, but the header says strategy {header.get('strategy')!r}")
-    stored = {k: arrays.get(f"stage__{k}") for k in STAGE_ARRAYS}
-    if policy.data.fingerprint() != header.get("stage_fingerprint") or not all(
-        v is not None and np.array_equal(v, getattr(policy.data, k)) for k, v in stored.items()
-    ):
-        raise _refuse(path, "the station's stage data computed here differ from the file's (another dynamics code?)")
-    return ExportedPolicy(policy, st, header, path)
+    return policy
