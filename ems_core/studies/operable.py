@@ -154,6 +154,75 @@ def summary(m: dict, ref: dict) -> dict:
 # -- the study ----------------------------------------------------------------------------------
 
 
+class _Cells:
+    """The study's cells, each played once: a strategy under one setting of K, d, κ, blocks and grid."""
+
+    def __init__(self, base: Station, prof: Profile, cfg: OperableSettings):
+        self.base, self.prof = base, prof
+        self.players = _Players(base, prof, cfg.n_scenarios)
+        self.ref = play(base, ReferencePolicy(), self.players.braking_kwh, recover_braking=False)
+        self.per: dict[tuple, dict] = {}  # (strategy, K, d, κ, blocks, grid) -> per-scenario metrics
+
+    def cell(self, strategy, K=0.0, d=1, wear=0.0, blocks=None, grid=None) -> dict:
+        """The per-scenario metrics of one cell, played on first use."""
+        blocks = None if blocks == self.prof.mpc.ventilation_block_steps else blocks  # the profile's: one cell
+        key = (strategy, K, d, wear, blocks, grid)
+        if key not in self.per:
+            st = self.base.replace(ventilation__switch_cost_eur=float(K), ventilation__min_dwell_steps=int(d),
+                                   battery__wear_cost_eur_per_kwh=float(wear))
+            progress.note(f"operable study: {LABELS.get(strategy, strategy)}, switching {K:g} €, dwell {d}, "
+                          f"wear {wear:.4g} €/kWh" + (f", blocks {blocks}" if blocks else "")
+                          + (" (coarse grid)" if grid else ""))
+            pol, offline_s = self.players.policy(strategy, st, block_steps=blocks, sdp_grid=grid)
+            m = play(st, pol, self.players.braking_kwh)
+            m["offline_s"] = offline_s
+            self.per[key] = m
+        return self.per[key]
+
+    def row(self, sweep, strategy, K=0.0, d=1, wear=0.0, blocks=None, grid=None, label=None) -> dict:
+        """One row of a sweep's table: the cell's summary against the reference."""
+        m = self.cell(strategy, K, d, wear, blocks, grid)
+        return {"sweep": sweep, "strategy": label or LABELS[strategy], "switch_cost_eur": K, "min_dwell_steps": d,
+                "wear_cost_eur_per_kwh": wear, "block_steps": blocks or "", **summary(m, self.ref),
+                "offline_s": float(m["offline_s"])}
+
+
+def _dwell_cells(strategies, cfg: OperableSettings, mpc_blocks: int) -> list[tuple[str, dict]]:
+    """The dwell experiment's cells: (label, the cell's keywords), each strategy without and with the dwell."""
+    d, cells = cfg.dwell_steps, []
+    if "sdpo" in strategies:
+        cells += [("SDPO", dict(strategy="sdpo")), (f"SDPO, dwell {d}", dict(strategy="sdpo", d=d))]
+    if "sdpa" in strategies:
+        g = cfg.sdpa_dwell_grid
+        tag = " (coarse grid)" if g else ""
+        cells += [(f"SDPA{tag}", dict(strategy="sdpa", grid=g)),
+                  (f"SDPA{tag}, dwell {d}", dict(strategy="sdpa", d=d, grid=g))]
+    if "mpc" in strategies:
+        cells += [(f"MPC, blocks {mpc_blocks}", dict(strategy="mpc", blocks=mpc_blocks)),
+                  (f"MPC, blocks {mpc_blocks}, dwell {d}", dict(strategy="mpc", d=d, blocks=mpc_blocks)),
+                  (f"MPC, blocks {cfg.mpc_fine_block_steps}, dwell {d}",
+                   dict(strategy="mpc", d=d, blocks=cfg.mpc_fine_block_steps))]
+    return cells
+
+
+def _dwell_rows(cells: _Cells, strategies, cfg: OperableSettings, mpc_blocks: int) -> list[dict]:
+    """The dwell table: each cell's row, and its difference to MPC with the dwell (paired, 95 %)."""
+    rows = []
+    mpc_key = dict(strategy="mpc", d=cfg.dwell_steps, blocks=mpc_blocks)
+    for label, kw in _dwell_cells(strategies, cfg, mpc_blocks):
+        r = cells.row("dwell", label=label, **kw)
+        r["baseline"] = kw == mpc_key
+        if "mpc" in strategies:
+            a, b = cells.cell(**kw), cells.cell(**mpc_key)
+            for metric, name in (("objective", "criterion"), ("cost_eur", "bill")):
+                mean, lo, hi = t_interval(a[metric] - b[metric])
+                r[f"{name}_minus_mpc_dwell_eur"] = mean
+                r[f"{name}_minus_mpc_dwell_ci95"] = [lo, hi]
+            r["wins_vs_mpc_dwell"] = int((a["objective"] < b["objective"]).sum())
+        rows.append(r)
+    return rows
+
+
 def run(station: Station, profile: str | Profile, out_dir: str | Path, *, settings: OperableSettings | None = None,
         strategies: tuple[str, ...] = STRATEGIES) -> dict:
     """Run the three experiments, write their JSON, tables and note into ``out_dir``, and return the JSON's content.
@@ -162,87 +231,33 @@ def run(station: Station, profile: str | Profile, out_dir: str | Path, *, settin
     """
     prof = get_profile(profile) if isinstance(profile, str) else profile
     cfg = settings or settings_for(prof)
-    out_dir = Path(out_dir)
     t_start = time.perf_counter()
     base = station.replace(ventilation__switch_cost_eur=0.0, ventilation__min_dwell_steps=1,
                            battery__wear_cost_eur_per_kwh=0.0)
-    players = _Players(base, prof, cfg.n_scenarios)
-    w = players.braking_kwh
-    ref = play(base, ReferencePolicy(), w, recover_braking=False)
-    per: dict[tuple, dict] = {}  # (strategy, K, d, κ, blocks, grid) -> per-scenario metrics
-
-    def cell(strategy, K=0.0, d=1, wear=0.0, blocks=None, grid=None) -> dict:
-        blocks = None if blocks == prof.mpc.ventilation_block_steps else blocks  # the profile's: one cell
-        key = (strategy, K, d, wear, blocks, grid)
-        if key not in per:
-            st = base.replace(ventilation__switch_cost_eur=float(K), ventilation__min_dwell_steps=int(d),
-                              battery__wear_cost_eur_per_kwh=float(wear))
-            progress.note(f"operable study: {LABELS.get(strategy, strategy)}, switching {K:g} €, dwell {d}, "
-                          f"wear {wear:.4g} €/kWh" + (f", blocks {blocks}" if blocks else "")
-                          + (" (coarse grid)" if grid else ""))
-            pol, offline_s = players.policy(strategy, st, block_steps=blocks, sdp_grid=grid)
-            m = play(st, pol, w)
-            m["offline_s"] = offline_s
-            per[key] = m
-        return per[key]
-
-    def row(sweep, strategy, K=0.0, d=1, wear=0.0, blocks=None, grid=None, label=None) -> dict:
-        m = cell(strategy, K, d, wear, blocks, grid)
-        return {"sweep": sweep, "strategy": label or LABELS[strategy], "switch_cost_eur": K, "min_dwell_steps": d,
-                "wear_cost_eur_per_kwh": wear, "block_steps": blocks or "", **summary(m, ref),
-                "offline_s": float(m["offline_s"])}
-
-    switching = [row("switching", s, K=K) for s in strategies for K in cfg.switch_costs_eur]
+    cells = _Cells(base, prof, cfg)
+    switching = [cells.row("switching", s, K=K) for s in strategies for K in cfg.switch_costs_eur]
     kappa = realistic_wear_cost()
-    wear = [row("wear", s, wear=x * kappa) for s in strategies for x in cfg.wear_multiples]
+    wear = [cells.row("wear", s, wear=x * kappa) for s in strategies for x in cfg.wear_multiples]
     for r, x in zip(wear, [x for _ in strategies for x in cfg.wear_multiples]):
         r["wear_multiple"] = x
-
-    d = cfg.dwell_steps
     mpc_blocks = prof.mpc.ventilation_block_steps
-    dwell_cells = []  # (label, key arguments)
-    if "sdpo" in strategies:
-        dwell_cells += [("SDPO", dict(strategy="sdpo")), (f"SDPO, dwell {d}", dict(strategy="sdpo", d=d))]
-    if "sdpa" in strategies:
-        g = cfg.sdpa_dwell_grid
-        tag = " (coarse grid)" if g else ""
-        dwell_cells += [(f"SDPA{tag}", dict(strategy="sdpa", grid=g)),
-                        (f"SDPA{tag}, dwell {d}", dict(strategy="sdpa", d=d, grid=g))]
-    if "mpc" in strategies:
-        dwell_cells += [(f"MPC, blocks {mpc_blocks}", dict(strategy="mpc", blocks=mpc_blocks)),
-                        (f"MPC, blocks {mpc_blocks}, dwell {d}", dict(strategy="mpc", d=d, blocks=mpc_blocks)),
-                        (f"MPC, blocks {cfg.mpc_fine_block_steps}, dwell {d}",
-                         dict(strategy="mpc", d=d, blocks=cfg.mpc_fine_block_steps))]
-    dwell = []
-    mpc_key = dict(strategy="mpc", d=d, blocks=mpc_blocks)
-    for label, kw in dwell_cells:
-        r = row("dwell", label=label, **kw)
-        r["baseline"] = kw == mpc_key
-        if "mpc" in strategies:
-            a, b = cell(**kw), cell(**mpc_key)
-            for metric, name in (("objective", "criterion"), ("cost_eur", "bill")):
-                mean, lo, hi = t_interval(a[metric] - b[metric])
-                r[f"{name}_minus_mpc_dwell_eur"] = mean
-                r[f"{name}_minus_mpc_dwell_ci95"] = [lo, hi]
-            r["wins_vs_mpc_dwell"] = int((a["objective"] < b["objective"]).sum())
-        dwell.append(r)
-
+    dwell = _dwell_rows(cells, strategies, cfg, mpc_blocks)
     results = {
         "settings": dataclasses.asdict(cfg),
         "pm10_price_eur_m3_per_ug": station.objective.pm10_price_eur_m3_per_ug,
         "realistic_wear_cost_eur_per_kwh": kappa,
         "pack_example": {"price_eur_per_kwh": PACK_EXAMPLE[0], "cycle_life": PACK_EXAMPLE[1],
                          "depth_of_discharge": PACK_EXAMPLE[2]},
-        "reference": summary({**ref, "decision_ms": ref["decision_ms"]}, ref),
+        "reference": summary({**cells.ref, "decision_ms": cells.ref["decision_ms"]}, cells.ref),
         "switching": switching,
         "wear": wear,
         "dwell": dwell,
-        "dwell_steps": d,
-        "dwell_minutes": d * station.time.timestep_min,
+        "dwell_steps": cfg.dwell_steps,
+        "dwell_minutes": cfg.dwell_steps * station.time.timestep_min,
         "mpc_block_steps": mpc_blocks,
         "wall_time_s": time.perf_counter() - t_start,
     }
-    write(results, out_dir, prof.name)
+    write(results, Path(out_dir), prof.name)
     return results
 
 
