@@ -85,7 +85,8 @@ def main(argv=None) -> int:
 
     figures = clone / ("figures" if args.profile == "paper" else f"build/{args.profile}/figures")
     nb_times = json.loads((clone / "build" / args.profile / "reproduce_times.json").read_text())["notebooks"]
-    rows = [{"step": "everything else (venv build, package install; the tests with make test)",
+    rest = "the unit tests, nbval, the example station and the site" if args.command == "test" else "the run's own start"
+    rows = [{"step": f"everything else (venv build, package install; {rest})",
              "seconds": wall - sum(r["seconds"] for r in nb_times)}]
     rows += [{"step": r["notebook"], "seconds": r["seconds"]} for r in nb_times]
     rows.append({"step": f"total ({' '.join(cmd)} from nothing)", "seconds": wall})
