@@ -244,31 +244,29 @@ def _minimizer(bx, bs, n, lens, slopes, on, nv, s, smin, xa, xb, tie):
     while k < nv - 1 and zend - s <= xa:
         k += 1
         zend = zend + lens[on + k] if k < nv - 1 else inf
-    cur = xa
-    while not bs[i] + slopes[on + k] >= 0.0:
-        cur = min(bx[i + 1], zend - s, xb)
-        if cur >= xb:
-            cur = xb
-            break
-        if i < n - 1 and bx[i + 1] <= cur:
-            i += 1
-        if k < nv - 1 and zend - s <= cur:
-            k += 1
-            zend = zend + lens[on + k] if k < nv - 1 else inf
+    cur, i, k, zend = _walk(bx, bs, n, lens, slopes, on, nv, s, xb, i, k, zend, xa, False, xb)
     if tie == 0 or (tie == 1 and cur >= 0.0):
         return cur
     stop = 0.0 if tie == 1 else xb  # along φ's flat part, up to x = 0 (nearest-idle) or its end
-    while not (bs[i] + slopes[on + k] > 0.0 or cur >= stop):
+    cur, i, k, zend = _walk(bx, bs, n, lens, slopes, on, nv, s, xb, i, k, zend, cur, True, stop)
+    return min(cur, stop)
+
+
+@jit(inline=True)
+def _walk(bx, bs, n, lens, slopes, on, nv, s, xb, i, k, zend, cur, flat, stop):
+    """Move ``cur`` over φ's pieces while φ falls (or, ``flat``, stays level short of ``stop``); at most to ``xb``."""
+    while True:
+        slope = bs[i] + slopes[on + k]
+        if (slope > 0.0 or cur >= stop) if flat else slope >= 0.0:
+            return cur, i, k, zend
         cur = min(bx[i + 1], zend - s, xb)
         if cur >= xb:
-            cur = xb
-            break
+            return xb, i, k, zend
         if i < n - 1 and bx[i + 1] <= cur:
             i += 1
         if k < nv - 1 and zend - s <= cur:
             k += 1
-            zend = zend + lens[on + k] if k < nv - 1 else inf
-    return min(cur, stop)
+            zend = zend + lens[on + k] if k < nv - 1 else np.inf
 
 
 @jit
