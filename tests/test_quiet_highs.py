@@ -3,11 +3,11 @@
 import subprocess
 import sys
 
-from ems_core.beyond.foresight.milp import quiet_highs
+from ems_core.mpc.milp import quiet_highs
 
 # HiGHS prints its banner once per process, at the first object it builds: each check
 # therefore runs in a fresh interpreter.
-_QUIET = "from ems_core.beyond.foresight.milp import quiet_highs; quiet_highs(); quiet_highs()"
+_QUIET = "from ems_core.mpc.milp import quiet_highs; quiet_highs(); quiet_highs()"
 _PLAIN = "import highspy; highspy.Highs()"
 
 
@@ -19,6 +19,18 @@ def _output(code: str) -> str:
 def test_quiet_highs_prints_nothing_where_a_plain_one_prints_its_banner():
     assert "HiGHS" not in _output(_QUIET)
     assert "Running HiGHS" in _output(_PLAIN)  # the control: what quiet_highs avoids is real
+
+
+_PULP = ("from ems_core.mpc import milp; from test_mpc_milp import hand_problem; "
+         "assert milp.solve_pulp(hand_problem(), 'pulp-highs').status == milp.OPTIMAL")
+
+
+def test_pulps_highs_prints_no_banner_either():
+    """The MPC's HiGHS back end goes through PuLP, whose own interface would print the banner."""
+    from pathlib import Path
+
+    code = f"import sys; sys.path.insert(0, {str(Path(__file__).parent)!r}); " + _PULP
+    assert "HiGHS" not in _output(code)
 
 
 def test_the_quiet_object_solves():

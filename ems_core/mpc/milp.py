@@ -443,6 +443,46 @@ def _pulp_step_rows(prob, data: HorizonData, v: dict, j: int) -> None:
     )
 
 
+def quiet_highs():
+    """A ``highspy.Highs`` that prints nothing, its log off from its first line, ``threads`` set to 1.
+
+    Why it is built this way: docs/mpc.md, "The MILP back ends, and their settings".
+    """
+    import highspy
+
+    try:
+        from highspy.highs import HighsCallback
+
+        h = highspy.Highs.__new__(highspy.Highs)
+        super(highspy.Highs, h).__init__()  # the compiled _Highs object alone: no log yet
+        super(highspy.Highs, h).setOptionValue("output_flag", False)
+        h.callbacks = [HighsCallback(highspy.cb.HighsCallbackType(i), h)
+                       for i in range(int(highspy.cb.HighsCallbackType.kCallbackMax) + 1)]
+        h.enableCallbacks()
+    except (AttributeError, ImportError, TypeError):
+        h = highspy.Highs()
+    h.setOptionValue("output_flag", False)
+    h.setOptionValue("threads", 1)
+    return h
+
+
+@lru_cache(maxsize=1)
+def _quiet_pulp_highs():
+    """PuLP's HiGHS interface on a :func:`quiet_highs` object: no banner, one thread."""
+    import pulp
+
+    class QuietHiGHS(pulp.HiGHS):
+        def createAndConfigureSolver(self, lp):
+            # PuLP's own builds ``highspy.Highs()``, which prints the banner before msg=False applies
+            lp.solverModel = quiet_highs()
+            if self.gapRel is not None:
+                lp.solverModel.setOptionValue("mip_rel_gap", self.gapRel)
+            if self.timeLimit is not None:
+                lp.solverModel.setOptionValue("time_limit", float(self.timeLimit))
+
+    return QuietHiGHS
+
+
 def pulp_solver(name: str, *, time_limit_s: float | None, mip_gap: float | None, relax: bool = False):
     """A PuLP solver object, one thread, its log off.
 
@@ -464,7 +504,7 @@ def pulp_solver(name: str, *, time_limit_s: float | None, mip_gap: float | None,
         return pulp.COIN_CMD(path=pulp_cbc_path, msg=False, timeLimit=time_limit_s, gapRel=mip_gap, mip=not relax,
                              threads=1)
     if name == "pulp-highs":
-        return pulp.HiGHS(msg=False, timeLimit=time_limit_s, gapRel=mip_gap, mip=not relax, threads=1)
+        return _quiet_pulp_highs()(msg=False, timeLimit=time_limit_s, gapRel=mip_gap, mip=not relax, threads=1)
     raise ValueError(f"unknown PuLP solver {name!r}: expected one of {PULP_BACKENDS}")
 
 

@@ -2,7 +2,7 @@
 
 It is the paper's MILP of :func:`ems_core.mpc.milp.build_pulp` over the whole day, handed to
 highspy directly for a complete MIP start and HiGHS's dual bound, which PuLP does not pass or
-return: the one module of the package that uses highspy. docs/foresight.md, "The exact MILP check".
+return: the one module of the package that solves with highspy directly. docs/foresight.md, "The exact MILP check".
 """
 
 from __future__ import annotations
@@ -47,29 +47,6 @@ class ForesightMilp:
         return {"objective_eur": self.objective_eur, "dual_bound_eur": self.dual_bound_eur, "mip_gap": self.mip_gap,
                 "mip_gap_asked": self.mip_gap_asked, "start_eur": self.start_eur, "nodes": self.nodes,
                 "build_time_s": self.build_time_s, "solve_time_s": self.solve_time_s}
-
-
-def quiet_highs():
-    """A ``highspy.Highs`` that prints nothing, its log off from its first line, ``threads`` set to 1.
-
-    Why it is built this way: docs/mpc.md, "The MILP back ends, and their settings".
-    """
-    import highspy
-
-    try:
-        from highspy.highs import HighsCallback
-
-        h = highspy.Highs.__new__(highspy.Highs)
-        super(highspy.Highs, h).__init__()  # the compiled _Highs object alone: no log yet
-        super(highspy.Highs, h).setOptionValue("output_flag", False)
-        h.callbacks = [HighsCallback(highspy.cb.HighsCallbackType(i), h)
-                       for i in range(int(highspy.cb.HighsCallbackType.kCallbackMax) + 1)]
-        h.enableCallbacks()
-    except (AttributeError, ImportError, TypeError):
-        h = highspy.Highs()
-    h.setOptionValue("output_flag", False)
-    h.setOptionValue("threads", 1)
-    return h
 
 
 # -- the PuLP model as highspy arrays -------------------------------------------------------------
@@ -275,7 +252,7 @@ def _scenario(station: Station, braking_kwh, mip_gap: float) -> np.ndarray:
 
 def _configured_highs(mip_gap: float, threads: int, presolve: str, options: dict | None):
     """A quiet HiGHS with the check's options; a time limit is refused."""
-    h = quiet_highs()
+    h = milp.quiet_highs()
     h.setOptionValue("threads", int(threads))
     h.setOptionValue("mip_rel_gap", float(mip_gap))
     h.setOptionValue("mip_abs_gap", 0.0)
