@@ -13,8 +13,10 @@ PACKAGE_DIR = Path(__file__).resolve().parent
 PROJECT_DIR = PACKAGE_DIR.parent
 DATA_DIR = PACKAGE_DIR / "data"
 NOTEBOOKS_DIR = PROJECT_DIR / "notebooks"
-#: caches, quick-profile figures and executed notebooks; ``EMS_SUBWAY_BUILD_DIR`` moves
-#: them (the tests point it at a temporary folder, and worker processes inherit it)
+#: caches, quick-profile figures and executed notebooks: ``build/``, unless ``EMS_SUBWAY_BUILD_DIR``
+#: moves them (the tests point it at a temporary folder, and worker processes inherit it)
+#:
+#: :meta hide-value:
 BUILD_DIR = Path(os.environ.get("EMS_SUBWAY_BUILD_DIR") or PROJECT_DIR / "build").resolve()
 PAPER_FIGURES_DIR = PROJECT_DIR / "figures"
 DEFAULT_STATION_TOML = DATA_DIR / "default_station.toml"

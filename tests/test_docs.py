@@ -144,6 +144,7 @@ def test_site_builds_with_warnings_as_errors(tmp_path):
         assert (site / "docs" / doc.with_suffix(".html").name).is_file()
         assert "<td><p>-73.1 ± 4.54</p></td>" in page  # the Markdown output is a table, not text
     assert _build_site_module().raw_pipe_tables(site) == []
+    assert _build_site_module().absolute_paths(site, [paths.PROJECT_DIR, tmp_path]) == []
     # autodoc documented a function from its docstring (an anchor per documented object)
     assert 'id="ems_core.policies.run_day"' in (site / "api" / "ems_core.policies.html").read_text()
 
@@ -155,4 +156,37 @@ def test_a_table_left_as_raw_text_is_found(tmp_path):
     (site / "notebooks" / "06.html").write_text("<table><tr><td>1</td></tr></table><pre>|---|---|</pre>")
     (site / "notebooks" / "07.html").write_text("<p>| a | b |\n|\u2014|\u2014|\n| 1 | 2 |</p>")  # the typographer's dashes
     (site / "index.html").write_text("<p>a | b, and a rule ---</p>")
-    assert _build_site_module().raw_pipe_tables(site) == ["notebooks/05.html", "notebooks/07.html"]
+    assert _build_site_module().raw_pipe_tables(site) == ["notebooks/05.html:1", "notebooks/07.html:1"]
+
+
+def test_the_build_folders_absolute_path_is_found_with_its_line(tmp_path):
+    site = tmp_path / "site"
+    (site / "notebooks").mkdir(parents=True)
+    root = tmp_path / "project"
+    (site / "notebooks" / "05.html").write_text(f"<p>a</p>\n<pre>wrote {root}/figures/x.md</pre>\n")
+    (site / "index.html").write_text("<p>wrote figures/x.md, /usr/lib and project/figures</p>")
+    assert _build_site_module().absolute_paths(site, [root, root / "build"]) == ["notebooks/05.html:2"]
+
+
+def _summary(lines):
+    """The API index's one-line summary of a docstring, as the site's configuration extracts it."""
+    from docutils.frontend import get_default_settings
+    from docutils.parsers.rst import Parser
+
+    spec = importlib.util.spec_from_file_location("site_conf", BUILD_SITE.parent / "conf.py")
+    spec.loader.exec_module(importlib.util.module_from_spec(spec))  # it sets the sentence rule
+    from sphinx.ext.autosummary import extract_summary
+
+    return extract_summary(lines, get_default_settings(Parser))
+
+
+@pytest.mark.parametrize("doc, summary", [
+    (["The log-AR(1) fit (paper eq. 3), with a zero rule. More text."], "The log-AR(1) fit (paper eq. 3), with a zero rule."),
+    (["As in Fig. 4 of the paper, cf. Table I. Then more."], "As in Fig. 4 of the paper, cf. Table I."),
+    (["Savings, e.g. SDPA's, in €.", "Second line. Third."], "Savings, e.g. SDPA's, in €."),
+    (["A first sentence", "on two lines. And a second one."], "A first sentence on two lines."),
+    (["No period at all", "", "Another paragraph."], "No period at all"),
+    (["Version 0.2. then lower case. End."], "Version 0.2. then lower case."),
+])
+def test_api_summaries_end_at_the_first_sentence(doc, summary):
+    assert _summary(doc) == summary

@@ -6,8 +6,9 @@ executed notebooks (``build/quick/notebooks/``, written by ``make test`` or
 staged under ``build/docs-src/`` (so that Sphinx's generated API stubs never land in
 the repository), then Sphinx builds them with warnings as errors.
 
-Exit status: 0 when the site is built, 1 when Sphinx warned or failed or a page shows a
-Markdown table as raw text (:func:`raw_pipe_tables`), 2 when the
+Exit status: 0 when the site is built, 1 when Sphinx warned or failed, a page shows a
+Markdown table as raw text (:func:`raw_pipe_tables`) or holds the absolute path of the
+project or of its build folder (:func:`absolute_paths`), 2 when the
 executed notebooks are missing, failed, unfinished (an interrupted run leaves a copy
 with no end time and cells never executed) or older than their source.
 """
@@ -127,10 +128,24 @@ def stage(src: Path, executed_dir: Path) -> None:
 _RAW_PIPE_TABLE = re.compile(r"<p>(?:(?!</p>).)*?\|\s*:?(?:-{3,}|[\u2014\u2013]+):?\s*\|", re.S)
 
 
+def _lines_matching(site: Path, pattern: re.Pattern) -> list[str]:
+    """``page:line`` (paths relative to ``site``) of every match of ``pattern`` in the built pages."""
+    found = []
+    for page in sorted(site.rglob("*.html")):
+        text = page.read_text(encoding="utf-8")
+        found += [f"{page.relative_to(site)}:{text.count(chr(10), 0, m.start()) + 1}" for m in pattern.finditer(text)]
+    return found
+
+
 def raw_pipe_tables(site: Path) -> list[str]:
-    """The built pages (relative paths) that show a Markdown table as raw text instead of a table."""
-    return sorted(str(page.relative_to(site)) for page in site.rglob("*.html")
-                  if _RAW_PIPE_TABLE.search(page.read_text(encoding="utf-8")))
+    """Where (``page:line``) a built page shows a Markdown table as raw text instead of a table."""
+    return _lines_matching(site, _RAW_PIPE_TABLE)
+
+
+def absolute_paths(site: Path, roots: list[Path]) -> list[str]:
+    """Where (``page:line``) a built page holds one of ``roots``, the build's absolute folders."""
+    pattern = re.compile("|".join(re.escape(str(r)) for r in sorted(set(roots), key=lambda r: -len(str(r)))))
+    return _lines_matching(site, pattern)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -160,6 +175,11 @@ def main(argv: list[str] | None = None) -> int:
     raw = raw_pipe_tables(out)
     if raw:
         print("make docs: these pages show a Markdown table as raw `| a | b |` text: " + ", ".join(raw), file=sys.stderr)
+        return 1
+    absolute = absolute_paths(out, [paths.PROJECT_DIR, paths.BUILD_DIR])
+    if absolute:
+        print(f"make docs: these pages show the absolute path of the build ({paths.PROJECT_DIR}) where a path "
+              "relative to the project belongs: " + ", ".join(absolute), file=sys.stderr)
         return 1
     print(f"documentation site: {out / 'index.html'}")
     return 0

@@ -8,6 +8,8 @@ are rendered with the outputs they were executed with: never re-executed here.
 
 import re
 
+import sphinx.ext.autosummary as autosummary_module
+
 import ems_core
 
 project = "ems-subway"
@@ -38,6 +40,13 @@ myst_heading_anchors = 3
 
 # -- API pages from the docstrings ----------------------------------------------------
 autosummary_generate = True
+# The API index shows each module's first sentence. Sphinx's autosummary ends it at the first
+# period followed by a space, which cut "The log-AR(1) fit (paper eq. 3) ..." after "eq.": a
+# sentence ends here at a period followed by a space and a capital (or at the paragraph's end),
+# and a few more abbreviations never end one.
+autosummary_module.periods_re = re.compile(r"\.\s+(?=[A-Z\u00c0-\u00dd])")
+autosummary_module.WELL_KNOWN_ABBREVIATIONS = (*autosummary_module.WELL_KNOWN_ABBREVIATIONS,
+                                               "cf.", "eq.", "Eq.", "eqs.", "Fig.", "Figs.", "Sec.", "No.", "resp.")
 # Each object is documented once, in the module that defines it: a package's __all__
 # re-exports (ems_core.sdp, ems_core.mpc) would document it twice, and make its name ambiguous.
 autodoc_default_options = {"members": True, "show-inheritance": True, "ignore-module-all": True}
@@ -96,3 +105,5 @@ html_theme_options = {
     "sidebar_width": "260px",
 }
 html_sidebars = {"**": ["about.html", "navigation.html", "searchbox.html"]}
+# _static/custom.css (alabaster links it on every page): wide tables and diagrams scroll sideways
+html_static_path = ["_static"]

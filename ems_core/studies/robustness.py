@@ -20,7 +20,9 @@ from ems_core.studies import runner
 
 #: strategies compared (greedy: the control that fits no law)
 STRATEGIES = ("greedy", "mpc", "sdpo", "sdpa")
-#: the other braking law's station file, by default
+#: the other braking law's station file, by default: ``examples/braking_uncalibrated.toml``
+#:
+#: :meta hide-value:
 OTHER_LAW_FILE = paths.PROJECT_DIR / "examples" / "braking_uncalibrated.toml"
 #: scenarios per assessment law, per profile
 N_SCENARIOS = {"quick": 10, "paper": 200}
