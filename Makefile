@@ -13,7 +13,7 @@ NBVAL_NOTEBOOKS = $(BUILD)/quick/notebooks/0[1-5]_*.ipynb
 help:
 	@echo "make reproduce [PROFILE=quick|paper]  run every notebook, regenerate the figures"
 	@echo "make test                             unit tests, then every notebook on the quick profile"
-	@echo "make lab [ARGS=\"--allow-root ...\"]    JupyterLab on notebooks/ in the same environment"
+	@echo "make lab [ARGS=\"--allow-root ...\"]    JupyterLab at the project's root (open notebooks/NN_*.ipynb)"
 	@echo "make docs                             the documentation site into build/docs/ (after make test)"
 	@echo "make bench                            benchmarks/ (timings under figures/ or build/)"
 	@echo "make lock                             regenerate environment-lock.txt from pyproject.toml"
@@ -37,9 +37,11 @@ test: $(STAMP)
 	$(PY) -m ems_core reproduce --profile quick --only 01 02 03 04 05 --station examples/small_station.toml
 	$(MAKE) docs
 
+# JupyterLab at the project's root, where notebooks/ (open the .ipynb of each pair; the .py is its
+# jupytext script), figures/, docs/ and README.md sit side by side (docs/notebooks.md).
 # ARGS passes options to JupyterLab, e.g. ARGS="--allow-root --no-browser --port 8888" as root in a container.
 lab: $(STAMP)
-	$(VENV)/bin/jupyter lab --notebook-dir=notebooks $(ARGS)
+	$(VENV)/bin/jupyter lab --notebook-dir=. $(ARGS)
 
 # The site from the quick profile's executed notebooks (never re-executed), docs/*.md and
 # the API, with warnings as errors; it says to run make test or make reproduce first.

@@ -1,8 +1,9 @@
 """``make lab ARGS=...`` passes its options to JupyterLab, which starts and serves the notebooks.
 
 In a container as root, JupyterLab refuses to start without ``--allow-root``; the slow
-test starts it the way the README says (``make lab ARGS="--allow-root --no-browser
---port N"``, plus a token), asks its contents API for the notebook folder, then stops it.
+test starts it the way docs/notebooks.md says (``make lab ARGS="--allow-root --no-browser
+--port N"``, plus a token), asks its contents API for the project's root (the README,
+``notebooks/`` and ``figures/`` side by side) and for the notebook folder, then stops it.
 """
 
 from __future__ import annotations
@@ -35,7 +36,7 @@ pytestmark = pytest.mark.skipif(shutil.which("make") is None, reason="needs make
 def test_make_lab_appends_args_to_the_jupyter_command():
     r = subprocess.run(["make", "-n", "lab", "ARGS=--allow-root --port 1234"], cwd=paths.PROJECT_DIR,
                        capture_output=True, text=True, check=True)
-    assert "jupyter lab --notebook-dir=notebooks --allow-root --port 1234" in r.stdout
+    assert "jupyter lab --notebook-dir=. --allow-root --port 1234" in r.stdout
 
 
 def _free_port() -> int:
@@ -68,10 +69,12 @@ def test_make_lab_starts_with_args_and_lists_the_notebooks(tmp_path):
             assert server.poll() is None, f"make lab exited:\n{(tmp_path / 'lab.log').read_text()}"
             assert time.monotonic() < deadline, f"no answer on port {port}:\n{(tmp_path / 'lab.log').read_text()}"
             try:
-                # --notebook-dir=notebooks: the server's root is the notebook folder
+                # --notebook-dir=.: the server's root is the project, the README and figures/ beside notebooks/
                 listing = _get_json(f"http://127.0.0.1:{port}/api/contents", token)
             except (urllib.error.URLError, ConnectionError):
                 time.sleep(0.5)
+        assert {"README.md", "notebooks", "figures", "docs"} <= {item["name"] for item in listing["content"]}
+        listing = _get_json(f"http://127.0.0.1:{port}/api/contents/notebooks", token)
         names = {item["name"] for item in listing["content"] if item["type"] == "notebook"}
         expected = {nb.name for nb in notebooks_in_order()}
         assert expected and expected <= names
