@@ -39,8 +39,11 @@ def _du_mb(path: Path) -> float:
     return sum(f.stat().st_size for f in path.rglob("*") if f.is_file()) / 1e6 if path.exists() else 0.0
 
 
-def write_machine_needs(profile: str, data: dict) -> Path:
-    """``figures/machine_needs_<profile>.md``: what a run from nothing needed (the README quotes it)."""
+def write_machine_needs(profile: str, data: dict, out_dir: Path = ROOT / "figures") -> Path:
+    """``figures/machine_needs_<profile>.md``: what a run from nothing needed (the README quotes it).
+
+    ``data`` holds the fields of the run's ``reproduce_benchmark.json``.
+    """
     rows = [
         {"what": "wall time of the command from nothing, venv build included", "value": f"{data['wall_s'] / 60:.1f} min"},
         {"what": "peak resident memory of the largest process", "value": f"{data['peak_rss_largest_process_mb'] / 1024:.2f} GB"},
@@ -48,7 +51,7 @@ def write_machine_needs(profile: str, data: dict) -> Path:
         {"what": "disk used by .venv/", "value": f"{data['venv_mb'] / 1024:.2f} GB"},
     ]
     command = "make reproduce PROFILE=paper" if profile == "paper" else "make test"
-    stem = ROOT / "figures" / f"machine_needs_{profile}"
+    stem = Path(out_dir) / f"machine_needs_{profile}"
     outputs.write_table(stem, rows, preamble=f"`{command}` in a fresh clone of {data['commit'][:10]} on "
                                              f"{data['cpu_count']} cores (`benchmarks/bench_reproduce.py`).")
     return stem.with_suffix(".md")
@@ -117,8 +120,8 @@ def main(argv=None) -> int:
         for f in figures.iterdir():
             if f.is_file() and not f.name.startswith("reproduce_benchmark"):
                 shutil.copy2(f, ROOT / "figures" / f.name)
-        filled = outputs.update_readme(ROOT / "README.md", ROOT / "figures")
-        print(f"copied {figures} into {ROOT / 'figures'}; README sections refreshed: {', '.join(filled)}")
+        filled = outputs.update_marked_pages(paths.marked_pages(), ROOT / "figures")
+        print(f"copied {figures} into {ROOT / 'figures'}; README and docs/ sections refreshed: {', '.join(filled)}")
     if args.keep:
         print(f"clone kept in {clone}")
     else:

@@ -210,17 +210,17 @@ def reproduce(profile: str, only: list[str] | None = None, station: Path | None 
     if status is not None:
         return status
     print(f"all {len(nbs)} notebooks ran in {time.perf_counter() - t_all:.1f} s; "
-          f"figures in {figures}", flush=True)
+          f"figures in {paths.relative_to_project(figures)}", flush=True)
     if not only:  # what the reproduce benchmark reads: the time of each notebook of a whole run
         from ems_core.outputs import write_json
 
         write_json(figures.parent / "reproduce_times.json" if run_tag else paths.BUILD_DIR / profile / "reproduce_times.json",
                    {"notebooks": times}, profile=profile)
     if profile == "paper" and not only and run_tag is None:
-        from ems_core.outputs import update_readme
+        from ems_core.outputs import update_marked_pages
 
-        filled = update_readme(paths.PROJECT_DIR / "README.md", paths.figures_dir(profile))
-        print(f"README sections refreshed from figures/: {', '.join(filled) or 'none'}")
+        filled = update_marked_pages(paths.marked_pages(), paths.figures_dir(profile))
+        print(f"README and docs/ sections refreshed from figures/: {', '.join(filled) or 'none'}")
     return 0
 
 

@@ -387,16 +387,24 @@ def fill_marked_sections(text: str, sections: Mapping[str, str]) -> str:
     return text
 
 
-def update_readme(readme: str | Path, figures_dir: str | Path) -> list[str]:
-    """Fill every marked README section from ``figures_dir/<name>.md`` that exists, and list those filled."""
+def update_marked_pages(pages: Iterable[str | Path], figures_dir: str | Path) -> list[str]:
+    """Fill every marked section of ``pages`` from ``figures_dir/<name>.md`` that exists, and list those filled.
+
+    A page whose sections are already what the files hold is not rewritten.
+    """
     import re
 
-    readme, figures_dir = Path(readme), Path(figures_dir)
-    text = readme.read_text()
-    names = re.findall(r"<!-- BEGIN (\S+) -->", text)
-    found = {n: (figures_dir / f"{n}.md").read_text() for n in names if (figures_dir / f"{n}.md").is_file()}
-    write_text(readme, fill_marked_sections(text, found))
-    return sorted(found)
+    figures_dir, filled = Path(figures_dir), set()
+    for page in map(Path, pages):
+        text = page.read_text(encoding="utf-8")
+        names = re.findall(r"<!-- BEGIN (\S+) -->", text)
+        found = {n: (figures_dir / f"{n}.md").read_text(encoding="utf-8") for n in names
+                 if (figures_dir / f"{n}.md").is_file()}
+        new = fill_marked_sections(text, found)
+        if new != text:
+            write_text(page, new)
+        filled |= found.keys()
+    return sorted(filled)
 
 
 @contextmanager

@@ -77,6 +77,11 @@ def executed_notebooks_dir(profile: str, run_tag: str | None = None) -> Path:
     return d
 
 
+def marked_pages() -> list[Path]:
+    """``README.md`` and ``docs/*.md``: the pages whose ``<!-- BEGIN name -->`` sections a paper run fills from figures/."""
+    return [PROJECT_DIR / "README.md", *sorted((PROJECT_DIR / "docs").glob("*.md"))]
+
+
 def relative_to_project(path: str | Path) -> str:
     """``path`` relative to the project when it lies inside it (what generated files record), else as given."""
     try:

@@ -436,7 +436,7 @@ def test_shipped_station_file_is_the_package_data():
 
 
 def test_readme_sections_are_filled_from_files(tmp_path):
-    from ems_core.outputs import fill_marked_sections, update_readme
+    from ems_core.outputs import fill_marked_sections, update_marked_pages
 
     text = "a\n<!-- BEGIN t -->\nold\n<!-- END t -->\nb\n"
     assert fill_marked_sections(text, {"t": "| x |\n"}) == "a\n<!-- BEGIN t -->\n| x |\n<!-- END t -->\nb\n"
@@ -444,5 +444,5 @@ def test_readme_sections_are_filled_from_files(tmp_path):
         fill_marked_sections(text, {"u": "x"})
     (tmp_path / "README.md").write_text(text)
     (tmp_path / "t.md").write_text("new\n")
-    assert update_readme(tmp_path / "README.md", tmp_path) == ["t"]
+    assert update_marked_pages([tmp_path / "README.md"], tmp_path) == ["t"]
     assert "new" in (tmp_path / "README.md").read_text()
