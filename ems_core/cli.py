@@ -488,7 +488,7 @@ def assess_command(args) -> int:
     print((out / "results.md").read_text())
     for w in data["fault_warnings"]:
         print(f"WARNING, solver faults: {w}", file=sys.stderr)
-    print(f"assessment done in {time.perf_counter() - t0:.1f} s; tables and figures in {out}")
+    print(f"assessment done in {time.perf_counter() - t0:.1f} s; tables and figures in {paths.relative_to_project(out)}")
     return 0
 
 

@@ -51,7 +51,7 @@ class LineBar:
 
     It has the methods of tqdm that the project calls (``update``, ``set_description_str``,
     ``close``, and use as a context manager); a line reads
-    ``[12:00:00] desc: 4/40 chunk (10 %), 12 s``.
+    ``[12:00:00] desc — 4 of 40 chunks (10 %), 12 s``.
     """
 
     def __init__(self, total: int | None = None, desc: str = "", unit: str = "it", disable: bool = False,
@@ -76,10 +76,10 @@ class LineBar:
 
     def _print(self) -> None:
         self._shown = self.n
-        share = f" ({100 * self.n / self.total:.0f} %)" if self.total else ""
-        of = f"/{self.total}" if self.total else ""
-        print(f"[{time.strftime('%H:%M:%S')}] {self.desc}: {self.n}{of} {self.unit}{share}, "
-              f"{time.monotonic() - self._t0:.0f} s", file=self.out, flush=True)
+        count = f"{self.n} of {self.total} {self.unit}s ({100 * self.n / self.total:.0f} %)" if self.total \
+            else f"{self.n} {self.unit}{'' if self.n == 1 else 's'}"
+        print(f"[{time.strftime('%H:%M:%S')}] {self.desc} — {count}, {time.monotonic() - self._t0:.0f} s",
+              file=self.out, flush=True)
 
     def close(self) -> None:
         """Print the last count, unless it was just printed."""

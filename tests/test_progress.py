@@ -14,7 +14,7 @@ import pytest
 
 from ems_core import progress
 
-LINE = re.compile(r"^\[\d\d:\d\d:\d\d\] (?P<desc>.+): (?P<n>\d+)/(?P<total>\d+) (?P<unit>\w+) \((?P<pct>\d+) %\), \d+ s$")
+LINE = re.compile(r"^\[\d\d:\d\d:\d\d\] (?P<desc>.+) — (?P<n>\d+) of (?P<total>\d+) (?P<unit>\w+)s \((?P<pct>\d+) %\), \d+ s$")
 
 
 class _Terminal(io.StringIO):
@@ -41,7 +41,8 @@ def test_a_log_gets_one_line_per_tenth_and_no_carriage_return(total):
     expected = [n for n in range(1, total + 1) if n * 10 // total > (n - 1) * 10 // total]
     assert counts == expected and counts[-1] == total
     assert len(lines) == min(total, progress.LINE_STEPS)
-    assert all(LINE.match(line)["unit"] == "chunk" for line in lines)
+    assert all(LINE.match(line)["unit"] == "chunk" and int(LINE.match(line)["total"]) == total for line in lines)
+    assert int(LINE.match(lines[-1])["pct"]) == 100
 
 
 def test_an_unfinished_bar_prints_its_last_count_once_on_close():
