@@ -455,6 +455,8 @@ def assess_command(args) -> int:
     from ems_core.profiles import get_profile, validate_profile, with_imported_sets, with_overrides
     from ems_core.station import StationError, load_station
 
+    if args.policies:
+        return own_policy_command(args)
     try:
         profile = with_overrides(get_profile(args.profile), args.overrides)
         if args.scenarios is not None:  # the imported counts against the profile's K, before any work
@@ -489,6 +491,44 @@ def assess_command(args) -> int:
     for w in data["fault_warnings"]:
         print(f"WARNING, solver faults: {w}", file=sys.stderr)
     print(f"assessment done in {time.perf_counter() - t0:.1f} s; tables and figures in {out}")
+    return 0
+
+
+def own_policy_command(args) -> int:
+    """``assess --policy``: a user's policies on the sealed set beside the project's strategies; the exit status.
+
+    The protocol and the report: docs/own-controller.md.
+    """
+    from ems_core.beyond import own_policy
+    from ems_core.outputs import OutputError
+    from ems_core.profiles import get_profile, with_overrides
+    from ems_core.station import StationError, load_station
+
+    try:
+        profile = with_overrides(get_profile(args.profile), args.overrides)
+        station = load_station(args.station) if args.station is not None else None
+        named = [spec.split("=", 1) if "=" in spec.split(":", 1)[0] else (spec.rpartition(":")[2], spec)
+                 for spec in args.policies]
+        policies = {name: own_policy.load_policy(spec) for name, spec in named}
+        own = own_policy.assess_own_policies(
+            policies, profile, station=station, strategies=args.strategies or own_policy.DEFAULT_STRATEGIES,
+            executor=args.executor, n_workers=args.workers,
+            time_limit_s=args.decision_time_limit_s or own_policy.DECISION_TIME_LIMIT_S)
+    except (ValueError, TypeError, StationError) as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        return interrupted("interrupted; the project's chunks that finished are cached, your policy's are not")
+    except OutputError as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 1
+    print((own.out_dir / "results_table.md").read_text())
+    print((own.out_dir / "comparisons.md").read_text())
+    for r in own.data["faults"]:
+        if r["faults"]:
+            print(f"WARNING, {r['policy']}: {r['faults']:,} faulty decisions on {r['scenarios_with_faults']:,} of "
+                  f"{r['scenarios']:,} scenarios, each replaced by the safe control (faults.csv)", file=sys.stderr)
+    print(f"report in {own.out_dir}")
     return 0
 
 
@@ -692,6 +732,12 @@ def _add_assess_command(sub) -> None:
     a.add_argument("--set", dest="overrides", action="append", default=[], metavar="SECTION.FIELD=VALUE",
                    help="change one profile setting, e.g. --set mpc.time_limit_s=30 --set mpc.mip_gap=1e-4 "
                         "(the report then goes to a folder of its own)")
+    a.add_argument("--policy", dest="policies", action="append", default=[], metavar="[NAME=]MODULE:OBJECT",
+                   help="your own controller (package.module:Name or path/to/file.py:Name, docs/own-controller.md), "
+                        "assessed beside the project's strategies; its report goes to build/<profile>/own/")
+    a.add_argument("--decision-time-limit-s", type=float, default=None, metavar="S",
+                   help="with --policy: a decision that takes longer is a fault, replaced by the safe control "
+                        "(default ems_core.beyond.own_policy.DECISION_TIME_LIMIT_S)")
 
 
 def _add_file_commands(sub) -> None:
