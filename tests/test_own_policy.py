@@ -259,3 +259,23 @@ def test_fault_records_are_capped_but_every_fault_is_counted(station, braking, m
     run_day(station, guard, braking[0])
     assert len(guard.faults) == 2 and guard.fault_counts["raised"] == station.n_steps
     assert dataclasses.asdict(guard.faults[0]) == {"scenario": 0, "step": 0, "kind": "raised", "message": "RuntimeError: no"}
+
+
+def test_a_hanging_decision_is_stopped_and_the_alarm_handler_restored(station, braking, monkeypatch):
+    import signal
+
+    monkeypatch.setattr(own_policy, "HANG_LIMIT_S", 0.2)
+
+    class Hangs:
+        def decide(self, t, soc_kwh, pm10_ugm3, last_braking_kwh):
+            if t == 3:
+                time.sleep(30.0)
+            return 0.0, 1
+
+    before = signal.getsignal(signal.SIGALRM)
+    guard = GuardedPolicy(station, Hangs(), "hangs", time_limit_s=0.1)
+    t0 = time.perf_counter()
+    day = run_day(station, guard, braking[0])
+    assert time.perf_counter() - t0 < 10.0  # stopped at the hang limit, not after 30 s
+    assert guard.faults[0].step == 3 and guard.faults[0].kind == "timeout" and day.fallback_decisions == 1
+    assert signal.getsignal(signal.SIGALRM) is before and signal.getitimer(signal.ITIMER_REAL) == (0.0, 0.0)

@@ -8,7 +8,6 @@ into a counted, located record and a safe control. The protocol and the report: 
 
 from __future__ import annotations
 
-import contextlib
 import importlib
 import importlib.util
 import inspect
@@ -146,24 +145,13 @@ def code_digest(obj) -> str:
 # -- the guard: every decision checked, every fault counted and located ------------------------
 
 
-@contextlib.contextmanager
-def _deadline(limit_s: float):
-    """Raise :class:`DecisionTimeout` in the block after ``limit_s`` seconds (a SIGALRM timer, main thread only)."""
-    usable = threading.current_thread() is threading.main_thread() and hasattr(signal, "setitimer")
-    if not usable:
-        yield
-        return
+def _expired(signum, frame):
+    raise DecisionTimeout(f"no decision within {HANG_LIMIT_S:g} s")
 
-    def _expired(signum, frame):
-        raise DecisionTimeout(f"no decision within {limit_s:g} s")
 
-    previous = signal.signal(signal.SIGALRM, _expired)
-    signal.setitimer(signal.ITIMER_REAL, limit_s)
-    try:
-        yield
-    finally:
-        signal.setitimer(signal.ITIMER_REAL, 0.0)
-        signal.signal(signal.SIGALRM, previous)
+def _alarm_usable() -> bool:
+    """True where a SIGALRM timer can stop a decision: the main thread of a Unix process."""
+    return hasattr(signal, "setitimer") and threading.current_thread() is threading.main_thread()
 
 
 class GuardedPolicy(Policy):
@@ -194,11 +182,14 @@ class GuardedPolicy(Policy):
         self.scenario = -1
         self._day = {k: 0 for k in FAULT_KINDS}
         self._warm = False  # the first decision may compile: it is not time-limited
+        self._previous_handler = None  # the SIGALRM handler before the day's, while a day runs
 
     def start_day(self, braking_kwh=None) -> None:
         """Start the next scenario; the inner policy is told nothing of the day's braking."""
         self.scenario += 1
         self._day = {k: 0 for k in FAULT_KINDS}
+        if self._previous_handler is None and _alarm_usable():  # one handler a day, not one a decision
+            self._previous_handler = signal.signal(signal.SIGALRM, _expired)
         start = getattr(self.inner, "start_day", None)
         if callable(start):
             start(None)
@@ -211,15 +202,24 @@ class GuardedPolicy(Policy):
             observe(prev_mode, steps_in_mode)
 
     def day_summary(self) -> dict[str, float]:
-        """The day's faults of each kind, recorded by the assessment as ``faults_<kind>``."""
+        """The day's faults of each kind, recorded by the assessment as ``faults_<kind>``; the day's end."""
+        if self._previous_handler is not None:
+            signal.signal(signal.SIGALRM, self._previous_handler)
+            self._previous_handler = None
         return {f"faults_{k}": float(v) for k, v in self._day.items()}
 
     def decide(self, t, soc_kwh, pm10_ugm3, last_braking_kwh):
         """The inner policy's controls if they are sound, else the safe control (the fault is recorded)."""
+        alarm = self._previous_handler is not None
         t0 = time.perf_counter()
         try:
-            with _deadline(max(HANG_LIMIT_S, self.time_limit_s)):
+            if alarm:
+                signal.setitimer(signal.ITIMER_REAL, max(HANG_LIMIT_S, self.time_limit_s))
+            try:
                 out = self.inner.decide(t, soc_kwh, pm10_ugm3, last_braking_kwh)
+            finally:
+                if alarm:
+                    signal.setitimer(signal.ITIMER_REAL, 0.0)
         except DecisionTimeout as e:
             return self._fault(t, soc_kwh, "timeout", str(e))
         except Exception as e:  # noqa: BLE001 (a user's policy may raise anything; Ctrl-C still stops the run)
