@@ -9,6 +9,7 @@ from __future__ import annotations
 from pathlib import Path
 
 from ems_core import assess, fingerprint, outputs, paths, progress, report
+from ems_core.beyond import own_policy
 from ems_core.profiles import Profile, get_profile, validate_profile
 from ems_core.station import Station, default_station
 from ems_core.tuning import (  # noqa: F401  (re-exported: the λ rule's public names)
@@ -175,6 +176,7 @@ def _write_report(station: Station, res: assess.AssessmentResult, choice: Lambda
         outputs.write_json(out / "pm10_price_choice.json", choice.__dict__, profile=meta["profile"])
         data = report.write_all(station, res, out, meta, export_dir=export_dir,
                                 controls_label=paths.relative_to_project(exports / "controls.npz"))
+        own_policy.write_baselines(res, out)  # the ranking a user's controller is measured against
     progress.note(f"report written to {paths.relative_to_project(figures)}")
     for w in data["fault_warnings"]:
         progress.note(f"WARNING, solver faults: {w}")

@@ -7,7 +7,7 @@ import pytest
 from gymnasium.utils.env_checker import check_env
 
 from ems_core import ulps
-from ems_core.beyond.gym_env import NO_MODE, FlatStationEnv, StationEnv
+from ems_core.beyond.gym_env import FlatStationEnv, StationEnv, play_episode
 from ems_core.policies import GreedyPolicy, run_day
 from ems_core.profiles import QUICK
 from ems_core.scenarios import ScenarioSet, SealedSetError, load_or_make_sets
@@ -27,26 +27,6 @@ def station():
 @pytest.fixture(scope="module")
 def sets(station):
     return load_or_make_sets(station, QUICK)
-
-
-def _play(env: StationEnv, policy, day: int):
-    """One episode driven by a protocol policy: (stage costs, battery kW, modes)."""
-    obs, _ = env.reset(options={"day": day})
-    policy.start_day(None)
-    stages, ub, modes = [], [], []
-    done = False
-    while not done:
-        prev = None if obs["prev_mode"] == NO_MODE else int(obs["prev_mode"])
-        policy.observe_mode(prev, int(obs["steps_in_mode"]))
-        u, m = policy.decide(int(obs["t"]), float(obs["soc_kwh"][0]), float(obs["pm10_ugm3"][0]),
-                             float(obs["last_braking_kwh"][0]))
-        obs, r, done, trunc, info = env.step({"battery_kw": np.array([u]), "mode": m})
-        assert not trunc and not info["clipped"] and not info["mode_imposed"]
-        stages.append(info["stage_eur"])
-        assert r == -info["stage_eur"]
-        ub.append(u)
-        modes.append(m)
-    return np.array(stages), np.array(ub), np.array(modes)
 
 
 #: the protocol's form keeps the battery power in kW, which the checker advises against (a normalized
@@ -80,7 +60,9 @@ def test_reset_draws_optimization_days_and_refuses_bad_ones(station, sets):
 def _episode_equals_run_day(station, opt, policy_factory, day):
     w = opt.braking_kwh[day]
     ref = run_day(station, policy_factory(), w).trajectory
-    stages, ub, modes = _play(StationEnv(station, opt), policy_factory(), day)
+    ep = play_episode(StationEnv(station, opt), policy_factory(), day)
+    assert not ep.changed.any()  # the policy's controls are feasible: the env applied them as they were
+    stages, ub, modes = ep.stage_eur, ep.battery_kw, ep.mode
     np.testing.assert_array_equal(ub, ref.battery_kw)  # the same decisions, from the same states
     np.testing.assert_array_equal(modes, ref.mode)
     expected = ref.money_eur + ref.discomfort
@@ -148,3 +130,62 @@ def test_a_user_array_is_an_optimization_set_unless_marked(station):
     StationEnv(station, ScenarioSet.from_array(w))
     with pytest.raises(SealedSetError):
         StationEnv(station, ScenarioSet.from_array(w, role="assessment"))
+
+
+# -- notebook 08's model-free rule and its search ---------------------------------------------
+
+
+def test_cross_entropy_finds_the_minimum_of_a_quadratic():
+    from ems_core.beyond.learned import cross_entropy
+
+    target = np.array([2.0, 7.0, 5.0])
+
+    def f(x):
+        return float(np.sum((x - target) ** 2))
+
+    kw = dict(iterations=20, population=30, seed=5)
+    res = cross_entropy(f, np.zeros(3), np.full(3, 10.0), **kw)
+    # the spread's floor is 1 % of the box (0.1): the best point lies within a few floors of the minimum
+    assert np.abs(res.theta - target).max() < 0.3 and res.evaluations == 600
+    assert [r["best_cost_eur"] for r in res.history] == sorted((r["best_cost_eur"] for r in res.history), reverse=True)
+    again = cross_entropy(f, np.zeros(3), np.full(3, 10.0), **kw)
+    np.testing.assert_array_equal(again.theta, res.theta)  # seeded: the same search
+    with pytest.raises(ValueError, match="population"):
+        cross_entropy(f, np.zeros(3), np.ones(3), iterations=1, population=1)
+
+
+def test_the_threshold_rule_with_its_extremes_is_the_greedy_rule(station, sets):
+    """PM10 threshold 0 (always high), discharge at any price down to the window's floor, never buy."""
+    from ems_core.beyond.learned import ThresholdRule
+
+    rule = ThresholdRule(station, [0.0, 0.0, 0.0, -1.0, 0.0])
+    for day in (0, 4):
+        w = sets[0].braking_kwh[day]
+        day_a = run_day(station, rule_policy(rule), w)
+        assert day_a.fallback_decisions == 0 and day_a.clips == 0  # the guard found nothing to replace
+        a = day_a.trajectory
+        b = run_day(station, GreedyPolicy(station), w).trajectory
+        np.testing.assert_array_equal(a.mode, b.mode)
+        # the shortfall is (load − w)/Δ in greedy, load/Δ − w/Δ here: apart by rounding only
+        assert ulps.disagreement(a.battery_kw, b.battery_kw, scale=ulps.power_scale_kw(station), ulps=64) is None
+        assert a.objective == pytest.approx(b.objective, rel=1e-12)
+
+
+def rule_policy(rule):
+    from ems_core.beyond.own_policy import GuardedPolicy
+
+    return GuardedPolicy(default_station(), rule, "rule")
+
+
+def test_the_threshold_rule_is_always_feasible(station, sets):
+    from ems_core.beyond.learned import ThresholdRule, search_box
+
+    lo, hi = search_box(station)
+    rng = np.random.default_rng(2)
+    env = StationEnv(station, sets[0])
+    for _ in range(4):
+        theta = rng.uniform(lo, hi)
+        ep = play_episode(env, ThresholdRule(station, theta), int(rng.integers(sets[0].n)))
+        assert not ep.changed.any()
+    with pytest.raises(ValueError, match="five|5 finite"):
+        ThresholdRule(station, [1.0, 2.0])

@@ -7,6 +7,8 @@ same environment with one Box for the observation and one for the action. docs/o
 
 from __future__ import annotations
 
+from typing import NamedTuple
+
 import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
@@ -180,3 +182,31 @@ def make_env(profile="quick", station: Station | None = None, *, flat: bool = Fa
 
     opt, _ = load_or_make_sets(station, get_profile(profile) if isinstance(profile, str) else profile)
     return FlatStationEnv(station, opt) if flat else StationEnv(station, opt)
+
+
+class Episode(NamedTuple):
+    """One played day: per step its stage cost (€), controls, and whether the env clipped or imposed them."""
+
+    stage_eur: np.ndarray  # (T,) minus the rewards
+    battery_kw: np.ndarray  # (T,) as applied
+    mode: np.ndarray  # (T,) as applied
+    changed: np.ndarray  # (T,) bool: the env clipped the power or imposed the mode
+
+
+def play_episode(env: StationEnv, policy, day: int) -> Episode:
+    """Play one day of ``env`` with a protocol object (docs/own-controller.md), as run_day would tell it."""
+    obs, _ = env.reset(options={"day": day})
+    start = getattr(policy, "start_day", None)
+    if callable(start):
+        start(None)
+    observe = getattr(policy, "observe_mode", None)
+    T = env.station.n_steps
+    stage, ub, mode, changed = np.empty(T), np.empty(T), np.empty(T, dtype=np.int64), np.empty(T, dtype=bool)
+    for t in range(T):
+        if callable(observe):
+            observe(None if obs["prev_mode"] == NO_MODE else int(obs["prev_mode"]), int(obs["steps_in_mode"]))
+        u, m = policy.decide(t, float(obs["soc_kwh"][0]), float(obs["pm10_ugm3"][0]), float(obs["last_braking_kwh"][0]))
+        obs, r, _, _, info = env.step({"battery_kw": np.array([u]), "mode": int(m)})
+        stage[t], ub[t], mode[t] = -r, info["battery_kw"], info["mode"]
+        changed[t] = info["clipped"] or info["mode_imposed"]
+    return Episode(stage, ub, mode, changed)
