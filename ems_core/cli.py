@@ -501,20 +501,25 @@ def own_policy_command(args) -> int:
     """
     from ems_core.beyond import own_policy
     from ems_core.outputs import OutputError
-    from ems_core.profiles import get_profile, with_overrides
+    from ems_core.profiles import get_profile, validate_profile, with_imported_sets, with_overrides
     from ems_core.station import StationError, load_station
 
     try:
         profile = with_overrides(get_profile(args.profile), args.overrides)
+        if args.scenarios is not None:
+            profile = validate_profile(with_imported_sets(profile, args.scenarios))
         station = load_station(args.station) if args.station is not None else None
         named = [spec.split("=", 1) if "=" in spec.split(":", 1)[0] else (spec.rpartition(":")[2], spec)
                  for spec in args.policies]
         policies = {name: own_policy.load_policy(spec) for name, spec in named}
         own = own_policy.assess_own_policies(
             policies, profile, station=station, strategies=args.strategies or own_policy.DEFAULT_STRATEGIES,
-            executor=args.executor, n_workers=args.workers,
+            executor="dask" if args.scheduler else args.executor, n_workers=args.workers, scheduler=args.scheduler,
             time_limit_s=args.decision_time_limit_s or own_policy.DECISION_TIME_LIMIT_S)
     except (ValueError, TypeError, StationError) as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    except ConnectionError as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:

@@ -324,7 +324,7 @@ def merge_results(a: assess.AssessmentResult, b: assess.AssessmentResult) -> ass
 
 def assess_own_policies(policies: dict, profile: str | Profile = "quick", *, station: Station | None = None,
                         strategies=DEFAULT_STRATEGIES, executor: str = "process", n_workers: int | None = None,
-                        time_limit_s: float = DECISION_TIME_LIMIT_S, n_scenarios: int | None = None,
+                        scheduler: str | None = None, time_limit_s: float = DECISION_TIME_LIMIT_S, n_scenarios: int | None = None,
                         out_dir: Path | None = None) -> OwnAssessment:
     """Assess user policies on the sealed set beside the project's strategies and write their report.
 
@@ -334,6 +334,8 @@ def assess_own_policies(policies: dict, profile: str | Profile = "quick", *, sta
         Name -> a protocol object, or a builder ``(station, profile) -> object`` (:func:`instantiate`).
     strategies : sequence of str
         The project's strategies beside them (cached as usual); the reference is added if missing.
+    executor, n_workers, scheduler
+        How the project's strategies run (:func:`ems_core.assess.assess`); a user's policy runs here, serially.
     time_limit_s : float
         The per-decision limit (s).
     n_scenarios : int, optional
@@ -360,7 +362,7 @@ def assess_own_policies(policies: dict, profile: str | Profile = "quick", *, sta
     assess.validate_executor(executor, n_workers)
     if n_scenarios is not None and (isinstance(n_scenarios, bool) or not isinstance(n_scenarios, int) or n_scenarios < 2):
         raise ValueError(f"n_scenarios must be a whole number ≥ 2 (the intervals need two), got {n_scenarios!r}")
-    station, _ = tuned_station(profile, station, executor=executor, n_workers=n_workers)
+    station, _ = tuned_station(profile, station, executor=executor, n_workers=n_workers, scheduler=scheduler)
     strategies, why = assess.applicable_strategies(station, strategies)
     if why:
         progress.note(f"assessing {why}")
@@ -368,7 +370,7 @@ def assess_own_policies(policies: dict, profile: str | Profile = "quick", *, sta
     _, sealed = load_or_make_sets(station, profile)
     w = sealed.braking_kwh[: n_scenarios or sealed.n]
     progress.note(f"assessing {', '.join(strategies)} and {', '.join(names)} on {len(w):,} sealed scenarios")
-    res = assess.assess(station, profile, w, strategies, executor=executor, n_workers=n_workers)
+    res = assess.assess(station, profile, w, strategies, executor=executor, n_workers=n_workers, scheduler=scheduler)
     for n, g in guards.items():
         res = merge_results(res, run_guarded(station, profile, n, g, w))
     out_dir = Path(out_dir) if out_dir is not None else default_out_dir(profile, station, strategies, guards, time_limit_s)
