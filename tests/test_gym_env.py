@@ -189,3 +189,37 @@ def test_the_threshold_rule_is_always_feasible(station, sets):
         assert not ep.changed.any()
     with pytest.raises(ValueError, match="five|5 finite"):
         ThresholdRule(station, [1.0, 2.0])
+
+
+def test_notebook_08s_training_writes_its_record(station, tmp_path):
+    from ems_core import outputs
+    from ems_core.beyond.learned import PARAMETERS, ThresholdRule, rule_cost
+    from ems_core.studies import own_controller
+
+    cfg = own_controller.TrainingSettings(iterations=2, population=3, days=2)
+    rec = own_controller.train(station, QUICK, tmp_path, settings=cfg)
+    assert outputs.read_json(tmp_path / "own_controller_training.json")["theta"] == rec["theta"]
+    assert rec["evaluations"] == 6 and rec["env_steps"] == 6 * 2 * station.n_steps
+    assert len(rec["history"]) == 2 and (tmp_path / "own_controller_training.md").is_file()
+    opt, _ = load_or_make_sets(station, QUICK)
+    theta = [rec["theta"][k] for k in PARAMETERS]
+    assert rule_cost(StationEnv(station, opt), theta, rec["days"]) == rec["training_cost_eur"]  # replayed exactly
+    ThresholdRule(station, theta)
+
+
+def test_notebook_08s_note_reads_its_numbers_from_the_files():
+    from ems_core.studies import own_controller
+
+    training = {"settings": {"iterations": 2, "population": 3}, "days": [1, 2], "evaluations": 6, "env_steps": 8640,
+                "wall_time_s": 1.25, "cpu_time_s": 1.0, "cpu_count": 2}
+    base = {"rank": 3, "criterion_eur": 12.345, "money_savings_eur": -6.5, "pm10_mean_ugm3": 100.0, "scenarios": 40,
+            "bracket_share_vs_lower": 0.5, "bracket_share_vs_plan": 0.55}
+    results = {"baselines": [{**base, "strategy": own_controller.NAME}, {**base, "strategy": "SDPO"}],
+               "comparisons": [{"metric": "objective", "against": "SDPO", "policy_wins": 7, "scenarios": 40,
+                                "mean_policy_minus_against_eur": 0.25, "ci95_low_eur": 0.125, "ci95_high_eur": 0.375}],
+               "faults": [{"faults": 3}]}
+    note = own_controller.closing_note(training, results)
+    for s in ("ranks 3 of 2", "12.35 €", "6.50 € a day of electricity saved", "50.0 %", "55.0 %",
+              "cheaper on 7 of 40", "+0.250 € a day [+0.125, +0.375]", "6 candidates (2 iterations of 3)",
+              "8,640 environment steps in 1.2 s wall", "Faulty decisions in the assessment: 3."):
+        assert s in note, s

@@ -100,7 +100,7 @@ def closing_note(training: dict, results: dict) -> str:
     me = rows[NAME]
     cmp = {r["against"]: r for r in results["comparisons"] if r["metric"] == "objective"}
     lines = [f"- The learned rule ranks {me['rank']} of {len(rows)} by the mean daily criterion "
-             f"({me['criterion_eur']:.2f} €; money saved {me['money_savings_eur']:.2f} € a day against the reference, "
+             f"({me['criterion_eur']:.2f} €; {-me['money_savings_eur']:.2f} € a day of electricity saved against the reference, "
              f"mean PM10 {me['pm10_mean_ugm3']:.1f} µg/m³), on {me['scenarios']:,} sealed scenarios."]
     if np.isfinite(me["bracket_share_vs_lower"]):
         lines.append(f"- It captures {100 * me['bracket_share_vs_lower']:.1f} % of the clairvoyant saving "
