@@ -279,3 +279,20 @@ def test_a_hanging_decision_is_stopped_and_the_alarm_handler_restored(station, b
     assert time.perf_counter() - t0 < 10.0  # stopped at the hang limit, not after 30 s
     assert guard.faults[0].step == 3 and guard.faults[0].kind == "timeout" and day.fallback_decisions == 1
     assert signal.getsignal(signal.SIGALRM) is before and signal.getitimer(signal.ITIMER_REAL) == (0.0, 0.0)
+
+
+def test_assess_own_policies_checks_every_argument_before_any_work(monkeypatch, station):
+    def no_tuning(*a, **kw):
+        raise AssertionError("tuned before the arguments were checked")
+
+    monkeypatch.setattr(tuning, "tuned_station", no_tuning)
+    good = {"g": GreedyPolicy(station)}
+    for kw, words in [(dict(policies={}), "no policy"), (dict(policies={"sdpo": GreedyPolicy(station)}), "project"),
+                      (dict(policies={"x": object()}), "has no method decide"),
+                      (dict(policies=good, strategies=["nope"]), "unknown strategies"),
+                      (dict(policies=good, executor="threads"), "executor"),
+                      (dict(policies=good, time_limit_s=-1.0), "time limit"),
+                      (dict(policies=good, n_scenarios=1), "n_scenarios")]:
+        policies = kw.pop("policies")
+        with pytest.raises((ValueError, ProtocolError), match=words):
+            own_policy.assess_own_policies(policies, QUICK, **kw)

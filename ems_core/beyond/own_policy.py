@@ -355,13 +355,7 @@ def assess_own_policies(policies: dict, profile: str | Profile = "quick", *, sta
     from ems_core.tuning import tuned_station
 
     profile = validate_profile(get_profile(profile) if isinstance(profile, str) else profile)
-    names = [check_name(n) for n in policies]
-    if not names:
-        raise ValueError("no policy to assess: pass {name: policy}")
-    strategies, _ = assess.with_reference(assess.validate_strategies(strategies))
-    assess.validate_executor(executor, n_workers)
-    if n_scenarios is not None and (isinstance(n_scenarios, bool) or not isinstance(n_scenarios, int) or n_scenarios < 2):
-        raise ValueError(f"n_scenarios must be a whole number ≥ 2 (the intervals need two), got {n_scenarios!r}")
+    names, strategies = _checked_arguments(policies, strategies, executor, n_workers, time_limit_s, n_scenarios)
     station, _ = tuned_station(profile, station, executor=executor, n_workers=n_workers, scheduler=scheduler)
     strategies, why = assess.applicable_strategies(station, strategies)
     if why:
@@ -379,6 +373,23 @@ def assess_own_policies(policies: dict, profile: str | Profile = "quick", *, sta
     own.data = write_report(own, profile.name, {"time_limit_s": time_limit_s, "n_assessment": len(w)})
     progress.note(f"report written to {paths.relative_to_project(out_dir)}")
     return own
+
+
+def _checked_arguments(policies: dict, strategies, executor: str, n_workers, time_limit_s, n_scenarios):
+    """The policies' names and the strategies (reference added), every argument checked before any work."""
+    names = [check_name(n) for n in policies]
+    if not names:
+        raise ValueError("no policy to assess: pass {name: policy}")
+    for obj in policies.values():  # an object now, before λ is tuned; a builder's object once it is built
+        if _decides(obj) or not callable(obj):
+            check_protocol(obj)
+    strategies, _ = assess.with_reference(assess.validate_strategies(strategies))
+    assess.validate_executor(executor, n_workers)
+    if isinstance(time_limit_s, bool) or not isinstance(time_limit_s, (int, float)) or not 0 < time_limit_s < math.inf:
+        raise ValueError(f"the decision time limit must be a positive number of seconds, got {time_limit_s!r}")
+    if n_scenarios is not None and (isinstance(n_scenarios, bool) or not isinstance(n_scenarios, int) or n_scenarios < 2):
+        raise ValueError(f"n_scenarios must be a whole number ≥ 2 (the intervals need two), got {n_scenarios!r}")
+    return names, strategies
 
 
 def default_out_dir(profile: Profile, station: Station, strategies, guards: dict, time_limit_s: float) -> Path:

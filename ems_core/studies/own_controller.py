@@ -88,6 +88,7 @@ def assess_learned(station: Station | None, profile: str | Profile, theta: dict,
     ``station`` is the untuned one (None: the shipped station), as the assessment tunes λ itself.
     """
     def build(st, prof):
+        """The rule on the tuned station."""
         return learned.ThresholdRule(st, [theta[k] for k in learned.PARAMETERS])
 
     return own_policy.assess_own_policies({NAME: build}, profile, station=station,
