@@ -296,3 +296,18 @@ def test_assess_own_policies_checks_every_argument_before_any_work(monkeypatch, 
         policies = kw.pop("policies")
         with pytest.raises((ValueError, ProtocolError), match=words):
             own_policy.assess_own_policies(policies, QUICK, **kw)
+
+
+def test_a_project_strategy_passed_as_a_users_gives_the_projects_numbers(monkeypatch, station):
+    """The oracle of the whole path: greedy's builder under another name ties greedy on every scenario."""
+    from ems_core.policies import build_greedy_policy
+
+    _untuned(monkeypatch, station)
+    own = own_policy.assess_own_policies({"greedy_again": build_greedy_policy}, QUICK,
+                                         strategies=["reference", "greedy"], executor="serial", n_scenarios=5)
+    res = own.result
+    for k in assess.METRICS:
+        if not k.startswith("decision"):
+            np.testing.assert_array_equal(res.metrics["greedy_again"][k], res.metrics["greedy"][k], err_msg=k)
+    np.testing.assert_array_equal(res.controls["greedy_again"][0], res.controls["greedy"][0])
+    assert all(r["ties"] == 5 and r["policy_wins"] == r["against_wins"] == 0 for r in own.data["comparisons"])
