@@ -41,7 +41,7 @@ station = None  # papermill: a station TOML file; None: the shipped station
 # %%
 from IPython.display import Markdown, display
 
-from ems_core import outputs, paths
+from ems_core import paths
 from ems_core.station import station_from
 from ems_core.studies import own_controller
 from ems_core.tuning import tuned_station
