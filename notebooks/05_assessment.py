@@ -181,9 +181,14 @@ plots.save_soc_fan(tuned, res, FIG, ("sdpa", "mpc"));
 
 # %% [markdown]
 # ## Ventilation and PM10 over one scenario (paper Figs. 7 and 8)
+#
+# The scenario shown is the one on which SDPA and MPC choose different airflows at the most steps
+# (the first of a tie): on most days their ventilation and the PM10 it leaves are hard to tell
+# apart. Each strategy's airflow has its own strip; the last panel shows each PM10 minus the
+# reference's.
 
 # %%
-plots.save_one_scenario(tuned, res, FIG, index=0, strategies=("sdpa", "mpc"));
+plots.save_one_scenario(tuned, res, FIG, strategies=("sdpa", "mpc"));
 
 # %% [markdown]
 # ## Our conclusions beside the paper's

@@ -92,8 +92,9 @@ display(Markdown((FIG / "pareto_front.md").read_text()))
 #
 # Reference → greedy → MPC → SDPO → SDPA → perfect foresight: each rung knows more of the braking
 # to come. The savings are notebook 05's, on every sealed scenario, read from its per-scenario
-# file (nothing is recomputed); each bar's interval is its saving's, and the label above it is
-# the gain of that step over the rung below, with its paired 95 % interval.
+# file (nothing is recomputed). Each bar is a rung's daily cost minus the reference's, with the
+# sign of Table I's savings (below zero is cheaper) and its 95 % interval; the label under it is
+# what that step changes from the rung before, with its paired 95 % interval.
 
 # %%
 ladder.run(ST, profile, FIG)

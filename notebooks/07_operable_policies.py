@@ -66,9 +66,10 @@ print(f"the three experiments took {res['wall_time_s']:.0f} s")
 # ## 1. A cost per switch
 #
 # Each strategy is solved again for each switching cost (no dwell, no wear) and played on the
-# same scenarios. Left: the switches a day against the electricity bill saved (against the
-# reference case: high airflow, battery idle, no braking recovered); right: against the mean
-# PM10. The charges paid for the switches are in the table, apart from the bill.
+# same scenarios. Against the cost of a switch: the switches a day, the daily electricity bill
+# minus the reference case's (high airflow, battery idle, no braking recovered; below zero is
+# cheaper, the sign of Table I's savings), and the mean PM10. The charges paid for the switches
+# are in the table, apart from the bill.
 
 # %%
 display(Image(filename=str(FIG / "operable_switching.png")))
@@ -78,9 +79,9 @@ display(Markdown((FIG / "operable_switching.md").read_text()))
 # ## 2. A cost per kWh through the battery
 #
 # The wear costs are multiples of the example pack of `docs/station.md` (its price seen in a
-# public survey, its cycle life and depth of discharge our choice). Left: the battery's
-# equivalent full cycles a day against the bill saved; right: against the saving once the wear is
-# paid.
+# public survey, its cycle life and depth of discharge our choice). Against the wear cost: the
+# battery's equivalent full cycles a day, the daily bill minus the reference's, and the same once
+# the wear is paid (below zero is cheaper).
 
 # %%
 display(Image(filename=str(FIG / "operable_wear.png")))

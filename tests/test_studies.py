@@ -129,3 +129,37 @@ def test_a_figure_goes_where_it_is_told_or_nowhere(tmp_path):
     with pytest.raises(FileNotFoundError, match="no folder"):
         save(fig, tmp_path / "missing", "x")
     plt.close(fig)
+
+
+def test_the_scenario_shown_is_where_the_ventilation_differs_most():
+    """The rule of the one-scenario figure, counted by hand on four scenarios of three steps."""
+    res = _result({"reference": [9.0] * 4, "sdpa": [1.0] * 4, "mpc": [2.0] * 4})
+    a = np.array([[0, 1, 1], [0, 0, 0], [1, 1, 1], [1, 0, 1]], dtype=np.int8)
+    b = np.array([[0, 1, 0], [1, 1, 0], [0, 0, 0], [1, 0, 1]], dtype=np.int8)  # differ 1, 2, 3, 0 times
+    res.controls["sdpa"] = (np.zeros(a.shape), a)
+    res.controls["mpc"] = (np.zeros(b.shape), b)
+    assert assessment.most_different_scenario(res, "sdpa", "mpc") == 2
+    b[0] = [1, 0, 0]  # now scenario 0 differs 3 times too: the first of the tie
+    assert assessment.most_different_scenario(res, "sdpa", "mpc") == 0
+    res.controls["mpc"] = (np.zeros((0, 3)), np.zeros((0, 3), dtype=np.int8))
+    with pytest.raises(ValueError, match="no scenario"):
+        assessment.most_different_scenario(res, "sdpa", "mpc")
+
+
+def test_discrete_quantiles_are_those_of_the_repeated_sample():
+    """Each law with integer weights is a sample with repeats: NumPy's inverted-CDF quantile of it is the oracle."""
+    rng = np.random.default_rng(5)
+    levels = (0.0, 0.05, 0.25, 0.5, 0.75, 0.95, 1.0)
+    counts = rng.integers(0, 6, size=(40, 7))
+    counts[:, 3] += 1  # every law has mass
+    counts[0] = [0, 0, 0, 4, 0, 0, 4]  # a level (0.5) that the CDF reaches exactly
+    atoms = np.sort(rng.gamma(2.0, 3.0, size=counts.shape), axis=1)
+    atoms[:, 0] = 0.0
+    probs = counts / counts.sum(axis=1, keepdims=True)
+    got = braking.discrete_quantiles(atoms, probs, levels)
+    for i in range(len(atoms)):
+        sample = np.repeat(atoms[i], counts[i])
+        np.testing.assert_array_equal(got[:, i], np.quantile(sample, levels, method="inverted_cdf"))
+    np.testing.assert_array_equal(braking.zero_probability(atoms, probs), counts[:, 0] / counts.sum(axis=1))
+    with pytest.raises(ValueError, match=r"in \[0, 1\]"):
+        braking.discrete_quantiles(atoms, probs, (0.5, 1.5))

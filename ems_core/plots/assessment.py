@@ -13,10 +13,11 @@ import numpy as np
 import seaborn as sns
 
 from ems_core.assess import AssessmentResult
-from ems_core.plots._style import BLUE, DARK_BLUE, hours_grid, save
-from ems_core.report import LABELS
+from ems_core.plots._style import (BLUE, DARK_BLUE, hour_axis, hours_grid, integer_ticks, save, strategy_color,
+                                    strategy_name)
 from ems_core.station import Station
-from ems_core.studies.assessment import QUANTILES, savings_gap_pct, scenario_trajectories, soc_quantiles, win_matrix
+from ems_core.studies.assessment import (QUANTILES, most_different_scenario, savings_gap_pct, scenario_trajectories,
+                                         soc_quantiles, win_matrix)
 
 
 def plot_pm10_price_sweep(choice: dict, ax=None):
@@ -45,9 +46,11 @@ def plot_gap_histogram(res: AssessmentResult, a: str = "sdpa", b: str = "mpc", a
         _, ax = plt.subplots(figsize=(7, 3.6))
     sns.histplot(gap, bins=min(60, max(10, len(gap) // 20)), color=BLUE, alpha=0.85, kde=len(gap) > 1, ax=ax)
     ax.axvline(0.0, color="red", ls=":", lw=2)
-    ax.set_xlabel(f"relative savings gap {LABELS[a]} − {LABELS[b]} (% of {LABELS[b]}'s savings)")
+    na, nb = strategy_name(a), strategy_name(b)
+    ax.set_xlabel(f"relative savings gap {na} − {nb} (% of {nb}'s savings; below 0: {na} saves more)")
     ax.set_ylabel("scenarios")
-    ax.set_title(f"{(gap < 0).sum():,} of {len(gap):,} scenarios left of zero: {LABELS[a]} saves more")
+    integer_ticks(ax.yaxis)
+    ax.set_title(f"{(gap < 0).sum():,} of {len(gap):,} scenarios left of zero: {na} saves more")
     ax.figure.tight_layout()
     return ax
 
@@ -63,34 +66,47 @@ def plot_soc_fan(station: Station, res: AssessmentResult, strategies=("sdpa", "m
             ax.fill_between(h, q[k], q[-1 - k], color=BLUE, alpha=0.18 + 0.12 * k, lw=0,
                             label=f"{QUANTILES[k]:.0%}-{QUANTILES[-1 - k]:.0%}")
         ax.plot(h, q[len(QUANTILES) // 2], color=DARK_BLUE, lw=1.2, label="median")
-        ax.set_title(f"{LABELS[s]}: state of charge over {len(res.controls[s][0]):,} scenarios")
-        ax.set_xlabel("hour of day")
-        ax.set_xticks(range(0, 25, 4))
+        ax.set_title(f"{strategy_name(s)}: state of charge over {len(res.controls[s][0]):,} scenarios")
+        hour_axis(ax)
         ax.grid(alpha=0.3)
     axes[0][0].set_ylabel("SoC (% of capacity)")
-    axes[0][0].legend(fontsize=8, loc="upper left")
+    axes[0][0].legend(loc="upper left")
     fig.tight_layout()
     return fig
 
 
-def plot_one_scenario(station: Station, res: AssessmentResult, index: int = 0, strategies=("sdpa", "mpc")):
-    """The paper's Figures 7-8: ventilation airflow and PM10 over one scenario, against the reference. Returns the Figure."""
+def plot_one_scenario(station: Station, res: AssessmentResult, index: int | None = None, strategies=("sdpa", "mpc")):
+    """The paper's Figures 7-8 on one scenario: each strategy's airflow (a strip each), its PM10, and its PM10
+    minus the reference's. Returns the Figure.
+
+    ``index`` None: the scenario on which the two first ``strategies`` choose different airflows at the most
+    steps (:func:`ems_core.studies.assessment.most_different_scenario`).
+    """
+    if index is None:
+        index = most_different_scenario(res, *strategies[:2])
+    trs = scenario_trajectories(station, res, index, strategies)
     h = hours_grid(station.n_steps + 1, station.dt_h)
     airflow = np.asarray(station.ventilation.airflows_m3s)
-    fig, (a1, a2) = plt.subplots(2, 1, figsize=(9, 5.5), sharex=True)
-    for s, tr in scenario_trajectories(station, res, index, strategies).items():
-        a1.step(h[1:], airflow[tr.mode], where="pre", label=LABELS[s], lw=1.2)
-        a2.plot(h, tr.pm10_ugm3, label=f"{LABELS[s]} (mean {tr.mean_pm10_ugm3:.1f})", lw=1.2)
-    a1.set_ylabel("airflow (m³/s)")
-    a1.set_yticks(airflow)
-    a1.legend(fontsize=8, ncol=3)
-    a2.set_ylabel("PM10 (µg/m³)")
-    a2.set_xlabel("hour of day")
-    a2.set_xticks(range(0, 25, 2))
-    a2.legend(fontsize=8)
-    for ax in (a1, a2):
+    fig, axes = plt.subplots(len(trs) + 2, 1, figsize=(9, 1.0 * len(trs) + 5.5), sharex=True,
+                             gridspec_kw={"height_ratios": [0.6] * len(trs) + [2.2, 1.6]})
+    ref = trs["reference"]
+    for ax, (s, tr) in zip(axes, trs.items()):
+        kw = dict(color=strategy_color(s), label=strategy_name(s))
+        ax.fill_between(h[1:], airflow[0], airflow[tr.mode], step="pre", alpha=0.35, lw=0, color=kw["color"])
+        ax.step(h[1:], airflow[tr.mode], where="pre", lw=1.0, color=kw["color"])
+        ax.set_yticks(airflow)
+        ax.set_ylim(airflow.min() - 0.1 * np.ptp(airflow), airflow.max() + 0.15 * np.ptp(airflow))
+        ax.set_ylabel(f"{kw['label']}\n(m³/s)", rotation=0, ha="right", va="center", fontsize=8)
+        axes[-2].plot(h, tr.pm10_ugm3, lw=1.2, ls="--" if s == "reference" else "-", zorder=3 if s == "reference" else 2,
+                      **{**kw, "label": f"{kw['label']} (daily mean {tr.mean_pm10_ugm3:.1f} µg/m³)"})
+        axes[-1].plot(h, tr.pm10_ugm3 - ref.pm10_ugm3, lw=1.2, **kw)
+    axes[0].set_title(f"Assessment scenario {index}: airflow, PM10, and PM10 against the reference's")
+    axes[-2].set_ylabel("PM10 (µg/m³)")
+    axes[-2].legend(fontsize=8)
+    axes[-1].set_ylabel("PM10 − the\nreference's (µg/m³)")
+    for ax in axes:
         ax.grid(alpha=0.3)
-    a1.set_title(f"Assessment scenario {index}: ventilation and air quality")
+    hour_axis(axes[-1])
     fig.tight_layout()
     return fig
 
@@ -99,12 +115,15 @@ def plot_win_matrix(win_rows: list[dict], metric: str = "cost_eur", ax=None):
     """Pairwise win counts as a heat map: the share of scenarios on which the row's strategy costs
     strictly less than the column's (``metric``: ``"cost_eur"`` money, ``"objective"`` the criterion)."""
     names, m = win_matrix(win_rows, metric)
+    names = [strategy_name(n) for n in names]
     if ax is None:
         _, ax = plt.subplots(figsize=(1.2 * len(names) + 2.5, 0.9 * len(names) + 1.5))
     sns.heatmap(m, annot=True, fmt=".0%", vmin=0.0, vmax=1.0, cmap="RdBu_r", center=0.5, square=True,
-                xticklabels=names, yticklabels=names, cbar_kws={"label": "share of scenarios"}, ax=ax)
-    what = "money" if metric == "cost_eur" else "criterion (money + λ·PM10)"
-    ax.set(xlabel="costs more: column", ylabel="costs less: row", title=f"Pairwise wins on the daily {what}")
+                xticklabels=names, yticklabels=names, cbar_kws={"label": "share of scenarios the row wins"}, ax=ax)
+    ax.tick_params(axis="y", labelrotation=0)
+    what = "money cost" if metric == "cost_eur" else "criterion (money + λ·PM10)"
+    ax.set(xlabel="… against this strategy", ylabel="this strategy …",
+           title=f"Share of scenarios on which the row's strategy\nhas the lower daily {what} than the column's")
     ax.figure.tight_layout()
     return ax
 
@@ -114,25 +133,25 @@ def plot_win_matrix(win_rows: list[dict], metric: str = "cost_eur", ax=None):
 
 def save_pm10_price_sweep(choice: dict, out_dir: str | Path) -> Path:
     """``pm10_price_sweep.png``."""
-    return save(plot_pm10_price_sweep(choice).figure, out_dir, "pm10_price_sweep", dpi=150)
+    return save(plot_pm10_price_sweep(choice).figure, out_dir, "pm10_price_sweep")
 
 
 def save_gap_histogram(res: AssessmentResult, out_dir: str | Path, a: str = "sdpa", b: str = "mpc") -> Path:
     """``gap_<a>_<b>.png``."""
-    return save(plot_gap_histogram(res, a, b).figure, out_dir, f"gap_{a}_{b}", dpi=150)
+    return save(plot_gap_histogram(res, a, b).figure, out_dir, f"gap_{a}_{b}")
 
 
 def save_soc_fan(station: Station, res: AssessmentResult, out_dir: str | Path, strategies=("sdpa", "mpc")) -> Path:
     """``soc_fan_chart.png``."""
-    return save(plot_soc_fan(station, res, strategies), out_dir, "soc_fan_chart", dpi=150)
+    return save(plot_soc_fan(station, res, strategies), out_dir, "soc_fan_chart")
 
 
-def save_one_scenario(station: Station, res: AssessmentResult, out_dir: str | Path, index: int = 0,
+def save_one_scenario(station: Station, res: AssessmentResult, out_dir: str | Path, index: int | None = None,
                       strategies=("sdpa", "mpc")) -> Path:
     """``ventilation_pm10_one_scenario.png``."""
-    return save(plot_one_scenario(station, res, index, strategies), out_dir, "ventilation_pm10_one_scenario", dpi=150)
+    return save(plot_one_scenario(station, res, index, strategies), out_dir, "ventilation_pm10_one_scenario")
 
 
 def save_win_matrix(win_rows: list[dict], out_dir: str | Path, metric: str = "cost_eur") -> Path:
     """``win_matrix_<metric>.png``."""
-    return save(plot_win_matrix(win_rows, metric).figure, out_dir, f"win_matrix_{metric}", dpi=150)
+    return save(plot_win_matrix(win_rows, metric).figure, out_dir, f"win_matrix_{metric}")

@@ -14,12 +14,7 @@ from pathlib import Path
 import matplotlib.pyplot as plt
 import numpy as np
 
-from ems_core.plots._style import save
-
-COLORS = {"reference": "0.6", "greedy": "tab:orange", "mpc": "tab:blue", "sdpo": "tab:purple",
-          "sdpa": "tab:red", "perfect_foresight": "tab:green"}
-LABELS = {"reference": "Reference", "greedy": "Greedy", "mpc": "MPC", "sdpo": "SDPO", "sdpa": "SDPA",
-          "perfect_foresight": "Perfect foresight"}
+from ems_core.plots._style import COST_VS_REFERENCE, hour_axis, save, strategy_color, strategy_name
 
 
 _save = save  # the shared PNG writer (plots/_style.py)
@@ -44,7 +39,7 @@ def plot_sizing(data: dict, axes=None):
         _, axes = plt.subplots(1, 2, figsize=(11, 4.2))
     grid_rows = [r for r in data["rows"] if r["capacity_kwh"] in data["grid"]["capacities_kwh"]
                  and r["power_kw"] in data["grid"]["powers_kw"]]
-    panels = (("storage_daily_saving_eur", "storage's daily saving (€/day)", 1.0, ".2f", "viridis"),
+    panels = (("storage_daily_saving_eur", "daily cost with the storage − without (€)", -1.0, ".2f", "viridis_r"),
               ("npv_eur", "net present value (k€)", 1e-3, ".1f", "RdYlGn"))
     for ax, (key, title, scale, fmt, cmap) in zip(np.ravel(axes), panels):
         caps, pows, z = _grid(grid_rows, key)
@@ -75,24 +70,25 @@ def plot_pareto(data: dict, ax=None):
     """Mean money cost against mean PM10 for each λ and strategy (``pareto_front.json``), the chosen λ ringed."""
     if ax is None:
         _, ax = plt.subplots(figsize=(7, 4.5))
-    for k, s in enumerate(data["strategies"]):
+    chosen = []
+    for s in data["strategies"]:
         rows = sorted((r for r in data["rows"] if r["strategy"] == s), key=lambda r: r["pm10_price"])
         x = np.array([r["mean_pm10_ugm3"] for r in rows])
         y = np.array([r["money_eur"] for r in rows])
         eff = np.array([r["efficient"] for r in rows])
-        ax.plot(x, y, "-", color=COLORS.get(s), alpha=0.5)
-        ax.scatter(x[eff], y[eff], color=COLORS.get(s), label=f"{LABELS.get(s, s)} (efficient)", zorder=3)
-        ax.scatter(x[~eff], y[~eff], facecolor="none", edgecolor=COLORS.get(s), label=f"{LABELS.get(s, s)} (dominated)",
-                   zorder=3)
-        for r in rows:
-            if r["chosen"]:
-                ax.scatter([r["mean_pm10_ugm3"]], [r["money_eur"]], s=220, facecolor="none", edgecolor="black", lw=1.5,
-                           zorder=4)
-                ax.annotate(f"{LABELS.get(s, s)}, chosen λ = {r['pm10_price']:g}", (r["mean_pm10_ugm3"], r["money_eur"]),
-                            fontsize=8, xytext=(12, -14 + 22 * k), textcoords="offset points", color=COLORS.get(s))
+        ax.plot(x, y, "-", color=strategy_color(s), alpha=0.5)
+        ax.scatter(x[eff], y[eff], color=strategy_color(s), label=f"{strategy_name(s)} (efficient)", zorder=3)
+        ax.scatter(x[~eff], y[~eff], facecolor="none", edgecolor=strategy_color(s),
+                   label=f"{strategy_name(s)} (dominated)", zorder=3)
+        for r in (r for r in rows if r["chosen"]):
+            chosen.append((r["mean_pm10_ugm3"], r["money_eur"], f"{strategy_name(s)} {r['pm10_price']:g}"))
+    if chosen:
+        ax.scatter([c[0] for c in chosen], [c[1] for c in chosen], s=220, facecolor="none", edgecolor="black", lw=1.5,
+                   zorder=4, label="chosen λ: " + ", ".join(c[2] for c in chosen))
     ref = data["reference"]
-    ax.axvline(ref["mean_pm10_ugm3"], color="0.5", ls=":",
+    ax.axvline(ref["mean_pm10_ugm3"], color=strategy_color("reference"), ls=":",
                label=f"reference case: {ref['mean_pm10_ugm3']:.1f} µg/m³, {ref['money_eur']:.0f} €")
+    ax.margins(0.08)
     ax.set_xlabel("mean PM10 (µg/m³)")
     ax.set_ylabel("mean daily money cost (€)")
     ax.set_title(f"Money against PM10 over λ ({data['n_scenarios']} scenarios)")
@@ -106,23 +102,26 @@ def save_pareto(data: dict, out_dir: str | Path) -> Path:
 
 
 def plot_ladder(data: dict, ax=None):
-    """Each rung's daily saving with its paired 95 % interval, and the gain of each step (``voi_ladder.json``)."""
+    """Each rung's daily cost against the reference's with its paired 95 % interval, and what each step
+    changes (``voi_ladder.json``); the sign of Table I's savings, below 0 cheaper."""
     if ax is None:
         _, ax = plt.subplots(figsize=(9, 4.8))
     rows = data["rows"]
     x = np.arange(len(rows))
-    mean = np.array([r["daily_saving_eur"] for r in rows])
-    err = np.array([[r["daily_saving_eur"] - r["saving_ci95_low_eur"] for r in rows],
-                    [r["saving_ci95_high_eur"] - r["daily_saving_eur"] for r in rows]])
-    ax.bar(x, mean, yerr=err, capsize=4, color=[COLORS.get(r["strategy"], "0.5") for r in rows])
+    mean = -np.array([r["daily_saving_eur"] for r in rows])
+    err = np.array([[r["saving_ci95_high_eur"] - r["daily_saving_eur"] for r in rows],
+                    [r["daily_saving_eur"] - r["saving_ci95_low_eur"] for r in rows]])
+    ax.bar(x, mean, yerr=err, capsize=4, color=[strategy_color(r["strategy"], "0.5") for r in rows])
     for i, r in enumerate(rows[1:], 1):
-        ax.annotate(f"{r['step_gain_eur']:+.2f} €\n[{r['step_ci95_low_eur']:+.2f}, {r['step_ci95_high_eur']:+.2f}]",
-                    (i, mean[i]), xytext=(0, 6), textcoords="offset points", ha="center", va="bottom", fontsize=7)
-    ax.set_xticks(x, [LABELS.get(r["strategy"], r["strategy"]) + "\n" + textwrap.fill(f"({r['knows']})", 18)
+        ax.annotate(f"{-r['step_gain_eur']:+.2f} €\n[{-r['step_ci95_high_eur']:+.2f}, {-r['step_ci95_low_eur']:+.2f}]",
+                    (i, mean[i]), xytext=(0, -6), textcoords="offset points", ha="center", va="top", fontsize=7)
+    ax.set_xticks(x, [strategy_name(r["strategy"]) + "\n" + textwrap.fill(f"({r['knows']})", 18)
                       for r in rows], fontsize=7)
-    ax.set_ylabel("daily money saving against the reference (€)")
-    ax.set_ylim(0, max(mean.max() * 1.2, 1.0))
-    ax.set_title(f"What knowing more is worth ({data['n_scenarios']:,} scenarios; above each bar: its step's gain)")
+    ax.xaxis.tick_top()
+    ax.set_ylabel(COST_VS_REFERENCE)
+    ax.set_ylim(min(mean.min() * 1.2, -1.0), 0)
+    ax.set_title(f"What knowing more is worth ({data['n_scenarios']:,} scenarios; under each bar: "
+                 "what its step changes)")
     return ax.figure
 
 
@@ -146,7 +145,7 @@ def plot_robustness(data: dict, ax=None):
         ax.bar(np.arange(len(strategies)) + (k - (len(laws) - 1) / 2) * width, mean, width, yerr=err, capsize=3,
                label=f"assessed on the {law} law, designed on the {rows[0]['designed_on']}")
     ax.axhline(0, color="black", lw=0.8)
-    ax.set_xticks(np.arange(len(strategies)), [LABELS.get(s, s) for s in strategies])
+    ax.set_xticks(np.arange(len(strategies)), [strategy_name(s) for s in strategies])
     ax.set_ylabel("extra daily cost of the wrong law (€)")
     ax.set_title(f"Designed on one braking law, assessed on the other ({data['n_scenarios']} scenarios)")
     ax.legend(fontsize=8, loc="upper center", bbox_to_anchor=(0.5, -0.1))
@@ -173,9 +172,8 @@ def plot_pm10_profiles(data: dict, ax=None):
     ax.plot(h, [r["fitted_ugm3"] for r in rows], ":", color="tab:green", lw=2, label="model fitted to the measurements")
     for night in data["model_vs_measured_mean"]["night_hours"]:
         ax.axvspan(night, night + 1, color="0.9", zorder=0)
-    ax.set_xlim(0, 24)
-    ax.set_xticks(range(0, 25, 3))
-    ax.set_xlabel("hour of the day (grey: no train in the model)")
+    hour_axis(ax)
+    ax.set_xlabel(ax.get_xlabel() + "; grey: no train in the model")
     ax.set_ylabel("PM10 (µg/m³)")
     ax.set_title("Châtelet, weekdays 2013-2016, against the model")
     ax.legend(fontsize=8)

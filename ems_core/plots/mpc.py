@@ -8,7 +8,7 @@ import matplotlib.pyplot as plt
 import numpy as np
 import seaborn as sns
 
-from ems_core.plots._style import STRATEGY_COLORS, hours_grid, save
+from ems_core.plots._style import HOUR_LABEL, hour_axis, hours_grid, save, strategy_color, strategy_name
 
 #: the MPC's per-solve time target (ms)
 SOLVE_TARGET_MS = 10.0
@@ -27,9 +27,10 @@ def plot_forecast_vs_realized(day, *, window_h=(6.0, 10.0), n_fans: int = 6, axe
     t_real = np.arange(1, T + 1) * dt_h
     a0.plot(t_real, w[1:], color="0.5", lw=0.7, label="realized $w_{t+1}$")
     ts = sorted(day.mpc.forecasts)
-    a0.plot([(t + 1) * dt_h for t in ts], [day.mpc.forecasts[t][0] for t in ts], ".", color=STRATEGY_COLORS["mpc"], ms=3,
+    a0.plot([(t + 1) * dt_h for t in ts], [day.mpc.forecasts[t][0] for t in ts], ".", color=strategy_color("mpc"), ms=3,
             label=r"forecast $\tilde w_{t+1}$ at re-planning steps")
-    a0.set(xlabel="hour", ylabel="braking (kWh / step)", title=f"Braking, {day.scenario}, AR(1) {day.mpc.statistic}")
+    a0.set(ylabel="braking (kWh per step)", title=f"Braking, {day.scenario}, AR(1) {day.mpc.statistic}")
+    hour_axis(a0)
     a0.legend(loc="upper right", fontsize=8)
     lo, hi = (int(x / dt_h) for x in window_h)
     a1.plot(t_real[lo:hi], w[1 + lo : 1 + hi], color="0.5", lw=1.0, label="realized")
@@ -37,7 +38,8 @@ def plot_forecast_vs_realized(day, *, window_h=(6.0, 10.0), n_fans: int = 6, axe
     for t in in_win[:: max(1, len(in_win) // n_fans)]:
         f = day.mpc.forecasts[t]
         a1.plot((t + 1 + np.arange(f.size)) * dt_h, f, lw=1.2)
-    a1.set(xlabel="hour", ylabel="kWh / step", title=f"Horizon forecasts (h = {day.mpc.horizon_steps} steps)")
+    a1.set(xlabel=HOUR_LABEL, ylabel="braking (kWh per step)",
+           title=f"Horizon forecasts (h = {day.mpc.horizon_steps} steps)")
     a1.legend(loc="upper right", fontsize=8)
     return a0.figure
 
@@ -48,24 +50,28 @@ def plot_decisions(day, axes=None):
     if axes is None:
         _, axes = plt.subplots(4, 1, figsize=(10, 9), sharex=True, constrained_layout=True)
     names = ("greedy", "mpc", "perfect_foresight")
+    capacity_kwh = day.mpc.station.battery.capacity_kwh
     for name in names:
-        tr = day.trajectories[name]
+        tr, kw = day.trajectories[name], dict(color=strategy_color(name), label=strategy_name(name))
         T = tr.battery_kw.size
         t = hours_grid(T + 1, 24.0 / T)
-        axes[0].plot(t, tr.soc_kwh, color=STRATEGY_COLORS[name], lw=1, label=name)
-        axes[1].step(t[:-1], tr.battery_kw, where="post", color=STRATEGY_COLORS[name], lw=0.6, alpha=0.8)
-        axes[2].step(t[:-1], tr.mode + 0.04 * names.index(name), where="post", color=STRATEGY_COLORS[name], lw=1)
-        axes[3].plot(t, tr.pm10_ugm3, color=STRATEGY_COLORS[name], lw=1)
+        axes[0].plot(t, tr.soc_kwh / capacity_kwh * 100, lw=1, **kw)
+        axes[1].step(t[:-1], tr.battery_kw, where="post", lw=0.6, alpha=0.8, **kw)
+        axes[2].step(t[:-1], tr.mode + 0.04 * names.index(name), where="post", lw=1, **kw)
+        axes[3].plot(t, tr.pm10_ugm3, lw=1, **kw)
     ref = day.trajectories["reference"]
     n = ref.pm10_ugm3.size
-    axes[3].plot(hours_grid(n, 24.0 / (n - 1)), ref.pm10_ugm3, color=STRATEGY_COLORS["reference"], lw=1, ls="--",
-                 label="reference")
-    axes[0].set(ylabel="SoC (kWh)", title=f"Decisions on {day.scenario}")
-    axes[0].legend(fontsize=8, ncol=3)
-    axes[1].set(ylabel="$u^b$ (kW)")
+    axes[3].plot(hours_grid(n, 24.0 / (n - 1)), ref.pm10_ugm3, color=strategy_color("reference"), lw=1, ls="--",
+                 label=strategy_name("reference"))
+    axes[0].set(ylabel="SoC (% of capacity)", title=f"Decisions on {day.scenario}")
+    axes[0].legend(ncol=3)
+    axes[1].set(ylabel="battery power $u^b$ (kW)")
     axes[2].set(ylabel="ventilation", yticks=[0, 1], yticklabels=["low", "high"])
-    axes[3].set(ylabel="PM10 (µg/m³)", xlabel="hour")
-    axes[3].legend(fontsize=8)
+    axes[3].set(ylabel="PM10 (µg/m³)")
+    axes[3].legend(ncol=4)
+    for ax in axes:
+        ax.grid(alpha=0.3)
+    hour_axis(axes[3])
     return axes[0].figure
 
 
@@ -89,14 +95,14 @@ def plot_solver_timings(rows, ax=None):
 
 def save_forecast_vs_realized(day, out_dir: str | Path) -> Path:
     """``mpc_forecast_vs_realized.png``."""
-    return save(plot_forecast_vs_realized(day), out_dir, "mpc_forecast_vs_realized", dpi=120)
+    return save(plot_forecast_vs_realized(day), out_dir, "mpc_forecast_vs_realized")
 
 
 def save_decisions(day, out_dir: str | Path) -> Path:
     """``mpc_decisions.png``."""
-    return save(plot_decisions(day), out_dir, "mpc_decisions", dpi=120)
+    return save(plot_decisions(day), out_dir, "mpc_decisions")
 
 
 def save_solver_timings(rows, out_dir: str | Path) -> Path:
     """``mpc_solver_timings.png``."""
-    return save(plot_solver_timings(rows).figure, out_dir, "mpc_solver_timings", dpi=120)
+    return save(plot_solver_timings(rows).figure, out_dir, "mpc_solver_timings")

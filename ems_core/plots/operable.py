@@ -2,7 +2,7 @@
 
 Every ``plot_*`` function draws from the content of ``operable.json``
 (:func:`ems_core.studies.operable.run`), never from a recomputation, and returns its
-Figure; ``ax`` may be given (two axes for the sweeps, one for the comparison). Every
+Figure; ``ax`` may be given (three axes for the sweeps, one for the comparison). Every
 ``save_*`` function draws and writes ``out_dir/<name>.png``.
 """
 
@@ -13,20 +13,8 @@ from pathlib import Path
 import matplotlib.pyplot as plt
 import numpy as np
 
-from ems_core.plots._style import save
-
-COLORS = {"SDPO": "tab:purple", "SDPA": "tab:red", "MPC": "tab:blue"}
-MARKERS = {"SDPO": "o", "SDPA": "s", "MPC": "^"}
-
-
-def _label_points(a, rows: list[dict], x: str, y: str, value: str, fmt, color) -> None:
-    """One label per distinct point: the sweep values that land on it, joined (first–last)."""
-    groups: dict[tuple, list] = {}
-    for r in rows:
-        groups.setdefault((round(r[x], 9), round(r[y], 9)), []).append(r[value])
-    for (px, py), vals in groups.items():
-        text = fmt(vals[0]) if len(vals) == 1 else f"{fmt(vals[0])}–{fmt(vals[-1])}"
-        a.annotate(text, (px, py), fontsize=7, xytext=(3, 3), textcoords="offset points", color=color)
+from ems_core.plots._style import (COST_VS_REFERENCE, save, strategy_color, strategy_marker,
+                                    strategy_name)
 
 
 def _save(fig, out_dir: str | Path, stem: str) -> Path:
@@ -36,7 +24,7 @@ def _save(fig, out_dir: str | Path, stem: str) -> Path:
     return path
 
 
-def _axes(ax, n: int, width: float = 10.5, height: float = 3.8):
+def _axes(ax, n: int, width: float = 10.5, height: float = 4.0):
     if ax is None:
         fig, axes = plt.subplots(1, n, figsize=(width, height), squeeze=False)
         return fig, list(axes[0])
@@ -53,49 +41,62 @@ def _by_strategy(rows: list[dict]) -> dict[str, list[dict]]:
     return out
 
 
-def plot_switching(results: dict, ax=None):
-    """Switches a day against the bill saving (left) and the mean PM10 (right), one curve per strategy,
-    each point a switching cost (€ per switch, labelled)."""
-    fig, (a1, a2) = _axes(ax, 2)
-    for s, rows in _by_strategy(results["switching"]).items():
-        x = [r["switches_per_day"] for r in rows]
-        for a, key in ((a1, "bill_saving_eur"), (a2, "pm10_mean_ugm3")):
-            a.plot(x, [r[key] for r in rows], "-", marker=MARKERS.get(s, "o"), color=COLORS.get(s), label=s,
-                   lw=1.2, ms=5, alpha=0.8)
-        _label_points(a1, rows, "switches_per_day", "bill_saving_eur", "switch_cost_eur", lambda v: f"{v:g} €",
-                      COLORS.get(s))
-    a2.axhline(results["reference"]["pm10_mean_ugm3"], color="0.5", ls=":", lw=1, label="reference")
-    a1.set_ylabel("bill saving against the reference (€/day)")
-    a2.set_ylabel("mean PM10 (µg/m³)")
-    for a in (a1, a2):
-        a.set_xlabel("ventilation switches per day")
+def _sweep(results: dict, sweep: str, swept: str, panels, axes, swept_label: str):
+    """Each panel's quantity against the swept cost, one curve per strategy; the cost axis is symmetric-log
+    (linear below its smallest positive value), ticked at the swept values."""
+    values = sorted({r[swept] for r in results[sweep]})
+    for s, rows in _by_strategy(results[sweep]).items():
+        rows = sorted(rows, key=lambda r: r[swept])
+        for a, (key, sign, _) in zip(axes, panels):
+            a.plot([r[swept] for r in rows], [sign * r[key] for r in rows], "-", marker=strategy_marker(s),
+                   color=strategy_color(s), label=strategy_name(s), lw=1.2, ms=5, alpha=0.85)
+    for a, (_, _, ylabel) in zip(axes, panels):
+        positive = [v for v in values if v > 0]
+        if positive:
+            a.set_xscale("symlog", linthresh=min(positive))
+        a.set_xticks(values, [f"{v:g}" for v in values])
+        a.minorticks_off()
+        a.set_xlabel(swept_label)
+        a.set_ylabel(ylabel)
         a.grid(alpha=0.3)
-    a1.legend(fontsize=8)
-    a2.legend(fontsize=8)
-    fig.suptitle("Switching cost sweep: each point is a cost per switch", fontsize=10)
+
+
+def _legend_below(fig, axes) -> None:
+    """One legend for all the axes, under them (every curve of every panel, once)."""
+    seen = {}
+    for a in axes:
+        for h, label in zip(*a.get_legend_handles_labels()):
+            seen.setdefault(label, h)
     fig.tight_layout()
+    fig.legend(seen.values(), seen.keys(), loc="upper center", bbox_to_anchor=(0.5, 0.0), ncol=len(seen),
+               frameon=False)
+
+
+def plot_switching(results: dict, ax=None):
+    """Switches a day, the daily cost against the reference's and the mean PM10, each against the cost of a
+    switch, one curve per strategy (three axes)."""
+    fig, axes = _axes(ax, 3, width=13.0)
+    panels = (("switches_per_day", 1, "ventilation switches per day"),
+              ("bill_saving_eur", -1, COST_VS_REFERENCE), ("pm10_mean_ugm3", 1, "mean PM10 (µg/m³)"))
+    _sweep(results, "switching", "switch_cost_eur", panels, axes, "cost of a switch (€)")
+    axes[2].axhline(results["reference"]["pm10_mean_ugm3"], color=strategy_color("reference"), ls=":", lw=1,
+                    label=strategy_name("reference"))
+    fig.suptitle("Switching cost sweep: what each strategy does as a switch costs more")
+    _legend_below(fig, axes)
     return fig
 
 
 def plot_wear(results: dict, ax=None):
-    """Equivalent full cycles a day against the bill saving (left) and the saving net of wear (right),
-    one curve per strategy, each point a wear cost (labelled in multiples of the example pack's)."""
-    fig, (a1, a2) = _axes(ax, 2)
-    for s, rows in _by_strategy(results["wear"]).items():
-        x = [r["cycles_per_day"] for r in rows]
-        for a, key in ((a1, "bill_saving_eur"), (a2, "operating_saving_eur")):
-            a.plot(x, [r[key] for r in rows], "-", marker=MARKERS.get(s, "o"), color=COLORS.get(s), label=s,
-                   lw=1.2, ms=5, alpha=0.8)
-        _label_points(a1, rows, "cycles_per_day", "bill_saving_eur", "wear_multiple", lambda v: f"×{v:g}",
-                      COLORS.get(s))
-    a1.set_ylabel("bill saving against the reference (€/day)")
-    a2.set_ylabel("bill saving − wear charges (€/day)")
-    for a in (a1, a2):
-        a.set_xlabel("battery equivalent full cycles per day")
-        a.grid(alpha=0.3)
-    a1.legend(fontsize=8)
+    """Equivalent full cycles a day and the daily cost against the reference's, without and with the wear
+    charges, each against the wear cost in multiples of the example pack's (three axes)."""
+    fig, axes = _axes(ax, 3, width=13.0)
+    panels = (("cycles_per_day", 1, "battery equivalent full cycles per day"),
+              ("bill_saving_eur", -1, COST_VS_REFERENCE),
+              ("operating_saving_eur", -1, COST_VS_REFERENCE.replace("cost", "cost with wear", 1)))
+    _sweep(results, "wear", "wear_multiple", panels, axes, "wear cost (× the example pack's)")
     fig.suptitle(f"Wear cost sweep, in multiples of the example pack's "
-                 f"{results['realistic_wear_cost_eur_per_kwh']:.4f} € per kWh of throughput", fontsize=10)
+                 f"{results['realistic_wear_cost_eur_per_kwh']:.4f} € per kWh of throughput")
+    _legend_below(fig, axes)
     fig.tight_layout()
     return fig
 
@@ -107,7 +108,7 @@ def plot_dwell(results: dict, ax=None):
     y = np.arange(len(rows))[::-1]
     for yi, r in zip(y, rows):
         lo, hi = r["criterion_minus_mpc_dwell_ci95"]
-        color = COLORS.get(r["strategy"].split(" ")[0].rstrip(","), "0.4")
+        color = strategy_color(r["strategy"].split(" ")[0].rstrip(","), "0.4")
         a.errorbar(r["criterion_minus_mpc_dwell_eur"], yi, xerr=[[r["criterion_minus_mpc_dwell_eur"] - lo],
                                                                    [hi - r["criterion_minus_mpc_dwell_eur"]]],
                    fmt="o", color=color, capsize=3)

@@ -14,11 +14,14 @@ import seaborn as sns
 from scipy import stats
 
 from ems_core.laws import DiscreteLaw, LogAR1
-from ems_core.plots._style import BLUE, ORANGE, hours_end, save
+from ems_core.plots._style import BLUE, DARK_BLUE, ORANGE, RED, hour_axis, hours_end, save
 from ems_core.scenarios import ScenarioSet
-from ems_core.studies.braking import empirical_conditional_mean, log_autocorrelation, residuals_standardized
+from ems_core.studies.braking import (discrete_quantiles, empirical_conditional_mean, log_autocorrelation,
+                                     residuals_standardized, zero_probability)
 
 SET_COLORS = {"optimization": BLUE, "assessment": ORANGE}
+#: the quantile levels of the μ_of figure: symmetric pairs around the median
+KMEANS_LEVELS = (0.05, 0.25, 0.5, 0.75, 0.95)
 
 
 def plot_braking_calibration(calibration: dict, ax=None):
@@ -52,12 +55,10 @@ def plot_scenario_sample(opt: ScenarioSet, ass: ScenarioSet, dt_h: float, n_show
         for i in range(min(n_show, s.n)):
             ax.plot(h, s.braking_kwh[i, 1:] / dt_h, lw=0.5, alpha=0.7, color=SET_COLORS[s.role])
         ax.plot(h, s.braking_kwh[:, 1:].mean(axis=0) / dt_h, lw=2, color="black", label="mean of the set")
-        ax.set_title(f"{s.role} set: {s.n:,} scenarios (seed {s.seed_entropy}, spawn key {list(s.spawn_key)}); "
-                     f"{min(n_show, s.n)} shown", fontsize=10)
+        ax.set_title(f"The {s.role} set: {min(n_show, s.n)} of its {s.n:,} simulated days, and its mean")
         ax.set_ylabel("braking power (kW)")
         ax.legend(loc="upper left", fontsize=8)
-    axes[-1].set_xlabel("time of day (h)")
-    axes[-1].set_xticks(range(0, 25, 3))
+    hour_axis(axes[-1])
     return axes[0].figure
 
 
@@ -85,9 +86,8 @@ def plot_zero_rule(law: LogAR1, dt_h: float, ax=None):
     ax.plot(h, law.p_on_after_on[1:], lw=1, label="P(W_t > 0 | W_{t-1} > 0)")
     ax.plot(h, law.p_on_after_off[1:], lw=1, label="P(W_t > 0 | W_{t-1} = 0)")
     ax.plot(h, law.p_on[1:], "k--", lw=1, label="P(W_t > 0)")
-    ax.set_xlabel("time of day (h)")
     ax.set_ylabel("probability")
-    ax.set_xticks(range(0, 25, 3))
+    hour_axis(ax)
     ax.legend(fontsize=8, loc="lower center")
     return ax
 
@@ -148,26 +148,31 @@ def plot_conditional_means(held_out: ScenarioSet, uncentred: LogAR1, centred: Lo
     return ax
 
 
-def plot_kmeans_atoms(mu: DiscreteLaw, dt_h: float, ax=None):
-    """μ_of over the day: each step's atoms (kWh), coloured by their probability."""
-    if ax is None:
-        _, ax = plt.subplots(figsize=(10, 4))
+def plot_kmeans_atoms(mu: DiscreteLaw, dt_h: float, axes=None):
+    """μ_of over the day: the quantile bands and the mean of each step's law (top), and its probability of
+    no braking (bottom). Returns the Figure."""
+    if axes is None:
+        _, axes = plt.subplots(2, 1, figsize=(10, 5), sharex=True, gridspec_kw={"height_ratios": [3, 1]})
+    a0, a1 = axes
     T1, K = mu.atoms_kwh.shape
-    h = np.repeat(hours_end(T1, dt_h)[:, None], K, axis=1)
-    a, p = mu.atoms_kwh[1:], mu.probs[1:]
-    used = p > 0
-    service = (a > 0).any(axis=1)[:, None] & used
-    vmax = float(p[service].max()) if service.any() else 1.0
-    sc = ax.scatter(h[used], a[used], c=np.minimum(p[used], vmax), s=2 + 30 * np.minimum(p[used], vmax) / vmax,
-                    cmap="viridis", vmin=0, vmax=vmax)
-    ax.plot(h[:, 0], mu.mean()[1:], "r-", lw=1, label="mean (equal to the sample mean)")
-    ax.figure.colorbar(sc, ax=ax, label="probability (capped at the largest of service steps)")
-    ax.set_xlabel("time of day (h)")
-    ax.set_ylabel("atom (kWh per step)")
-    ax.set_xticks(range(0, 25, 3))
-    ax.set_title(f"μ_of: k-means with K = {K} atoms per step")
-    ax.legend(fontsize=8, loc="upper left")
-    return ax
+    h = hours_end(T1, dt_h)
+    q = discrete_quantiles(mu.atoms_kwh[1:], mu.probs[1:], KMEANS_LEVELS)
+    for k in range(len(KMEANS_LEVELS) // 2):
+        lo, hi = KMEANS_LEVELS[k], KMEANS_LEVELS[-1 - k]
+        a0.fill_between(h, q[k], q[-1 - k], step="pre", color=BLUE, alpha=0.2 + 0.2 * k, lw=0,
+                        label=f"{lo:.0%}-{hi:.0%} of the law")
+    a0.step(h, q[len(KMEANS_LEVELS) // 2], where="pre", color=DARK_BLUE, lw=1, label="median")
+    a0.step(h, mu.mean()[1:], where="pre", color=RED, lw=1, label="mean (equal to the sample mean)")
+    a0.set_ylabel("braking (kWh per step)")
+    a0.set_title(f"μ_of, the k-means law of the braking: {K} atoms a step")
+    a0.legend(loc="upper left", ncol=2)
+    a1.step(h, zero_probability(mu.atoms_kwh[1:], mu.probs[1:]), where="pre", color=DARK_BLUE, lw=1)
+    a1.set_ylim(-0.05, 1.05)
+    a1.set_ylabel("P(no braking)")
+    for ax in axes:
+        ax.grid(alpha=0.3)
+    hour_axis(a1)
+    return a0.figure
 
 
 def plot_forecast_comparison(cmp: dict, dt_h: float, axes=None):
@@ -230,7 +235,7 @@ def save_conditional_means(held_out: ScenarioSet, uncentred: LogAR1, centred: Lo
 
 def save_kmeans_atoms(mu: DiscreteLaw, dt_h: float, out_dir: str | Path) -> Path:
     """``braking_kmeans_law.png``."""
-    return save(plot_kmeans_atoms(mu, dt_h).figure, out_dir, "braking_kmeans_law")
+    return save(plot_kmeans_atoms(mu, dt_h), out_dir, "braking_kmeans_law")
 
 
 def save_forecast_comparison(cmp: dict, dt_h: float, out_dir: str | Path) -> Path:

@@ -9,7 +9,7 @@ import numpy as np
 from matplotlib.patches import FancyArrowPatch, FancyBboxPatch
 
 from ems_core import dynamics
-from ems_core.plots._style import BLUE, RED, hours_end, hours_grid, save
+from ems_core.plots._style import BLUE, RED, hour_axis, hours_end, hours_grid, save
 from ems_core.station import Station
 
 
@@ -66,9 +66,8 @@ def plot_daily_inputs(station: Station, axes=None):
         ax.step(h, y[1:], where="pre", color=BLUE)
         ax.set_title(label, fontsize=10)
         ax.grid(alpha=0.3)
-    for ax in axes[-1]:
-        ax.set_xlabel("hour of day")
-        ax.set_xticks(range(0, 25, 4))
+    for ax in axes.flat:
+        hour_axis(ax, label=ax in axes[-1])
     fig = axes.flat[0].figure
     fig.suptitle(f"Deterministic daily inputs of the {station.name}")
     fig.tight_layout()
@@ -85,9 +84,8 @@ def plot_reference_day(station: Station, ax=None):
     ax.plot(h, tr.pm10_ugm3, label=f"station PM10 $c_t$ (ventilation {airflow:g} m³/s)", color=RED)
     ax.plot(h[1:], station.inputs.outdoor_pm10_ugm3[1:], label="outdoor $c^o_t$", color="grey", ls="--")
     ax.axhline(float(tr.mean_pm10_ugm3), color=RED, ls=":", lw=1, label=f"daily mean {float(tr.mean_pm10_ugm3):.1f} µg/m³")
-    ax.set_xlabel("hour of day")
     ax.set_ylabel("PM10 (µg/m³)")
-    ax.set_xticks(range(0, 25, 2))
+    hour_axis(ax)
     ax.grid(alpha=0.3)
     ax.legend(loc="upper left", fontsize=9)
     ax.set_title("Reference case: no battery, no braking recovered, high airflow all day")
@@ -97,14 +95,14 @@ def plot_reference_day(station: Station, ax=None):
 
 def save_network_schematic(out_dir: str | Path) -> Path:
     """``network_schematic.png``."""
-    return save(plot_network_schematic().figure, out_dir, "network_schematic", dpi=150)
+    return save(plot_network_schematic().figure, out_dir, "network_schematic")
 
 
 def save_daily_inputs(station: Station, out_dir: str | Path) -> Path:
     """``daily_inputs.png``."""
-    return save(plot_daily_inputs(station), out_dir, "daily_inputs", dpi=150)
+    return save(plot_daily_inputs(station), out_dir, "daily_inputs")
 
 
 def save_reference_day(station: Station, out_dir: str | Path) -> Path:
     """``reference_day_pm10.png``."""
-    return save(plot_reference_day(station).figure, out_dir, "reference_day_pm10", dpi=150)
+    return save(plot_reference_day(station).figure, out_dir, "reference_day_pm10")

@@ -46,6 +46,18 @@ def scenario_trajectories(station: Station, res: AssessmentResult, index: int, s
     return out
 
 
+def most_different_scenario(res: AssessmentResult, a: str, b: str) -> int:
+    """The scenario on which ``a`` and ``b`` choose different ventilation modes at the most steps.
+
+    Ties go to the first such scenario; on scenarios only one of them ran, nothing is compared.
+    """
+    (_, mode_a), (_, mode_b) = res.controls[a], res.controls[b]
+    n = min(len(mode_a), len(mode_b))
+    if n == 0:
+        raise ValueError(f"no scenario that both {a} and {b} ran")
+    return int(np.argmax((np.asarray(mode_a[:n]) != np.asarray(mode_b[:n])).sum(axis=1)))
+
+
 def win_matrix(win_rows: list[dict], metric: str = "cost_eur") -> tuple[list[str], np.ndarray]:
     """The pairwise win counts of :func:`ems_core.report.win_counts` as a matrix: entry (i, j) is the
     share of scenarios on which strategy i costs strictly less than j (NaN on the diagonal)."""

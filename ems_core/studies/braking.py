@@ -224,3 +224,39 @@ def empirical_conditional_mean(opt: ScenarioSet, t: int, n_bins: int = 8) -> dic
     se = np.array([cur[pos][idx == b].std(ddof=1) / np.sqrt((idx == b).sum()) for b in range(n_bins)])
     return {"w_prev": np.concatenate([[0.0], centre]), "mean": np.concatenate([[cur[~pos].mean()], mean]),
             "se": np.concatenate([[cur[~pos].std(ddof=1) / np.sqrt((~pos).sum())], se])}
+
+
+#: a cumulative probability counts as reaching a quantile level within this much: the round-off of a
+#: cumulative sum of at most a few dozen probabilities that sum to 1
+CDF_ATOL = 1e-12
+
+
+def discrete_quantiles(atoms_kwh, probs, levels) -> np.ndarray:
+    """Quantiles of one discrete law per step: the smallest atom of positive probability whose cumulative
+    probability reaches each level.
+
+    Parameters
+    ----------
+    atoms_kwh, probs : array_like, shape (n, K)
+        Each row a law: atoms in ascending order and their probabilities.
+    levels : sequence of float
+        Levels in [0, 1].
+
+    Returns
+    -------
+    ndarray, shape (len(levels), n)
+        The inverse of each row's distribution function at each level (kWh).
+    """
+    a, p = np.asarray(atoms_kwh, dtype=float), np.asarray(probs, dtype=float)
+    cdf = np.cumsum(p, axis=1)
+    cdf /= cdf[:, -1:]  # exactly 1 from the last atom of positive probability on: it reaches every level
+    lv = np.asarray(levels, dtype=float)
+    if lv.ndim != 1 or ((lv < 0) | (lv > 1)).any():
+        raise ValueError(f"quantile levels must be a list of numbers in [0, 1], got {levels!r}")
+    k = np.argmax((cdf[None, :, :] >= lv[:, None, None] - CDF_ATOL) & (p[None, :, :] > 0), axis=2)
+    return np.take_along_axis(a[None, :, :].repeat(lv.size, axis=0), k[:, :, None], axis=2)[:, :, 0]
+
+
+def zero_probability(atoms_kwh, probs) -> np.ndarray:
+    """Probability of no braking at each step of a discrete law, the mass of its zero atoms."""
+    return np.where(np.asarray(atoms_kwh) == 0.0, np.asarray(probs, dtype=float), 0.0).sum(axis=1)
