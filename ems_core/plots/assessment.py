@@ -13,7 +13,7 @@ import numpy as np
 import seaborn as sns
 
 from ems_core.assess import AssessmentResult
-from ems_core.plots._style import (BLUE, DARK_BLUE, hour_axis, hours_grid, integer_ticks, save, strategy_color,
+from ems_core.plots._style import (BLUE, DARK_BLUE, RED, hour_axis, hours_grid, integer_ticks, save, strategy_color,
                                     strategy_name)
 from ems_core.station import Station
 from ems_core.studies.assessment import (QUANTILES, most_different_scenario, savings_gap_pct, scenario_trajectories,
@@ -24,17 +24,27 @@ def plot_pm10_price_sweep(choice: dict, ax=None):
     """The λ sweep: SDPO's daily money cost against its mean PM10 at each λ, the PM10 target dotted.
 
     ``choice``: the ``pm10_price_choice.json`` record (:class:`ems_core.tuning.LambdaChoice`).
+    Values of λ whose points coincide (within a hundredth of each axis) share one label.
     """
     if ax is None:
         _, ax = plt.subplots(figsize=(6, 3.6))
-    sweep = choice["sweep"]
-    ax.plot([r["mean_pm10_ugm3"] for r in sweep], [r["money_eur"] for r in sweep], "o-")
-    for r in sweep:
-        ax.annotate(f"λ={r['pm10_price']:g}", (r["mean_pm10_ugm3"], r["money_eur"]), fontsize=7, xytext=(3, 3),
-                    textcoords="offset points")
-    ax.axvline(choice["target_mean_pm10_ugm3"], color="red", ls=":", label="target")
+    sweep = sorted(choice["sweep"], key=lambda r: r["pm10_price"])
+    x, y = np.array([r["mean_pm10_ugm3"] for r in sweep]), np.array([r["money_eur"] for r in sweep])
+    ax.plot(x, y, "o-", color=strategy_color("sdpo"), label=strategy_name("sdpo"))
+    cell = np.round(np.column_stack([(x - x.min()) / max(np.ptp(x), 1e-300), (y - y.min()) / max(np.ptp(y), 1e-300)])
+                    * 100)
+    groups: dict[tuple, list[int]] = {}
+    for i, key in enumerate(map(tuple, cell)):
+        groups.setdefault(key, []).append(i)
+    for idx in groups.values():
+        lams = [f"{sweep[i]['pm10_price']:g}" for i in idx]
+        ax.annotate("λ = " + (lams[0] if len(lams) == 1 else f"{lams[0]}–{lams[-1]}"), (x[idx[0]], y[idx[0]]),
+                    fontsize=7, xytext=(4, 4), textcoords="offset points")
+    ax.axvline(choice["target_mean_pm10_ugm3"], color=RED, ls=":", label="PM10 target")
     ax.set_xlabel("mean PM10 (µg/m³)")
     ax.set_ylabel("daily money cost (€)")
+    ax.set_title("SDPO at each PM10 price λ (€·m³/µg per step)")
+    ax.margins(0.12)
     ax.legend()
     return ax
 

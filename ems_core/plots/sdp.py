@@ -1,7 +1,7 @@
 """Figures of notebook 03: value-function slices and policy maps (paper §IV-B, §V-C).
 
-The policy maps are drawn with ``imshow`` on the grids' physical extent (SoC in kWh, PM10 in
-µg/m³), not with seaborn's ``heatmap``, whose axes are cell indices.
+The policy maps are drawn with ``imshow`` on the grids' physical extent (SoC in % of capacity,
+PM10 in µg/m³), not with seaborn's ``heatmap``, whose axes are cell indices.
 """
 
 from __future__ import annotations
@@ -16,6 +16,11 @@ from ems_core.sdp import SdpResult, policy_at
 from ems_core.studies.sdp_study import step_of_hour
 
 HOURS = (3.0, 8.0, 18.0)  # night, morning peak, evening
+
+
+def _soc_pct(soc_kwh, station):
+    """A state of charge in % of the station's capacity, as every figure shows it."""
+    return np.asarray(soc_kwh) / station.battery.capacity_kwh * 100.0
 
 
 def _w_index(result: SdpResult, w_kwh: float | None) -> int:
@@ -33,16 +38,17 @@ def plot_value_slices(result: SdpResult, station, hours=HOURS, w_kwh: float | No
     g = result.grids
     fig, axes = plt.subplots(2, len(hours), figsize=(4 * len(hours), 6.5), squeeze=False)
     l = _w_index(result, w_kwh)
+    soc_pct = _soc_pct(g.soc_kwh, station)
     for k, h in enumerate(hours):
         t = step_of_hour(station, h)
         V = result.values[t, l] - result.values[t, l].min()
         for j in np.linspace(0, g.pm10_ugm3.size - 1, 4).astype(int):
-            axes[0, k].plot(g.soc_kwh, V[j], label=f"c = {g.pm10_ugm3[j]:.0f} µg/m³")
+            axes[0, k].plot(soc_pct, V[j], label=f"c = {g.pm10_ugm3[j]:.0f} µg/m³")
         for i in np.linspace(0, g.soc_kwh.size - 1, 4).astype(int):
-            axes[1, k].plot(g.pm10_ugm3, V[:, i], label=f"s = {g.soc_kwh[i]:.0f} kWh")
+            axes[1, k].plot(g.pm10_ugm3, V[:, i], label=f"s = {soc_pct[i]:.0f} %")
         axes[0, k].set_title(f"{result.kind.upper()} at {h:g} h: min $V_t$ = {result.values[t, l].min():.1f} €"
                              + ("" if result.kind == "sdpo" else f", w = {g.w_kwh[l]:.2f} kWh"), fontsize=9)
-        axes[0, k].set_xlabel("state of charge (kWh)")
+        axes[0, k].set_xlabel("SoC (% of capacity)")
         axes[1, k].set_xlabel("PM10 (µg/m³)")
     axes[0, 0].set_ylabel("$V_t - \\min V_t$ (€)")
     axes[1, 0].set_ylabel("$V_t - \\min V_t$ (€)")
@@ -60,7 +66,8 @@ def plot_policy_maps(result: SdpResult, station, law, hours=HOURS, w_values_kwh=
     g = result.grids
     rows = [_w_index(result, w) for w in w_values_kwh]
     fig, axes = plt.subplots(2 * len(rows), len(hours), figsize=(4 * len(hours), 3.3 * 2 * len(rows)), squeeze=False)
-    ext = [g.soc_kwh[0], g.soc_kwh[-1], g.pm10_ugm3[0], g.pm10_ugm3[-1]]
+    soc_pct = _soc_pct(g.soc_kwh, station)
+    ext = [soc_pct[0], soc_pct[-1], g.pm10_ugm3[0], g.pm10_ugm3[-1]]
     for k, h in enumerate(hours):
         t = step_of_hour(station, h)
         ub, mode = policy_at(result, station, law, t)
@@ -73,7 +80,7 @@ def plot_policy_maps(result: SdpResult, station, law, hours=HOURS, w_values_kwh=
             im2 = a2.imshow(mode[l], origin="lower", aspect="auto", extent=ext, cmap="Greys", vmin=0, vmax=1)
             a2.set_title(f"ventilation (0 low, 1 high) at {h:g} h{wtxt}", fontsize=9)
             for a in (a1, a2):
-                a.set_xlabel("SoC (kWh)")
+                a.set_xlabel("SoC (% of capacity)")
                 a.set_ylabel("PM10 (µg/m³)")
             if k == len(hours) - 1:
                 fig.colorbar(im, ax=a1)
@@ -93,7 +100,7 @@ def plot_value_in_w(result: SdpResult, station, hours=HOURS):
         ax = axes[0, k]
         for s in np.linspace(g.soc_kwh[0], g.soc_kwh[-1], 4):
             v = result.value_at(t, np.full(g.w_kwh.size, s), np.full(g.w_kwh.size, c0), g.w_kwh)
-            ax.plot(g.w_kwh, v - v[0], marker=".", label=f"s = {s:.0f} kWh")
+            ax.plot(g.w_kwh, v - v[0], marker=".", label=f"s = {_soc_pct(s, station):.0f} %")
         ax.set_title(f"SDPA at {h:g} h, c = {c0:.0f} µg/m³", fontsize=9)
         ax.set_xlabel("last braking w (kWh)")
     axes[0, 0].set_ylabel("$V_t(s, c, w) - V_t(s, c, 0)$ (€)")
