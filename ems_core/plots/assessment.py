@@ -110,7 +110,12 @@ def plot_one_scenario(station: Station, res: AssessmentResult, index: int | None
         axes[-2].plot(h, tr.pm10_ugm3, lw=1.2, ls="--" if s == "reference" else "-", zorder=3 if s == "reference" else 2,
                       **{**kw, "label": f"{kw['label']} (daily mean {tr.mean_pm10_ugm3:.1f} µg/m³)"})
         axes[-1].plot(h, tr.pm10_ugm3 - ref.pm10_ugm3, lw=1.2, **kw)
-    axes[0].set_title(f"Assessment scenario {index}: airflow, PM10, and PM10 against the reference's")
+    title = f"Assessment scenario {index}: airflow, PM10, and PM10 against the reference's"
+    if len(strategies) >= 2 and all(s in trs for s in strategies[:2]):
+        a, b = (trs[s].mode for s in strategies[:2])
+        title += (f"\n{strategy_name(strategies[0])} and {strategy_name(strategies[1])} choose different airflows "
+                  f"at {int((a != b).sum())} of its {a.size} steps")
+    axes[0].set_title(title)
     axes[-2].set_ylabel("PM10 (µg/m³)")
     axes[-2].legend(fontsize=8)
     axes[-1].set_ylabel("PM10 − the\nreference's (µg/m³)")

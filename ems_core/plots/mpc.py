@@ -58,7 +58,7 @@ def plot_decisions(day, axes=None):
         axes[0].plot(t, tr.soc_kwh / capacity_kwh * 100, lw=1, **kw)
         axes[1].step(t[:-1], tr.battery_kw, where="post", lw=0.6, alpha=0.8, **kw)
         axes[2].step(t[:-1], tr.mode + 0.04 * names.index(name), where="post", lw=1, **kw)
-        axes[3].plot(t, tr.pm10_ugm3, lw=1, **kw)
+        axes[3].plot(t, tr.pm10_ugm3, lw=1, color=kw["color"])
     ref = day.trajectories["reference"]
     n = ref.pm10_ugm3.size
     axes[3].plot(hours_grid(n, 24.0 / (n - 1)), ref.pm10_ugm3, color=strategy_color("reference"), lw=1, ls="--",
@@ -68,7 +68,7 @@ def plot_decisions(day, axes=None):
     axes[1].set(ylabel="battery power $u^b$ (kW)")
     axes[2].set(ylabel="ventilation", yticks=[0, 1], yticklabels=["low", "high"])
     axes[3].set(ylabel="PM10 (µg/m³)")
-    axes[3].legend(ncol=4)
+    axes[3].legend()
     for ax in axes:
         ax.grid(alpha=0.3)
     hour_axis(axes[3])
