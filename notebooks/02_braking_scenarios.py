@@ -152,7 +152,9 @@ plots.save_conditional_means(held_out, laws.fit_log_ar1(fit_part), laws.fit_log_
 # k-means into $K$ atoms (the profile's `scenarios.n_atoms`). A step with zeros keeps an exact
 # atom at 0 with the zero share; the other atoms are the means of their clusters, so each
 # step's mean is preserved exactly: the cell measures how far each step's mean of the atoms is
-# from the sample mean.
+# from the sample mean. The figure shows each step's law by its quantiles (the bands hold the
+# central 50 % and 90 % of its probability) and, below, the share of the zero atom: the
+# probability of no braking at that step.
 
 # %%
 t0 = time.perf_counter()
