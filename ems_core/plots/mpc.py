@@ -8,7 +8,7 @@ import matplotlib.pyplot as plt
 import numpy as np
 import seaborn as sns
 
-from ems_core.plots._style import HOUR_LABEL, hour_axis, hours_grid, save, strategy_color, strategy_name
+from ems_core.plots._style import HOUR_LABEL, hour_axis, hours_grid, integer_ticks, save, strategy_color, strategy_name
 
 #: the MPC's per-solve time target (ms)
 SOLVE_TARGET_MS = 10.0
@@ -86,6 +86,7 @@ def plot_solver_timings(rows, ax=None):
                  bins=50, ax=ax)
     ax.get_legend().set_title(None)
     ax.set(ylabel="solves", title=f"One MPC day, {rows[0]['solves']} solves each")
+    integer_ticks(ax.yaxis)
     ax.axvline(SOLVE_TARGET_MS, color="k", ls=":", lw=1)
     return ax
 
