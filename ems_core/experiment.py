@@ -125,6 +125,7 @@ def run(
     meta = {"profile": profile.name, "n_assessment": sealed.n, "n_optimization": opt.n, "seed": profile.scenarios.seed,
             "pm10_price": choice.pm10_price, "caps": caps, "profile_settings": profile.describe(),
             "canonical": is_canonical(profile, user_station, strategies),
+            "paper_station": (user_station or default_station()).run_tag is None,
             **({"reference_added": True} if reference_added else {})}
     data = _write_report(station, res, choice, meta, figures, exports)
     return station, res, data
@@ -174,7 +175,8 @@ def _write_report(station: Station, res: assess.AssessmentResult, choice: Lambda
         outputs.write_table(out / "pm10_price_sweep", choice.sweep)
         outputs.write_json(out / "pm10_price_choice.json", choice.__dict__, profile=meta["profile"])
         data = report.write_all(station, res, out, meta, export_dir=export_dir,
-                                controls_label=paths.relative_to_project(exports / "controls.npz"))
+                                controls_label=paths.relative_to_project(exports / "controls.npz"),
+                                folder_label=paths.relative_to_project(figures))
     progress.note(f"report written to {paths.relative_to_project(figures)}")
     for w in data["fault_warnings"]:
         progress.note(f"WARNING, solver faults: {w}")

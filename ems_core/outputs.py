@@ -254,13 +254,70 @@ def read_json(path: str | Path) -> dict[str, Any]:
     return json.loads(path.read_text())
 
 
-def _fmt(v: Any, digits: int) -> str:
-    """Numbers for people: thousands without decimals, smaller values to ``digits`` significant digits."""
-    if isinstance(v, (bool, np.bool_)) or not isinstance(v, (float, int, np.floating, np.integer)):
-        return "" if v is None else str(v)
-    if abs(v) >= 10 ** digits:
-        return f"{v:,.0f}"
-    return f"{v:.{digits}g}"
+#: the unit a column name ends with (longest first), shown in brackets in its header
+_HEADER_UNITS = (
+    ("_eur_per_kwh", "€/kWh"), ("_kwh_per_day", "kWh/day"), ("_eur", "€"), ("_kwh", "kWh"), ("_kw", "kW"),
+    ("_ugm3", "µg/m³"), ("_ms", "ms"), ("_us", "µs"), ("_s", "s"), ("_mb", "MB"), ("_years", "years"),
+    ("_m3s", "m³/s"), ("_steps", "steps"), ("_h", "h"),
+)
+#: words of a column name as people write them
+_HEADER_WORDS = {"pm10": "PM10", "ci95": "95 % CI", "mpc": "MPC", "sdpo": "SDPO", "sdpa": "SDPA", "sdpl": "SDPL",
+                 "milp": "MILP", "npv": "NPV", "nrel": "NREL", "vs": "vs", "ub": "u^b"}
+#: headers that the rule of :func:`column_header` cannot make
+_HEADER_NAMES = {"pm10_price": "λ (€·m³/µg per step)", "pm10_price_eur_m3_per_ug": "λ (€·m³/µg per step)",
+                 "interval_95": "paired 95 % interval",
+                 "share_vs_lower": "share of the clairvoyant savings (against the bracket's lower bound)",
+                 "share_vs_plan": "share of the clairvoyant savings (against the bracket's plan)"}
+#: which way a saving or a gain counts, for every such column the project writes: Table I's savings are
+#: cost − reference cost (< 0 saves), most studies' are reference cost − cost (> 0 saves)
+SAVING_SIGNS = {
+    "money_savings_eur": "< 0 saves", "energy_savings_kwh": "< 0 saves", "money_saving_vs_reference_eur": "< 0 saves",
+    "saving_braking_eur": "> 0 saves", "saving_ventilation_eur": "> 0 saves", "saving_battery_shift_eur": "> 0 saves",
+    "bill_saving_eur": "> 0 saves", "operating_saving_eur": "> 0 saves", "money_saving_eur": "> 0 saves",
+    "daily_saving_eur": "> 0 saves", "storage_daily_saving_eur": "> 0 saves", "annual_storage_saving_eur": "> 0 saves",
+    "step_gain_eur": "> 0 saves",
+}
+
+
+def column_header(name: str) -> str:
+    """The header people read for a column ``name``: words, its unit in brackets, and a saving's sign.
+
+    ``money_savings_eur`` gives ``money savings (€, < 0 saves)``; a name that is not snake_case is kept.
+    """
+    if name in _HEADER_NAMES:
+        return _HEADER_NAMES[name]
+    if name != name.lower() or " " in name:
+        return name
+    suffix, unit = next(((s, u) for s, u in _HEADER_UNITS if name.endswith(s) and len(name) > len(s)), ("", None))
+    words = " ".join(_HEADER_WORDS.get(w, w) for w in name[: len(name) - len(suffix)].split("_"))
+    notes = [x for x in (unit, SAVING_SIGNS.get(name)) if x]
+    return f"{words} ({', '.join(notes)})" if notes else words
+
+
+def format_number(v: Any, digits: int = 3) -> str:
+    """A cell for people: floats to ``digits`` significant digits, integers whole, booleans yes/no, NaN empty.
+
+    Parameters
+    ----------
+    digits : int
+        At most this many significant digits in a float (3 or 4 for a table); 1,000 and above with
+        thousands separators.
+    """
+    if v is None:
+        return ""
+    if isinstance(v, (bool, np.bool_)):
+        return "yes" if v else "no"
+    if isinstance(v, (int, np.integer)):
+        return f"{int(v):,}"
+    if not isinstance(v, (float, np.floating)):
+        return str(v)
+    v = float(v)
+    if np.isnan(v):
+        return ""
+    if np.isinf(v) or v == 0:
+        return "∞" if v > 0 else "−∞" if v < 0 else "0"
+    x = float(f"{v:.{digits}g}")  # rounded to the digits asked
+    return f"{x:,.0f}" if abs(x) >= 1000 and x == round(x) else f"{x:.{digits}g}"
 
 
 def _columns(rows: Sequence[Mapping[str, Any]]) -> list[str]:
@@ -270,21 +327,64 @@ def _columns(rows: Sequence[Mapping[str, Any]]) -> list[str]:
     return list(dict.fromkeys(k for r in rows for k in r))
 
 
-def markdown_table(rows: Sequence[Mapping[str, Any]], columns: Sequence[str] | None = None, digits: int = 3) -> str:
-    """A Markdown table of ``rows``: numbers rounded for people, strings as they are, missing cells empty.
+def formatted_cells(rows: Sequence[Mapping[str, Any]], columns: Sequence[str] | None = None, digits: int = 3,
+                    headers: Mapping[str, str] | None = None) -> tuple[list[str], list[list[str]]]:
+    """The headers and the cells of a table as people read it: every table a reader sees goes through this.
+
+    Numbers by :func:`format_number`, headers by :func:`column_header` unless ``headers`` names them;
+    a column empty in every row is left out.
+
+    Returns
+    -------
+    (headers, cells) : tuple of list
+    """
+    columns = list(columns or _columns(rows))
+    cells = [[format_number(r.get(c), digits) for c in columns] for r in rows]
+    keep = [j for j in range(len(columns)) if any(row[j].strip() for row in cells)]
+    names = [(headers or {}).get(columns[j]) or column_header(columns[j]) for j in keep]
+    return names, [[row[j] for j in keep] for row in cells]
+
+
+def markdown_table(rows: Sequence[Mapping[str, Any]], columns: Sequence[str] | None = None, digits: int = 3,
+                   headers: Mapping[str, str] | None = None) -> str:
+    """A Markdown table of ``rows``, formatted by :func:`formatted_cells` (missing cells empty).
 
     Parameters
     ----------
     columns : sequence of str, optional
         Default every key, in the order of first appearance.
     digits : int
-        Significant digits below 10**digits; larger numbers without decimals.
+        Significant digits of a float.
+    headers : mapping, optional
+        A header for some columns, instead of :func:`column_header`'s.
     """
-    columns = list(columns or _columns(rows))
-    head = "| " + " | ".join(columns) + " |"
-    sep = "|" + "|".join("---" for _ in columns) + "|"
-    body = ["| " + " | ".join(_fmt(r.get(c, ""), digits) for c in columns) + " |" for r in rows]
+    names, cells = formatted_cells(rows, columns, digits, headers)
+    head = "| " + " | ".join(names) + " |"
+    sep = "|" + "|".join("---" for _ in names) + "|"
+    body = ["| " + " | ".join(row) + " |" for row in cells]
     return "\n".join([head, sep, *body]) + "\n"
+
+
+def display_table(table: Any, *, digits: int = 4, headers: Mapping[str, str] | None = None, index: str | None = None):
+    """A table as a notebook shows it: a pandas DataFrame of the cells of :func:`formatted_cells`.
+
+    Parameters
+    ----------
+    table : DataFrame, list of dict or dict of columns
+        A DataFrame's named index becomes the first column.
+    index : str, optional
+        The column shown as the index; default the first one. The CSV keeps the full precision.
+    """
+    import pandas as pd
+
+    df = table if isinstance(table, pd.DataFrame) else pd.DataFrame(table)
+    if not isinstance(df.index, pd.RangeIndex) or df.index.name is not None:
+        df = df.reset_index()
+    rows = [{k: (None if v is pd.NA else v) for k, v in r.items()} for r in df.to_dict("records")]
+    names, cells = formatted_cells(rows, [str(c) for c in df.columns], digits, headers)
+    out = pd.DataFrame(cells, columns=names)
+    first = column_header(index) if index is not None else names[0]
+    return out.set_index(first)
 
 
 def write_csv(path: str | Path, rows: Iterable[Mapping[str, Any] | Sequence[Any]], columns: Sequence[str] | None = None) -> Path:

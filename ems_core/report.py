@@ -91,47 +91,58 @@ def _results_row(res: AssessmentResult, s: str) -> dict:
     }
 
 
-def table_markdown(rows: list[dict], meta: dict) -> str:
-    """The paper-style Markdown table, ± one standard deviation, the paper's figures beside ours where it has them.
+#: Table I's headers, with their units and the sign of a saving
+TABLE_HEADERS = {
+    "offline": "offline time", "online": "online time (ms)", "money": "money savings (€/day, < 0 saves)",
+    "pm10": "mean PM10 (µg/m³)", "energy": "energy savings (kWh/day, < 0 saves)",
+    "switches": "switches/day (mean / max)", "battery": "battery throughput, kWh/day (cycles/day)",
+    "faults": "failed solves / fallback decisions / clips",
+    "paper": "paper: money (€) / PM10 (µg/m³) / energy (kWh)",
+}
+
+
+def table_markdown(rows: list[dict], meta: dict, folder: str = "figures") -> str:
+    """The paper-style Markdown table, ± one standard deviation, the paper's figures beside ours for its station.
 
     Parameters
     ----------
     rows : list of dict
         :func:`results_rows`.
     meta : dict
-        The run's profile, counts, seed and λ.
+        The run's profile, counts, seed and λ; ``paper_station`` False leaves the paper's column out.
+    folder : str
+        The run's folder, relative to the project, which the note points into.
     """
     inv = {v: k for k, v in LABELS.items()}
-    cells = [_table_cell(r, inv.get(r["strategy"], r["strategy"])) for r in rows]
-    return outputs.markdown_table(cells) + _table_note(rows, meta)
+    paper_station = meta.get("paper_station", True)
+    cells = [_table_cell(r, inv.get(r["strategy"], r["strategy"]), paper_station) for r in rows]
+    return outputs.markdown_table(cells, headers=TABLE_HEADERS) + _table_note(rows, meta, folder)
 
 
-def _table_cell(r: dict, key: str) -> dict:
+def _table_cell(r: dict, key: str, paper_station: bool) -> dict:
     """The table's row of one results row (strategy ``key``), formatted for people."""
-    p = PAPER_TABLE.get(key)
-    offline, online = r["offline_time"], f"{r['online_time_ms']:.3g}"
+    p = PAPER_TABLE.get(key) if paper_station else None
+    offline, online = r["offline_time"], outputs.format_number(r["online_time_ms"], 3)
     if key == "perfect_foresight":  # not a policy: a clairvoyant plan per scenario, its cost an upper bound
-        offline, online = "a clairvoyant plan per scenario (upper bound; figures/foresight_bracket.md)", "–"
+        offline, online = "a clairvoyant plan per scenario", "–"
     elif key == "reference":
         offline, online = "–", "–"
     return {
         "strategy": r["strategy"],
         "scenarios": f"{r['scenarios']:,}",
         "offline": offline,
-        "online (ms)": online,
-        "money savings (€)": f"{r['money_savings_eur']:.1f} ± {r['money_savings_std_eur']:.2f}",
-        "PM10 (µg/m³)": f"{r['pm10_mean_ugm3']:.1f} ± {r['pm10_std_ugm3']:.2f}",
-        "energy savings (kWh)": f"{r['energy_savings_kwh']:.0f} ± {r['energy_savings_std_kwh']:.1f}",
-        "switches/day (mean / max)": f"{r['switches_per_day_mean']:.1f} / {r['switches_per_day_max']:,}",
-        "battery kWh/day (cycles)": f"{r['throughput_kwh_per_day']:.0f} ({r['cycles_per_day']:.2f})",
-        "failed solves / fallback decisions / clips":
-            f"{r['failed_solves']:,} / {r['fallback_decisions']:,} / {r['clipped_decisions']:,}",
-        "paper: money / PM10 / energy":
-            f"{p['money'][0]} ± {p['money'][1]} / {p['pm10'][0]} / {p['energy'][0]} ± {p['energy'][1]}" if p else "",
+        "online": online,
+        "money": f"{r['money_savings_eur']:.1f} ± {r['money_savings_std_eur']:.2f}",
+        "pm10": f"{r['pm10_mean_ugm3']:.1f} ± {r['pm10_std_ugm3']:.2f}",
+        "energy": f"{r['energy_savings_kwh']:.0f} ± {r['energy_savings_std_kwh']:.1f}",
+        "switches": f"{r['switches_per_day_mean']:.1f} / {r['switches_per_day_max']:,}",
+        "battery": f"{r['throughput_kwh_per_day']:.0f} ({r['cycles_per_day']:.2f})",
+        "faults": f"{r['failed_solves']:,} / {r['fallback_decisions']:,} / {r['clipped_decisions']:,}",
+        "paper": f"{p['money'][0]} ± {p['money'][1]} / {p['pm10'][0]} / {p['energy'][0]} ± {p['energy'][1]}" if p else "",
     }
 
 
-def _table_note(rows: list[dict], meta: dict) -> str:
+def _table_note(rows: list[dict], meta: dict, folder: str) -> str:
     """The paragraphs under the table: the run, the conventions, and the charges of a station that has them."""
     note = (
         f"\nProfile `{meta['profile']}`: {meta['n_assessment']:,} assessment scenarios "
@@ -144,6 +155,9 @@ def _table_note(rows: list[dict], meta: dict) -> str:
         "out without a plan, the decisions then taken by the safe rule (battery idle, high airflow), and "
         "planned battery powers clipped into the feasible range.\n"
     )
+    if any(r["strategy"] == LABELS["perfect_foresight"] for r in rows):
+        note += ("\nPerfect foresight is not a policy: it plans each scenario knowing it whole, and its cost is an "
+                 f"upper bound of the clairvoyant optimum (the bracket: `{folder}/foresight_bracket.md`).\n")
     if meta.get("reference_added"):
         note += ("\nThe reference was not among the strategies asked for; it was added, since every saving "
                  "is measured against it.\n")
@@ -174,8 +188,10 @@ def win_counts(res: AssessmentResult, metrics: tuple[str, ...] = ("objective", "
 
 def _win_counts(res: AssessmentResult, names: list[str], metric: str) -> list[dict]:
     rows = []
-    for i, a in enumerate(names):
-        for b in names[i + 1 :]:
+    for i, first in enumerate(names):
+        for second in names[i + 1 :]:
+            # a pair the paper counted is put its way round ("SDPA outperforms MPC"), so that its count stands beside ours
+            a, b = (second, first) if (second, first) in PAPER_WINS else (first, second)
             xa, xb = paired(res, a, b, metric)
             d = xa - xb
             mean, lo, hi = paired_t_interval(d)
@@ -195,6 +211,46 @@ def _win_counts(res: AssessmentResult, names: list[str], metric: str) -> list[di
                 }
             )
     return rows
+
+
+#: what a win-count matrix compares, by the metric of :func:`win_counts`
+WIN_METRICS = {"cost_eur": "daily money (€)", "objective": "daily criterion, money + λ·PM10 (€)"}
+
+
+def win_matrix(wins: list[dict], metric: str = "cost_eur") -> list[dict]:
+    """The win counts of one metric as a strategy × strategy matrix, a row per strategy.
+
+    A cell holds the scenarios on which the row's strategy costs strictly less than the column's,
+    and the paired mean difference row − column (€) in brackets; the diagonal is "–".
+    """
+    pairs = [w for w in wins if w["metric"] == metric]
+    names = list(dict.fromkeys(n for w in pairs for n in (w["a"], w["b"])))
+    cell = {(n, n): "–" for n in names}
+    for w in pairs:
+        mean = outputs.format_number(w["mean_a_minus_b_eur"], 3)
+        back = outputs.format_number(-w["mean_a_minus_b_eur"], 3)
+        cell[w["a"], w["b"]] = f"{w['a_wins']:,} ({mean} €)"
+        cell[w["b"], w["a"]] = f"{w['b_wins']:,} ({back} €)"
+    return [{"strategy": a, **{b: cell.get((a, b), "") for b in names}} for a in names]
+
+
+def win_counts_markdown(wins: list[dict], folder: str = "figures", paper_station: bool = True) -> str:
+    """The win counts as people read them: one matrix per metric, the paper's counts, the CSV named."""
+    n = sorted({w["scenarios"] for w in wins})
+    on = f"{n[0]:,}" if len(n) == 1 else f"{n[0]:,} to {n[-1]:,}"
+    parts = [f"Scenarios (of {on}) on which the row's strategy costs strictly less than the column's, and in "
+             "brackets the paired mean difference row − column (€ a day, < 0: the row is cheaper)."]
+    for metric, what in WIN_METRICS.items():
+        rows = win_matrix(wins, metric)
+        if rows:
+            parts += [f"\n**{what}**\n", outputs.markdown_table(rows)]
+    if paper_station:
+        paper_rows = [w for w in wins if w["metric"] == "cost_eur" and w["paper_a_wins_of_10000"] != ""]
+        if paper_rows:
+            parts.append("The paper, on the money of " + f"{paper.N_ASSESSMENT:,} scenarios: " + "; ".join(
+                f"{w['a']} cheaper than {w['b']} on {w['paper_a_wins_of_10000']:,}" for w in paper_rows) + ".\n")
+    parts.append(f"Every pair with its paired 95 % Student interval, at full precision: `{folder}/win_counts.csv`.\n")
+    return "\n".join(parts)
 
 
 def paired_t_interval(d: np.ndarray) -> tuple[float, float, float]:
@@ -356,7 +412,7 @@ def fault_warnings(rows: list[dict]) -> list[str]:
 
 
 def write_all(station: Station, res: AssessmentResult, out_dir: Path, meta: dict, export_dir: Path | None = None,
-              controls_label: str | None = None) -> dict:
+              controls_label: str | None = None, folder_label: str | None = None) -> dict:
     """Write the report: results, win counts, claims, the clairvoyant share, per-scenario metrics, controls, the station.
 
     Parameters
@@ -367,6 +423,8 @@ def write_all(station: Station, res: AssessmentResult, out_dir: Path, meta: dict
         Where ``controls.npz`` goes; default ``out_dir``.
     controls_label : str, optional
         How results.json names the controls file; default its path relative to the project.
+    folder_label : str, optional
+        How the tables name their own folder; default ``out_dir`` relative to the project.
 
     Returns
     -------
@@ -377,7 +435,8 @@ def write_all(station: Station, res: AssessmentResult, out_dir: Path, meta: dict
     rows = results_rows(res)
     wins = win_counts(res)
     share = foresight_share(res)
-    bracket, claims = _write_tables(res, out_dir, meta, rows, wins, share)
+    folder = folder_label or paths.relative_to_project(out_dir)
+    bracket, claims = _write_tables(res, out_dir, meta, rows, wins, share, folder)
     station.to_toml(out_dir / "station_used.toml")
     export_dir = Path(export_dir or out_dir)
     _write_controls(res, export_dir)
@@ -397,10 +456,10 @@ def write_all(station: Station, res: AssessmentResult, out_dir: Path, meta: dict
 
 
 def _write_tables(res: AssessmentResult, out_dir: Path, meta: dict, rows: list[dict], wins: list[dict],
-                  share: list[dict]) -> tuple[list[dict], list[dict]]:
+                  share: list[dict], folder: str) -> tuple[list[dict], list[dict]]:
     """The report's tables and the per-scenario metrics; returns the bracket's and the claims' rows."""
     outputs.write_table(out_dir / "results_table", rows)
-    outputs.write_text(out_dir / "results.md", table_markdown(rows, meta))
+    outputs.write_text(out_dir / "results.md", table_markdown(rows, meta, folder))
     outputs.write_table(out_dir / "assessment_times", assessment_times(res))
     bracket = foresight_bracket_rows(res)
     if bracket:
@@ -409,7 +468,8 @@ def _write_tables(res: AssessmentResult, out_dir: Path, meta: dict, rows: list[d
     if claims:
         outputs.write_table(out_dir / "claims", claims)
     if wins:
-        outputs.write_table(out_dir / "win_counts", wins)
+        outputs.write_table(out_dir / "win_counts", wins,
+                            markdown=win_counts_markdown(wins, folder, meta.get("paper_station", True)))
     if share:
         outputs.write_table(out_dir / "foresight_share", share)
     # per-scenario metrics, long format, gzipped; 9 significant digits (cents of a € and

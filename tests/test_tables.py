@@ -7,6 +7,7 @@ from __future__ import annotations
 import csv
 import gzip
 import json
+import re
 
 import numpy as np
 import pytest
@@ -35,7 +36,7 @@ def test_markdown_rounds_to_the_digits_asked_and_writes_thousands_whole(tmp_path
     assert lines[:2] == ["Two rows.", ""]
     assert lines[2] == "| name | x | n | extra |" and lines[3] == "|---|---|---|---|"
     assert lines[4] == "| a | 0.33 | 12,345 |  |"
-    assert lines[5] == "| b | 2.5e-07 |  | True |"
+    assert lines[5] == "| b | 2.5e-07 |  | yes |"
 
 
 def test_columns_choose_and_order_what_is_written(tmp_path):
@@ -68,21 +69,102 @@ def test_sections_share_one_csv_and_one_markdown_file(tmp_path):
     assert json.loads(md.split("```json\n")[1].split("```")[0]) == {"seed": 7}
 
 
+ROW = {"strategy": "SDPA", "scenarios": 1200, "offline_time": "3.0 s", "online_time_ms": 0.0123,
+       "money_savings_eur": -74.04, "money_savings_std_eur": 4.871, "pm10_mean_ugm3": 106.2, "pm10_std_ugm3": 0.113,
+       "energy_savings_kwh": -1049.6, "energy_savings_std_kwh": 69.83, "failed_solves": 0, "fallback_decisions": 2,
+       "clipped_decisions": 1, "switches_per_day_mean": 4.94, "switches_per_day_max": 11,
+       "throughput_kwh_per_day": 131.6, "cycles_per_day": 1.1749, "switch_cost_eur": 0.0, "wear_cost_eur": 0.0}
+META = {"profile": "quick", "n_assessment": 1200, "seed": 1, "pm10_price": 0.002}
+
+
 def test_the_results_table_is_one_markdown_table_with_the_papers_figures():
-    row = {"strategy": "SDPA", "scenarios": 1200, "offline_time": "3.0 s", "online_time_ms": 0.0123,
-           "money_savings_eur": -74.04, "money_savings_std_eur": 4.871, "pm10_mean_ugm3": 106.2, "pm10_std_ugm3": 0.113,
-           "energy_savings_kwh": -1049.6, "energy_savings_std_kwh": 69.83, "failed_solves": 0, "fallback_decisions": 2,
-           "clipped_decisions": 1, "switches_per_day_mean": 4.94, "switches_per_day_max": 11,
-           "throughput_kwh_per_day": 131.6, "cycles_per_day": 1.1749, "switch_cost_eur": 0.0, "wear_cost_eur": 0.0}
-    meta = {"profile": "quick", "n_assessment": 1200, "seed": 1, "pm10_price": 0.002}
-    md = report.table_markdown([row], meta)
+    md = report.table_markdown([ROW], META)
     lines = md.splitlines()
-    assert lines[0].startswith("| strategy | scenarios | offline | online (ms) | money savings (€) |")
+    assert lines[0].startswith("| strategy | scenarios | offline time | online time (ms) | money savings (€/day, < 0 saves) |")
     assert lines[1] == "|" + "|".join(["---"] * 11) + "|"
     p = report.PAPER_TABLE["sdpa"]
     assert lines[2] == (f"| SDPA | 1,200 | 3.0 s | 0.0123 | -74.0 ± 4.87 | 106.2 ± 0.11 | -1050 ± 69.8 | 4.9 / 11 | 132 (1.17) | 0 / 2 / 1 | "
                         f"{p['money'][0]} ± {p['money'][1]} / {p['pm10'][0]} / {p['energy'][0]} ± {p['energy'][1]} |")
     assert "1,200 assessment scenarios" in md
     assert "charges switches" not in md  # the paper's model: no operating charges to report
-    charged = report.table_markdown([row | {"switch_cost_eur": 0.012, "wear_cost_eur": 1.5}], meta)
+    charged = report.table_markdown([ROW | {"switch_cost_eur": 0.012, "wear_cost_eur": 1.5}], META)
     assert "SDPA 0.01 € switching, 1.50 € wear" in charged
+
+
+def test_another_station_has_no_paper_column_and_its_links_point_into_its_folder():
+    folder = "build/quick/small-1234abcd/figures"
+    rows = [ROW, ROW | {"strategy": report.LABELS["perfect_foresight"]}]
+    md = report.table_markdown(rows, META | {"paper_station": False}, folder)
+    head = md.splitlines()[0]
+    assert "paper" not in head and head.count("|") == 11  # ten columns: the paper's is gone
+    assert f"`{folder}/foresight_bracket.md`" in md and "figures/foresight_bracket.md`" not in md.replace(folder, "")
+    assert "paper: money" in report.table_markdown(rows, META, folder).splitlines()[0]
+
+
+_NUMBER = re.compile(r"[-+−]?\d[\d,]*(?:\.\d+)?(?:e[-+]\d+)?")
+
+
+def significant_digits(token: str) -> int:
+    """The significant digits a number as written shows (the trailing zeros of a whole number are not)."""
+    mantissa = token.lstrip("+-−").split("e")[0].replace(",", "")
+    digits = mantissa.replace(".", "").lstrip("0")
+    return len(digits if "." in mantissa else digits.rstrip("0")) or 1
+
+
+def assert_readable(header: list[str], cells: list[list[str]], whole: set[str] = frozenset()) -> None:
+    """No empty column, and no number of more than four significant digits outside the ``whole`` (count) columns."""
+    for j, name in enumerate(header):
+        assert any(row[j].strip() for row in cells), f"column {name!r} is empty"
+        if name in whole:
+            continue
+        for row in cells:
+            for token in _NUMBER.findall(row[j]):
+                assert significant_digits(token) <= 4, f"{token!r} in column {name!r}"
+
+
+def _markdown_cells(md: str) -> tuple[list[str], list[list[str]]]:
+    lines = [ln for ln in md.splitlines() if ln.startswith("|")]
+    split = [[c.strip() for c in ln.strip()[1:-1].split("|")] for ln in lines]
+    return split[0], split[2:]
+
+
+def test_the_digit_counter_counts_what_a_reader_sees():
+    assert [significant_digits(t) for t in ("66.19", "0.000262", "12,350", "-1050", "2.5e-07", "1.0", "0")] == [4, 3, 4, 3, 2, 2, 1]
+
+
+def test_every_formatted_table_has_no_empty_column_and_no_long_float():
+    rng = np.random.default_rng(20)  # floats of every magnitude and sign, a column of NaN, another of None
+    rows = [{"name": f"r{i}", "x_eur": float(x), "y_kwh": float(y), "paper": np.nan, "note": None, "n": int(n)}
+            for i, (x, y, n) in enumerate(zip(rng.normal(0, 1, 40) * 10.0 ** rng.integers(-6, 7, 40),
+                                               rng.lognormal(0, 5, 40), rng.integers(0, 10**6, 40)))]
+    md_header, md_cells = _markdown_cells(outputs.markdown_table(rows, digits=4))
+    assert md_header == ["name", "x (€)", "y (kWh)", "n"]  # units in the headers, the empty columns gone
+    assert_readable(md_header, md_cells, whole={"n"})
+    shown = outputs.display_table(rows)
+    assert list(shown.columns) == ["x (€)", "y (kWh)", "n"] and shown.index.name == "name"
+    assert_readable(list(shown.columns), shown.to_numpy().tolist(), whole={"n"})
+    table = report.table_markdown([ROW, ROW | {"strategy": "MPC"}], META | {"paper_station": False})
+    assert_readable(*_markdown_cells(table), whole={"scenarios", "failed solves / fallback decisions / clips"})
+
+
+def test_a_saving_says_which_way_it_counts():
+    assert outputs.column_header("money_savings_eur") == "money savings (€, < 0 saves)"  # Table I: cost − reference
+    assert outputs.column_header("bill_saving_eur") == "bill saving (€, > 0 saves)"  # the studies: reference − cost
+    assert outputs.column_header("mean_pm10_ugm3") == "mean PM10 (µg/m³)"
+
+
+def test_the_win_counts_fold_into_a_matrix_with_the_papers_counts():
+    wins = [{"metric": m, "a": a, "b": b, "scenarios": 10, "a_wins": aw, "b_wins": 10 - aw, "ties": 0,
+             "mean_a_minus_b_eur": d, "ci95_low_eur": d - 1, "ci95_high_eur": d + 1, "paper_a_wins_of_10000": p}
+            for m in ("objective", "cost_eur")
+            for a, b, aw, d, p in (("SDPA", "MPC", 9, -1.16543, 9967), ("SDPA", "SDPO", 4, 0.0067, 8221),
+                                   ("SDPO", "MPC", 10, -1.2, 10000))]
+    matrix = report.win_matrix(wins, "cost_eur")
+    by = {r["strategy"]: r for r in matrix}
+    assert by["SDPA"]["MPC"] == "9 (-1.17 €)" and by["MPC"]["SDPA"] == "1 (1.17 €)" and by["MPC"]["MPC"] == "–"
+    md = report.win_counts_markdown(wins, "build/x/figures")
+    assert md.count("| strategy |") == 2 and "`build/x/figures/win_counts.csv`" in md
+    assert "SDPA cheaper than MPC on 9,967" in md
+    assert "9,967" not in report.win_counts_markdown(wins, "build/x/figures", paper_station=False)
+    for table in md.split("**")[2::2]:
+        assert_readable(*_markdown_cells(table))
