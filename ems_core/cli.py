@@ -546,6 +546,8 @@ def station_command(args) -> int:
     print(result.summary())
     for problem in result.problems:
         print(f"  - {problem.message}")
+    for warning in result.warnings:
+        print(f"  warning: {warning}")
     return 0 if result.ok else 1
 
 

@@ -220,6 +220,31 @@ def test_station_check_prints_a_summary_or_every_problem(tmp_path, capsys):
         assert sum(f in ln for ln in lines[1:]) >= 1, (f, lines)
 
 
+def test_station_check_warns_when_the_soc_window_no_longer_is_the_share_its_comment_says(tmp_path, capsys):
+    path = tmp_path / "mine.toml"
+    assert main(["station", "new", str(path)]) == 0
+    text = path.read_text(encoding="utf-8")
+    path.write_text(text.replace("\n# capacity_kwh = 80.0\n", "\ncapacity_kwh = 200.0\n"), encoding="utf-8")
+    capsys.readouterr()
+    assert main(["station", "check", str(path)]) == 0  # valid: the kWh values are what the model reads
+    out = capsys.readouterr().out.splitlines()
+    assert "valid station" in out[0] and len(out) == 3, out
+    assert "soc_min_kwh = 24 kWh is 12 % of battery.capacity_kwh = 200 kWh, not the 30 %" in out[1]
+    assert "set soc_min_kwh = 60, and initial_soc_kwh = 60" in out[1] and "set soc_max_kwh = 180" in out[2]
+    fixed = path.read_text(encoding="utf-8").replace("# soc_min_kwh = 24.0", "soc_min_kwh = 60.0") \
+        .replace("# soc_max_kwh = 72.0", "soc_max_kwh = 180.0").replace("# initial_soc_kwh = 24.0", "initial_soc_kwh = 60.0")
+    path.write_text(fixed, encoding="utf-8")
+    assert main(["station", "check", str(path)]) == 0 and len(capsys.readouterr().out.splitlines()) == 1
+    # a window chosen on purpose, its share in its own comment (as the example's 20 %), is not warned about
+    path.write_text(fixed.replace("soc_min_kwh = 60.0", "soc_min_kwh = 40.0  # 20 % of capacity")
+                    .replace("initial_soc_kwh = 60.0", "initial_soc_kwh = 40.0"), encoding="utf-8")
+    assert station_file.check_file(path).warnings == ()
+    assert station_file.check_file(EXAMPLE).warnings == ()
+    assert station_file.stated_capacity_shares("") == {"soc_min_kwh": 0.3, "soc_max_kwh": 0.9}  # the shipped comments
+    b = default_station().battery  # which state the shipped station's own shares
+    assert (b.soc_min_kwh / b.capacity_kwh, b.soc_max_kwh / b.capacity_kwh) == (0.3, 0.9)
+
+
 def test_station_check_reports_an_unreadable_file_as_one_problem(tmp_path, capsys):
     bad = tmp_path / "bad.toml"
     bad.write_text('extends = "default"\n[battery]\ncapacity_mwh = 1.0\n')

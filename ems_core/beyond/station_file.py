@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import ast
 import io
+import re
 import tokenize
 from dataclasses import dataclass
 from pathlib import Path
@@ -189,13 +190,53 @@ def write_template(path: str | Path, *, force: bool = False, complete: bool = Fa
     return outputs.write_text(path, template_text(path.name, complete=complete))  # whole, or the old file kept
 
 
+#: a SoC field's comment that gives its share of the capacity, as the shipped ones do: "(30 % of capacity)"
+_SHARE_COMMENT = re.compile(r"(\d+(?:\.\d+)?)\s*%\s*of\s+(?:the\s+)?capacity")
+_SHARE_FIELDS = ("soc_min_kwh", "soc_max_kwh", "initial_soc_kwh")
+_SHARE_LINE = re.compile(rf"^\s*({'|'.join(_SHARE_FIELDS)})\s*=[^#\n]*#([^\n]*)$", re.M)
+#: a value further than this from the share its comment states (a share of the capacity) is warned about:
+#: comments give whole percents
+SHARE_TOLERANCE = 0.005
+
+
+def stated_capacity_shares(text: str) -> dict[str, float]:
+    """The share of the capacity that each SoC field's comment states, in a station file's ``text``.
+
+    A comment on the line that sets a field speaks for it, else the shipped station's comment
+    (the one the template writes above the field); a field whose comment states no share is left out.
+    """
+    comments = {m[1]: m[2] for m in _SHARE_LINE.finditer(text)}
+    shipped = field_comments()
+    shares = {}
+    for name in _SHARE_FIELDS:
+        share = _SHARE_COMMENT.search(comments.get(name, shipped[f"battery.{name}"]))
+        if share:
+            shares[name] = float(share[1]) / 100
+    return shares
+
+
+def capacity_share_warnings(s: Station, text: str) -> list[str]:
+    """A sentence for each SoC value that is no longer the share of the capacity its comment states."""
+    b, out = s.battery, []
+    for name, share in stated_capacity_shares(text).items():
+        value = getattr(b, name)
+        if abs(value / b.capacity_kwh - share) > SHARE_TOLERANCE:
+            out.append(f"battery.{name} = {value:g} kWh is {100 * value / b.capacity_kwh:.3g} % of battery.capacity_kwh = "
+                       f"{b.capacity_kwh:g} kWh, not the {100 * share:g} % its comment says: SoC values are kWh and do not "
+                       f"follow the capacity; for {100 * share:g} % set {name} = {share * b.capacity_kwh:g}"
+                       + (f", and initial_soc_kwh = {share * b.capacity_kwh:g} to start at the floor"
+                          if name == "soc_min_kwh" and b.initial_soc_kwh == b.soc_min_kwh else ""))
+    return out
+
+
 @dataclass(frozen=True)
 class CheckResult:
-    """What :func:`check_file` found: the station (None if unreadable) and every problem."""
+    """What :func:`check_file` found: the station (None if unreadable), every problem, and warnings."""
 
     path: Path
     station: Station | None
     problems: tuple[StationProblem, ...]
+    warnings: tuple[str, ...] = ()  # a valid station whose values no longer say what their comments say
 
     @property
     def ok(self) -> bool:
@@ -230,4 +271,5 @@ def check_file(path: str | Path) -> CheckResult:
         if e.problems:
             return CheckResult(path, None, e.problems)
         return CheckResult(path, None, (StationProblem(("file",), str(e)),))
-    return CheckResult(path, st, tuple(station_mod.problems(st, optimizers=True)))
+    warnings = tuple(capacity_share_warnings(st, path.read_text(encoding="utf-8")))
+    return CheckResult(path, st, tuple(station_mod.problems(st, optimizers=True)), warnings)
