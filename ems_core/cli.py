@@ -579,8 +579,10 @@ def scenarios_import_command(args) -> int:
 
 def policy_export_command(args) -> int:
     """``policy export``: a profile's SDPO or SDPA as a policy file (:mod:`ems_core.beyond.policy_file`); the exit status."""
+    from ems_core import progress
     from ems_core.beyond import policy_file
     from ems_core.outputs import OutputError, check_writable
+    from ems_core.profiles import get_profile
     from ems_core.scenarios import ScenarioFileError, ScenarioSet
     from ems_core.station import StationError, load_station
 
@@ -596,6 +598,7 @@ def policy_export_command(args) -> int:
             f = args.scenarios / "optimization.npz" if args.scenarios.is_dir() else args.scenarios
             opt = ScenarioSet.load(f, role="optimization")
         lam = args.pm10_price if args.pm10_price in ("tuned", "station") else float(args.pm10_price)
+        progress.note(export_cost(args.strategy, get_profile(args.profile), st))
         path = policy_file.export_for_station(args.strategy, st, args.profile, args.out, pm10_price=lam, opt_set=opt,
                                               force=args.force)
     except (StationError, FileNotFoundError, FileExistsError, ScenarioFileError, ValueError) as e:
@@ -605,6 +608,35 @@ def policy_export_command(args) -> int:
         return write_failed(e, "any policy file that was there is unchanged; what was solved is cached: rerun to resume")
     print(f"wrote {path} ({args.strategy.upper()}, {args.profile} profile; docs/policy-format.md describes the file)")
     return 0
+
+
+def export_cost(strategy: str, profile, station) -> str:
+    """What ``policy export`` will cost, from the grid sizes: the file, the memory of its values, the solve's time.
+
+    The time scales the SDP benchmark's (figures/sdp_benchmark.json), when it is there, by the Bellman
+    work T · n_soc · n_pm10 · n_w · n_ub · K of each grid.
+    """
+    import json
+
+    g, T = profile.sdp, station.n_steps
+    n_w = g.n_w if strategy == "sdpa" else 1
+    mb = (T + 1) * n_w * g.n_pm10 * g.n_soc * 8 / 1e6
+    size = f"{mb / 1e3:.3g} GB" if mb >= 1e3 else f"{mb:.3g} MB"
+    text = (f"policy export: {strategy.upper()} on the {profile.name} grid ({g.n_soc} SoC × {g.n_pm10} PM10"
+            f"{f' × {n_w} w' if n_w > 1 else ''} points, {T + 1} steps) writes a {size} file and holds at least as "
+            "much in memory")
+    try:
+        bench = json.loads((paths.PROJECT_DIR / "figures" / "sdp_benchmark.json").read_text())
+        row = next(r for r in bench["offline"] if r["method"] == strategy.upper())
+        grid = bench["grid"]
+        work = T * g.n_soc * g.n_pm10 * n_w * g.n_ub * profile.scenarios.n_atoms
+        bench_work = bench["T"] * grid["n_soc"] * grid["n_pm10"] * max(row["n_w"], 1) * grid["n_ub"] * bench["n_atoms_mu_of"]
+        solve_s = row["offline_2threads_s"] * work / bench_work
+    except (OSError, ValueError, KeyError, TypeError, StopIteration):
+        return text + "; a first run also generates the profile's scenarios and tunes λ (both cached)"
+    return (text + f"; its solve takes about {solve_s:.2g} s unless cached (figures/sdp_benchmark.json's "
+            f"{row['offline_2threads_s']:.3g} s on the {bench['profile']} grid, scaled by the grid), after the "
+            "profile's scenarios and λ, which a first run generates and tunes (both cached)")
 
 
 def decide_command(args) -> int:
@@ -725,7 +757,8 @@ def _add_file_commands(sub) -> None:
     po_exp = po_sub.add_parser("export", help="solve (or read from the cache) a profile's SDPO or SDPA and write it to --out")
     po_exp.add_argument("--strategy", choices=["sdpo", "sdpa"], required=True)
     po_exp.add_argument("--station", type=Path, default=paths.DEFAULT_STATION_TOML, help="station file (default: the shipped one)")
-    po_exp.add_argument("--profile", choices=["quick", "paper"], default="paper", help="grids and scenario counts (default paper)")
+    po_exp.add_argument("--profile", choices=["quick", "paper"], default="quick",
+                        help="grids and scenario counts (default quick, as assess; the cost is printed before the solve)")
     po_exp.add_argument("--pm10-price", default="tuned", metavar="tuned|station|VALUE",
                         help="λ: tuned by the assessment's rule (default), the station's own, or a value (€·m³/µg per step)")
     po_exp.add_argument("--scenarios", type=Path, default=None,

@@ -238,14 +238,17 @@ def test_decide_command_prints_json(exported, capsys, tmp_path):
 
 
 @pytest.mark.slow
-def test_policy_export_command_on_the_quick_profile(tmp_path, capsys):
+def test_policy_export_command_on_the_quick_profile(tmp_path, capfd):
     """The command end to end: the quick profile's SDPO with the station's λ (no λ sweep), then decide."""
     out = tmp_path / "sdpo.npz"
-    args = ["policy", "export", "--strategy", "sdpo", "--profile", "quick", "--pm10-price", "station", "--out", str(out)]
+    args = ["policy", "export", "--strategy", "sdpo", "--pm10-price", "station", "--out", str(out)]  # quick by default
     assert main(args) == 0
-    assert "wrote" in capsys.readouterr().out
+    printed = capfd.readouterr()
+    assert "wrote" in printed.out
+    with np.load(out) as f:  # the cost said before the solve names the size of the values it wrote
+        assert f"writes a {f['values'].nbytes / 1e6:.3g} MB file" in printed.err
     assert main(args) == 1
-    assert "--force" in capsys.readouterr().err
+    assert "--force" in capfd.readouterr().err
     loaded = policy_file.load_policy(out, station=default_station())
     assert loaded.header["built_from"]["profile"] == "quick"
     assert loaded.header["grids"]["n_soc"] == 21
@@ -268,3 +271,24 @@ def test_policy_export_from_imported_traces(tmp_path, capsys):
     assert rec["optimization_set"]["generator_rule"] == "measured braking traces (ems_core.beyond.traces)"
     assert rec["pm10_price_rule"] == "set by the user" and loaded.header["pm10_price_eur_m3_per_ug"] == 2e-4
     assert loaded.header["law"]["n_scenarios"] == rec["optimization_set"]["n"] == SIZES.n_optimization // 2
+
+
+def test_an_export_says_what_it_costs_from_the_grid_sizes(tmp_path, monkeypatch):
+    from ems_core.cli import export_cost
+    from ems_core.profiles import get_profile
+
+    st, paper, quick = default_station(), get_profile("paper"), get_profile("quick")
+    T = st.n_steps
+    said = export_cost("sdpa", paper, st)
+    assert f"writes a {(T + 1) * 30 * 81 * 101 * 8 / 1e9:.3g} GB file" in said  # (T+1) × n_w × n_pm10 × n_soc float64
+    # the solve's time: a benchmark's, scaled by T · n_soc · n_pm10 · n_w · n_ub · K
+    (tmp_path / "figures").mkdir()
+    bench = {"profile": "paper", "T": 720, "n_atoms_mu_of": 20, "grid": {"n_soc": 101, "n_pm10": 81, "n_ub": 41},
+             "offline": [{"method": "SDPA", "n_w": 30, "offline_2threads_s": 100.0}]}
+    (tmp_path / "figures" / "sdp_benchmark.json").write_text(json.dumps(bench))
+    monkeypatch.setattr(paths, "PROJECT_DIR", tmp_path)
+    g, K = quick.sdp, quick.scenarios.n_atoms
+    expected = 100.0 * (T * g.n_soc * g.n_pm10 * g.n_w * g.n_ub * K) / (720 * 101 * 81 * 30 * 41 * 20)
+    assert f"its solve takes about {expected:.2g} s" in export_cost("sdpa", quick, st)
+    (tmp_path / "figures" / "sdp_benchmark.json").unlink()
+    assert "its solve takes" not in export_cost("sdpa", quick, st)  # no benchmark, no time claimed
