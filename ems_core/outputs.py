@@ -265,7 +265,8 @@ _HEADER_WORDS = {"pm10": "PM10", "ci95": "95 % CI", "mpc": "MPC", "sdpo": "SDPO"
                  "milp": "MILP", "npv": "NPV", "nrel": "NREL", "vs": "vs", "ub": "u^b"}
 #: headers that the rule of :func:`column_header` cannot make
 _HEADER_NAMES = {"pm10_price": "λ (€·m³/µg per step)", "pm10_price_eur_m3_per_ug": "λ (€·m³/µg per step)",
-                 "interval_95": "paired 95 % interval",
+                 "interval_95": "paired 95 % interval", "objective": "criterion (€)", "objective_eur": "criterion (€)",
+                 "discomfort": "λ·Σc (€)",
                  "share_vs_lower": "share of the clairvoyant savings (against the bracket's lower bound)",
                  "share_vs_plan": "share of the clairvoyant savings (against the bracket's plan)"}
 #: which way a saving or a gain counts, for every such column the project writes: Table I's savings are

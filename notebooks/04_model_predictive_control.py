@@ -44,7 +44,7 @@ station = None  # papermill: a station TOML file; None: the shipped station
 # %%
 import pandas as pd
 
-from ems_core import experiment, paper, paths, policies, scenarios
+from ems_core import experiment, outputs, paper, paths, policies, report, scenarios
 from ems_core.mpc import build_mpc_policy, default_forecaster, milp
 from ems_core.mpc.enumdp import EnumDpSolver
 from ems_core.plots import mpc as plots
@@ -61,7 +61,8 @@ settings = prof.mpc
 forecaster = default_forecaster(tuned, prof)  # the log-AR(1), fitted on the optimization set
 _, sealed = scenarios.load_or_make_sets(tuned, prof)
 w = sealed.braking_kwh[0]  # the day: assessment scenario #0
-pd.Series(vars(settings))
+NAMES = {**report.LABELS, "perfect_foresight_lower_bound": "Clairvoyant lower bound"}  # strategies as tables name them
+outputs.display_table({"setting": list(vars(settings)), "value": list(vars(settings).values())})
 
 # %% [markdown]
 # ## One horizon
@@ -87,8 +88,7 @@ print(f"t0 = {t0}: {horizon.h} steps, {horizon.n_blocks} ventilation blocks, {2 
 # %% tags=["nbval-check-output"]
 plans = {"cbc": milp.solve_pulp(horizon, "cbc", time_limit_s=settings.time_limit_s, mip_gap=settings.mip_gap),
          "enum-dp": EnumDpSolver().solve(horizon)}
-agreement = pd.DataFrame(mpc_day.first_decisions(horizon, plans, settings.replan_steps)).set_index("solver")
-agreement.round(4)
+outputs.display_table(mpc_day.first_decisions(horizon, plans, settings.replan_steps))
 
 # %% [markdown]
 # A plan need not be unique. From a half-full battery, discharging now or a few steps later
@@ -102,7 +102,7 @@ tied = milp.horizon_data(tuned, t0, settings.horizon_steps, half, tuned.air.init
                          block_steps=settings.ventilation_block_steps)
 tied_plans = {"cbc": milp.solve_pulp(tied, "cbc", time_limit_s=settings.time_limit_s, mip_gap=settings.mip_gap),
               "enum-dp": EnumDpSolver().solve(tied)}
-pd.DataFrame(mpc_day.first_decisions(tied, tied_plans, settings.replan_steps)).set_index("solver").round(4)
+outputs.display_table(mpc_day.first_decisions(tied, tied_plans, settings.replan_steps))
 
 # %% [markdown]
 # The difference in predicted cost (€) on the first horizon, within CBC's gap, and the wall time
@@ -123,7 +123,8 @@ print(f"cost difference {plans['cbc'].objective - plans['enum-dp'].objective:+.2
 mpc = build_mpc_policy(tuned, profile, forecaster)
 played = policies.run_day(tuned, mpc, w)
 day = mpc_day.one_day(tuned, profile, w, mpc, played, "assessment #0")
-pd.Series(mpc.summary())
+summary = mpc.summary()
+outputs.display_table({"setting": list(summary), "value": list(summary.values())})
 
 # %% [markdown]
 # ## The forecast against the realized braking
@@ -155,14 +156,14 @@ plots.save_decisions(day, FIG);
 
 # %% tags=["nbval-check-output"]
 mpc_day.write_day_costs(day, FIG)
-costs = pd.DataFrame(day.costs()).set_index("strategy")
-costs.drop(columns="decision_mean_ms").round(3)
+costs = pd.DataFrame(day.costs()).set_index("strategy").rename(index=NAMES)
+outputs.display_table(costs.drop(columns="decision_mean_ms"))
 
 # %% [markdown]
 # The mean wall time of one decision (ms), which varies from run to run:
 
 # %%
-costs[["decision_mean_ms"]].round(3)
+outputs.display_table(costs[["decision_mean_ms"]])
 
 # %% [markdown]
 # ## Solver timings: the same day with each solver
@@ -176,6 +177,5 @@ rows = mpc_day.solver_days(tuned, profile, w)
 mpc_day.write_solver_days(rows, profile, FIG)
 plots.save_solver_timings(rows, FIG)
 print(f"target {plots.SOLVE_TARGET_MS:g} ms a solve; the paper's MPC: {paper.TABLE_I['mpc']['online_ms']:g} ms a decision")
-pd.DataFrame(rows).drop(columns="solve_times_ms").set_index("solver")[
-    ["solves", "failures", "timeouts_with_incumbent", "solve_median_ms", "solve_max_ms", "day_wall_s", "objective"]
-].round(3)
+outputs.display_table(pd.DataFrame(rows).set_index("solver")[
+    ["solves", "failures", "timeouts_with_incumbent", "solve_median_ms", "solve_max_ms", "day_wall_s", "objective"]])

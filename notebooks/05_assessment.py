@@ -79,13 +79,13 @@ print(f"{T} decisions in {day.decision_times_s.sum():.2f} s; faults: {day.failur
 
 # %% tags=["nbval-check-output"]
 split = assess.savings_split(tuned, tr)
-costs = pd.DataFrame({"reference": [ref.cost_eur, ref.discomfort.sum(), ref.switch_cost_eur, ref.wear_cost_eur, ref.objective],
-                      "SDPA": [tr.cost_eur, tr.discomfort.sum(), tr.switch_cost_eur, tr.wear_cost_eur, tr.objective]},
-                     index=["money (€)", "λ Σ c", "switching (€)", "wear (€)", "criterion"])
+costs = pd.DataFrame({"Reference (€)": [ref.cost_eur, ref.discomfort.sum(), ref.switch_cost_eur, ref.wear_cost_eur, ref.objective],
+                      "SDPA (€)": [tr.cost_eur, tr.discomfort.sum(), tr.switch_cost_eur, tr.wear_cost_eur, tr.objective]},
+                     index=pd.Index(["money", "λ Σ c", "switching", "wear", "criterion"], name="the day's cost"))
 saved = ref.cost_eur - tr.cost_eur
 print(f"saved {saved:.2f} € = braking {split['saving_braking_eur']:.2f} + ventilation {split['saving_ventilation_eur']:.2f} "
       f"+ battery shift {split['saving_battery_shift_eur']:.2f} € (the split misses by {abs(saved - sum(split.values())):.1e} €)")
-costs.round(2)
+outputs.display_table(costs)
 
 # %% [markdown]
 # The same day by blocks of four hours: the braking available and wasted, the battery's charge and
@@ -93,10 +93,10 @@ costs.round(2)
 
 # %%
 block = pd.Index((np.arange(T) * tuned.dt_h // 4 * 4).astype(int), name="from hour")
-pd.DataFrame({"braking (kWh)": tr.braking_kwh, "wasted (kWh)": tr.wasted_braking_kwh,
+outputs.display_table(pd.DataFrame({"braking (kWh)": tr.braking_kwh, "wasted (kWh)": tr.wasted_braking_kwh,
               "charged (kWh)": np.maximum(tr.battery_kw, 0.0) * tuned.dt_h,
               "discharged (kWh)": np.maximum(-tr.battery_kw, 0.0) * tuned.dt_h, "bought (kWh)": tr.grid_kwh,
-              "money (€)": tr.money_eur, "high airflow (h)": tr.mode * tuned.dt_h}, index=block).groupby(level=0).sum().round(1)
+              "money (€)": tr.money_eur, "high airflow (h)": tr.mode * tuned.dt_h}, index=block).groupby(level=0).sum())
 
 # %% [markdown]
 # ## Every strategy on every sealed scenario
@@ -139,22 +139,23 @@ display(Markdown((FIG / "results.md").read_text()))
 
 # %%
 table = pd.read_csv(FIG / "results_table.csv").set_index("strategy")
-table[["saving_braking_eur", "saving_ventilation_eur", "saving_battery_shift_eur", "failed_solves", "fallback_decisions", "clipped_decisions"]]
+outputs.display_table(table[["saving_braking_eur", "saving_ventilation_eur", "saving_battery_shift_eur", "failed_solves",
+                             "fallback_decisions", "clipped_decisions"]])
 
 # %% [markdown]
 # ## Pairwise comparisons
 #
-# Win counts on the daily money cost, on the scenarios both strategies ran: as a matrix (the share
-# of scenarios on which the row's strategy costs strictly less than the column's), then as a table
-# with the paired 95 % Student interval of the mean difference, on the money and on the criterion;
-# last, the share of the clairvoyant savings each strategy captures, against both sides of the
-# clairvoyant bracket.
+# Win counts on the scenarios both strategies ran: as a figure (the share of scenarios on which the
+# row's strategy costs strictly less than the column's, on the money), then as matrices of counts
+# with the paired mean difference, on the money and on the criterion (`win_counts.csv` holds every
+# pair with its paired 95 % Student interval); last, the share of the clairvoyant savings each
+# strategy captures, against both sides of the clairvoyant bracket.
 
 # %% tags=["nbval-check-output"]
 plots.save_win_matrix(results["win_counts"], FIG)
-display(pd.read_csv(FIG / "win_counts.csv"))
+display(Markdown((FIG / "win_counts.md").read_text()))
 if (FIG / "foresight_share.csv").is_file():
-    display(pd.read_csv(FIG / "foresight_share.csv"))
+    display(outputs.display_table(pd.read_csv(FIG / "foresight_share.csv")))
 
 # %% [markdown]
 # ## The clairvoyant bracket
@@ -165,7 +166,7 @@ if (FIG / "foresight_share.csv").is_file():
 # solved to its stated gap and started from the plan, shows how tight the bracket is.
 
 # %%
-display(pd.read_csv(FIG / "foresight_bracket.csv"))
+display(outputs.display_table(pd.read_csv(FIG / "foresight_bracket.csv")))
 
 # %% [markdown]
 # ## Relative savings gap between SDPA and MPC (paper Fig. 5)

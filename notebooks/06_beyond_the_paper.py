@@ -71,7 +71,7 @@ sz = outputs.read_json(FIG / "sizing.json")
 plots.save_sizing(sz, FIG)
 cols = ["capacity_kwh", "power_kw", "daily_saving_eur", "storage_daily_saving_eur", "storage_ci95_low_eur",
         "storage_ci95_high_eur", "investment_eur", "payback_years", "npv_eur", "break_even_price_eur_per_kwh"]
-display(pd.read_csv(FIG / "sizing.csv")[cols].round(2))
+display(outputs.display_table(pd.read_csv(FIG / "sizing.csv")[cols]))
 display(Markdown((FIG / "sizing_price_sensitivity.md").read_text()))
 
 # %% [markdown]
@@ -133,10 +133,12 @@ if pm is None:
 else:
     plots.save_pm10_profiles(pm, FIG)
     show = {k: v for k, v in pm["model_vs_measured_mean"].items() if k != "night_hours"}
-    display(pd.DataFrame({"model vs measured (mean)": show,
-                          "fitted vs measured": {k: v for k, v in pm["fit"]["fitted_vs_measured"].items()
-                                                 if k != "night_hours"}}).round(2))
-    display(pd.DataFrame({"start": pm["fit"]["start"], "fitted": pm["fit"]["values"]}))
+    display(outputs.display_table(pd.DataFrame({"model vs measured (mean)": show,
+                                                "fitted vs measured": {k: v for k, v in pm["fit"]["fitted_vs_measured"].items()
+                                                                       if k != "night_hours"}})
+                                  .rename(index=outputs.column_header).rename_axis("statistic")))
+    display(outputs.display_table(pd.DataFrame({"start": pm["fit"]["start"], "fitted": pm["fit"]["values"]})
+                                  .rename_axis("parameter")))
 
 # %% [markdown]
 # ## Closing note
