@@ -125,7 +125,6 @@ def run(
     meta = {"profile": profile.name, "n_assessment": sealed.n, "n_optimization": opt.n, "seed": profile.scenarios.seed,
             "pm10_price": choice.pm10_price, "caps": caps, "profile_settings": profile.describe(),
             "canonical": is_canonical(profile, user_station, strategies),
-            "paper_station": (user_station or default_station()).run_tag is None,
             **({"reference_added": True} if reference_added else {})}
     data = _write_report(station, res, choice, meta, figures, exports)
     return station, res, data

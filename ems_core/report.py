@@ -13,7 +13,7 @@ from scipy import stats
 
 from ems_core import outputs, paper, paths
 from ems_core.assess import CHECKS, METRICS, AssessmentResult
-from ems_core.station import Station
+from ems_core.station import Station, default_station
 
 LABELS = {
     "reference": "Reference",
@@ -101,7 +101,13 @@ TABLE_HEADERS = {
 }
 
 
-def table_markdown(rows: list[dict], meta: dict, folder: str = "figures") -> str:
+def is_paper_station(station: Station) -> bool:
+    """True for the shipped station, whatever its λ (the assessment tunes it): the station of the paper's figures."""
+    shipped_lam = default_station().objective.pm10_price_eur_m3_per_ug
+    return station.replace(objective__pm10_price_eur_m3_per_ug=shipped_lam).run_tag is None
+
+
+def table_markdown(rows: list[dict], meta: dict, folder: str = "figures", paper_station: bool = True) -> str:
     """The paper-style Markdown table, ± one standard deviation, the paper's figures beside ours for its station.
 
     Parameters
@@ -109,12 +115,13 @@ def table_markdown(rows: list[dict], meta: dict, folder: str = "figures") -> str
     rows : list of dict
         :func:`results_rows`.
     meta : dict
-        The run's profile, counts, seed and λ; ``paper_station`` False leaves the paper's column out.
+        The run's profile, counts, seed and λ.
     folder : str
         The run's folder, relative to the project, which the note points into.
+    paper_station : bool
+        False (another station) leaves the paper's column out.
     """
     inv = {v: k for k, v in LABELS.items()}
-    paper_station = meta.get("paper_station", True)
     cells = [_table_cell(r, inv.get(r["strategy"], r["strategy"]), paper_station) for r in rows]
     return outputs.markdown_table(cells, headers=TABLE_HEADERS) + _table_note(rows, meta, folder)
 
@@ -436,7 +443,7 @@ def write_all(station: Station, res: AssessmentResult, out_dir: Path, meta: dict
     wins = win_counts(res)
     share = foresight_share(res)
     folder = folder_label or paths.relative_to_project(out_dir)
-    bracket, claims = _write_tables(res, out_dir, meta, rows, wins, share, folder)
+    bracket, claims = _write_tables(res, out_dir, meta, rows, wins, share, folder, is_paper_station(station))
     station.to_toml(out_dir / "station_used.toml")
     export_dir = Path(export_dir or out_dir)
     _write_controls(res, export_dir)
@@ -456,10 +463,10 @@ def write_all(station: Station, res: AssessmentResult, out_dir: Path, meta: dict
 
 
 def _write_tables(res: AssessmentResult, out_dir: Path, meta: dict, rows: list[dict], wins: list[dict],
-                  share: list[dict], folder: str) -> tuple[list[dict], list[dict]]:
+                  share: list[dict], folder: str, paper_station: bool) -> tuple[list[dict], list[dict]]:
     """The report's tables and the per-scenario metrics; returns the bracket's and the claims' rows."""
     outputs.write_table(out_dir / "results_table", rows)
-    outputs.write_text(out_dir / "results.md", table_markdown(rows, meta, folder))
+    outputs.write_text(out_dir / "results.md", table_markdown(rows, meta, folder, paper_station))
     outputs.write_table(out_dir / "assessment_times", assessment_times(res))
     bracket = foresight_bracket_rows(res)
     if bracket:
@@ -469,7 +476,7 @@ def _write_tables(res: AssessmentResult, out_dir: Path, meta: dict, rows: list[d
         outputs.write_table(out_dir / "claims", claims)
     if wins:
         outputs.write_table(out_dir / "win_counts", wins,
-                            markdown=win_counts_markdown(wins, folder, meta.get("paper_station", True)))
+                            markdown=win_counts_markdown(wins, folder, paper_station))
     if share:
         outputs.write_table(out_dir / "foresight_share", share)
     # per-scenario metrics, long format, gzipped; 9 significant digits (cents of a € and

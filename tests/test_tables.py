@@ -12,7 +12,9 @@ import re
 import numpy as np
 import pytest
 
-from ems_core import outputs, report
+from ems_core import outputs, paths, report, tuning
+from ems_core.assess import METRICS, AssessmentResult
+from ems_core.station import default_station, load_station
 
 ROWS = [{"name": "a", "x": 1 / 3, "n": 12_345}, {"name": "b", "x": np.float64(2.5e-7), "extra": True}]
 
@@ -91,10 +93,36 @@ def test_the_results_table_is_one_markdown_table_with_the_papers_figures():
     assert "SDPA 0.01 € switching, 1.50 € wear" in charged
 
 
+def _result(strategies: list[str], n: int = 5) -> AssessmentResult:
+    """An assessment of ``strategies`` on ``n`` scenarios, each costing less than the one before it."""
+    metrics = {}
+    for i, s in enumerate(strategies):
+        m = {k: np.zeros(n) for k in METRICS}
+        m["cost_eur"] = m["objective"] = 100.0 - 5 * i + np.arange(n)
+        metrics[s] = m
+    controls = {s: (np.zeros((n, 1)), np.zeros((n, 1), dtype=np.int8)) for s in strategies}
+    return AssessmentResult("quick", strategies, metrics, controls, {s: 0.0 for s in strategies}, np.zeros((n, 2)), np.arange(n))
+
+
+def test_the_report_of_another_station_names_its_own_folder_and_leaves_the_papers_column_out(tmp_path):
+    small = load_station(paths.PROJECT_DIR / "examples" / "small_station.toml")
+    shipped = tuning.with_pm10_price(default_station(), 0.002)  # tuned by the assessment: still the paper's station
+    assert not report.is_paper_station(small) and report.is_paper_station(shipped)
+    res, folder = _result(["reference", "mpc", "sdpo", "sdpa", "perfect_foresight"]), "build/quick/small-1234abcd/figures"
+    for st, out in ((small, tmp_path / "small"), (shipped, tmp_path / "shipped")):
+        report.write_all(st, res, out, META, folder_label=folder)
+    small_md, shipped_md = ((tmp_path / d / "results.md").read_text() for d in ("small", "shipped"))
+    assert "paper" not in small_md.splitlines()[0] and "paper: money" in shipped_md.splitlines()[0]
+    assert f"`{folder}/foresight_bracket.md`" in small_md and "`figures/" not in small_md
+    wins = (tmp_path / "small" / "win_counts.md").read_text()
+    assert f"`{folder}/win_counts.csv`" in wins and "The paper" not in wins
+    assert "SDPA cheaper than MPC on 9,967" in (tmp_path / "shipped" / "win_counts.md").read_text()
+
+
 def test_another_station_has_no_paper_column_and_its_links_point_into_its_folder():
     folder = "build/quick/small-1234abcd/figures"
     rows = [ROW, ROW | {"strategy": report.LABELS["perfect_foresight"]}]
-    md = report.table_markdown(rows, META | {"paper_station": False}, folder)
+    md = report.table_markdown(rows, META, folder, paper_station=False)
     head = md.splitlines()[0]
     assert "paper" not in head and head.count("|") == 11  # ten columns: the paper's is gone
     assert f"`{folder}/foresight_bracket.md`" in md and "figures/foresight_bracket.md`" not in md.replace(folder, "")
@@ -143,7 +171,7 @@ def test_every_formatted_table_has_no_empty_column_and_no_long_float():
     shown = outputs.display_table(rows)
     assert list(shown.columns) == ["x (€)", "y (kWh)", "n"] and shown.index.name == "name"
     assert_readable(list(shown.columns), shown.to_numpy().tolist(), whole={"n"})
-    table = report.table_markdown([ROW, ROW | {"strategy": "MPC"}], META | {"paper_station": False})
+    table = report.table_markdown([ROW, ROW | {"strategy": "MPC"}], META, paper_station=False)
     assert_readable(*_markdown_cells(table), whole={"scenarios", "failed solves / fallback decisions / clips"})
 
 
