@@ -371,13 +371,16 @@ def display_table(table: Any, *, digits: int = 4, headers: Mapping[str, str] | N
 
     Parameters
     ----------
-    table : DataFrame, list of dict or dict of columns
-        A DataFrame's named index becomes the first column.
+    table : DataFrame, list of dict, dict of columns, or dict of settings
+        A DataFrame's named index becomes the first column; a dict of single values becomes a
+        table of settings, each named by :func:`column_header`.
     index : str, optional
         The column shown as the index; default the first one. The CSV keeps the full precision.
     """
     import pandas as pd
 
+    if isinstance(table, Mapping) and all(np.ndim(v) == 0 for v in table.values()):
+        table = [{"setting": column_header(k), "value": v} for k, v in table.items()]
     df = table if isinstance(table, pd.DataFrame) else pd.DataFrame(table)
     if not isinstance(df.index, pd.RangeIndex) or df.index.name is not None:
         df = df.reset_index()

@@ -62,7 +62,7 @@ forecaster = default_forecaster(tuned, prof)  # the log-AR(1), fitted on the opt
 _, sealed = scenarios.load_or_make_sets(tuned, prof)
 w = sealed.braking_kwh[0]  # the day: assessment scenario #0
 NAMES = {**report.LABELS, "perfect_foresight_lower_bound": "Clairvoyant lower bound"}  # strategies as tables name them
-outputs.display_table({"setting": list(vars(settings)), "value": list(vars(settings).values())})
+outputs.display_table(vars(settings))
 
 # %% [markdown]
 # ## One horizon
@@ -123,8 +123,7 @@ print(f"cost difference {plans['cbc'].objective - plans['enum-dp'].objective:+.2
 mpc = build_mpc_policy(tuned, profile, forecaster)
 played = policies.run_day(tuned, mpc, w)
 day = mpc_day.one_day(tuned, profile, w, mpc, played, "assessment #0")
-summary = mpc.summary()
-outputs.display_table({"setting": list(summary), "value": list(summary.values())})
+outputs.display_table(mpc.summary())
 
 # %% [markdown]
 # ## The forecast against the realized braking

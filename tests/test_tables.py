@@ -196,3 +196,9 @@ def test_the_win_counts_fold_into_a_matrix_with_the_papers_counts():
     assert "9,967" not in report.win_counts_markdown(wins, "build/x/figures", paper_station=False)
     for table in md.split("**")[2::2]:
         assert_readable(*_markdown_cells(table))
+
+
+def test_a_dict_of_single_values_shows_as_named_settings():
+    shown = outputs.display_table({"horizon_steps": 30, "solve_median_ms": 0.0898765, "solver": "enum-dp"})
+    assert shown.index.name == "setting" and shown.index.tolist() == ["horizon (steps)", "solve median (ms)", "solver"]
+    assert shown["value"].tolist() == ["30", "0.08988", "enum-dp"]
