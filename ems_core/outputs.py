@@ -269,6 +269,19 @@ _HEADER_NAMES = {"pm10_price": "λ (€·m³/µg per step)", "pm10_price_eur_m3_
                  "discomfort": "λ·Σc (€)",
                  "share_vs_lower": "share of the clairvoyant savings (against the bracket's lower bound)",
                  "share_vs_plan": "share of the clairvoyant savings (against the bracket's plan)"}
+#: the strategies as every table names them (the values of a column of :data:`_STRATEGY_COLUMNS`)
+STRATEGY_NAMES = {
+    "reference": "Reference",
+    "greedy": "Greedy",
+    "mpc": "MPC",
+    "sdpo": "SDPO",
+    "sdpa": "SDPA",
+    "sdpl": "SDPL",
+    "perfect_foresight": "Perfect foresight",
+    "foresight_milp": "Clairvoyant MILP (check)",
+    "perfect_foresight_lower_bound": "Clairvoyant lower bound",
+}
+_STRATEGY_COLUMNS = ("strategy", "step_from")
 #: which way a saving or a gain counts, for every such column the project writes: Table I's savings are
 #: cost − reference cost (< 0 saves), most studies' are reference cost − cost (> 0 saves)
 SAVING_SIGNS = {
@@ -328,19 +341,25 @@ def _columns(rows: Sequence[Mapping[str, Any]]) -> list[str]:
     return list(dict.fromkeys(k for r in rows for k in r))
 
 
+def _cell(v: Any, column: str, digits: int) -> str:
+    if column in _STRATEGY_COLUMNS and isinstance(v, str):
+        v = STRATEGY_NAMES.get(v, v)
+    return format_number(v, digits)
+
+
 def formatted_cells(rows: Sequence[Mapping[str, Any]], columns: Sequence[str] | None = None, digits: int = 3,
                     headers: Mapping[str, str] | None = None) -> tuple[list[str], list[list[str]]]:
     """The headers and the cells of a table as people read it: every table a reader sees goes through this.
 
-    Numbers by :func:`format_number`, headers by :func:`column_header` unless ``headers`` names them;
-    a column empty in every row is left out.
+    Numbers by :func:`format_number`, headers by :func:`column_header` unless ``headers`` names them,
+    strategies by :data:`STRATEGY_NAMES`; a column empty in every row is left out.
 
     Returns
     -------
     (headers, cells) : tuple of list
     """
     columns = list(columns or _columns(rows))
-    cells = [[format_number(r.get(c), digits) for c in columns] for r in rows]
+    cells = [[_cell(r.get(c), c, digits) for c in columns] for r in rows]
     keep = [j for j in range(len(columns)) if any(row[j].strip() for row in cells)]
     names = [(headers or {}).get(columns[j]) or column_header(columns[j]) for j in keep]
     return names, [[row[j] for j in keep] for row in cells]

@@ -15,16 +15,7 @@ from ems_core import outputs, paper, paths
 from ems_core.assess import CHECKS, METRICS, AssessmentResult
 from ems_core.station import Station, default_station
 
-LABELS = {
-    "reference": "Reference",
-    "greedy": "Greedy",
-    "mpc": "MPC",
-    "sdpo": "SDPO",
-    "sdpa": "SDPA",
-    "sdpl": "SDPL",
-    "perfect_foresight": "Perfect foresight",
-    "foresight_milp": "Clairvoyant MILP (check)",
-}
+LABELS = outputs.STRATEGY_NAMES  # the strategies as the tables name them
 PAPER_TABLE = paper.TABLE_I
 PAPER_WINS = paper.WINS
 #: a MILP objective counts as below a bracket end only beyond this (€): the plan and the MILP

@@ -44,7 +44,7 @@ station = None  # papermill: a station TOML file; None: the shipped station
 # %%
 import pandas as pd
 
-from ems_core import experiment, outputs, paper, paths, policies, report, scenarios
+from ems_core import experiment, outputs, paper, paths, policies, scenarios
 from ems_core.mpc import build_mpc_policy, default_forecaster, milp
 from ems_core.mpc.enumdp import EnumDpSolver
 from ems_core.plots import mpc as plots
@@ -61,7 +61,6 @@ settings = prof.mpc
 forecaster = default_forecaster(tuned, prof)  # the log-AR(1), fitted on the optimization set
 _, sealed = scenarios.load_or_make_sets(tuned, prof)
 w = sealed.braking_kwh[0]  # the day: assessment scenario #0
-NAMES = {**report.LABELS, "perfect_foresight_lower_bound": "Clairvoyant lower bound"}  # strategies as tables name them
 outputs.display_table(vars(settings))
 
 # %% [markdown]
@@ -155,7 +154,7 @@ plots.save_decisions(day, FIG);
 
 # %% tags=["nbval-check-output"]
 mpc_day.write_day_costs(day, FIG)
-costs = pd.DataFrame(day.costs()).set_index("strategy").rename(index=NAMES)
+costs = pd.DataFrame(day.costs()).set_index("strategy")
 outputs.display_table(costs.drop(columns="decision_mean_ms"))
 
 # %% [markdown]

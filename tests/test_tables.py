@@ -202,3 +202,9 @@ def test_a_dict_of_single_values_shows_as_named_settings():
     shown = outputs.display_table({"horizon_steps": 30, "solve_median_ms": 0.0898765, "solver": "enum-dp"})
     assert shown.index.name == "setting" and shown.index.tolist() == ["horizon (steps)", "solve median (ms)", "solver"]
     assert shown["value"].tolist() == ["30", "0.08988", "enum-dp"]
+
+
+def test_strategies_have_one_name_in_every_table():
+    md = outputs.markdown_table([{"strategy": "perfect_foresight", "step_from": "sdpa"}, {"strategy": "SDPA, dwell 10"}])
+    assert md.splitlines()[2:] == ["| Perfect foresight | SDPA |", "| SDPA, dwell 10 |  |"]
+    assert report.LABELS is outputs.STRATEGY_NAMES
