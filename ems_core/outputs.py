@@ -267,8 +267,8 @@ _HEADER_WORDS = {"pm10": "PM10", "ci95": "95 % CI", "mpc": "MPC", "sdpo": "SDPO"
 _HEADER_NAMES = {"pm10_price": "λ (€·m³/µg per step)", "pm10_price_eur_m3_per_ug": "λ (€·m³/µg per step)",
                  "interval_95": "paired 95 % interval", "objective": "criterion (€)", "objective_eur": "criterion (€)",
                  "discomfort": "λ·Σc (€)",
-                 "share_vs_lower": "share of the clairvoyant savings (against the bracket's lower bound)",
-                 "share_vs_plan": "share of the clairvoyant savings (against the bracket's plan)"}
+                 "share_vs_lower": "share of clairvoyant savings, vs lower bound",
+                 "share_vs_plan": "share of clairvoyant savings, vs plan"}
 #: the strategies as every table names them (the values of a column of :data:`_STRATEGY_COLUMNS`)
 STRATEGY_NAMES = {
     "reference": "Reference",
