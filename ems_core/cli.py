@@ -579,7 +579,6 @@ def scenarios_import_command(args) -> int:
 
 def policy_export_command(args) -> int:
     """``policy export``: a profile's SDPO or SDPA as a policy file (:mod:`ems_core.beyond.policy_file`); the exit status."""
-    from ems_core import progress
     from ems_core.beyond import policy_file
     from ems_core.outputs import OutputError, check_writable
     from ems_core.profiles import get_profile
@@ -598,7 +597,7 @@ def policy_export_command(args) -> int:
             f = args.scenarios / "optimization.npz" if args.scenarios.is_dir() else args.scenarios
             opt = ScenarioSet.load(f, role="optimization")
         lam = args.pm10_price if args.pm10_price in ("tuned", "station") else float(args.pm10_price)
-        progress.note(export_cost(args.strategy, get_profile(args.profile), st))
+        print(export_cost(args.strategy, get_profile(args.profile), st), file=sys.stderr, flush=True)
         path = policy_file.export_for_station(args.strategy, st, args.profile, args.out, pm10_price=lam, opt_set=opt,
                                               force=args.force)
     except (StationError, FileNotFoundError, FileExistsError, ScenarioFileError, ValueError) as e:
