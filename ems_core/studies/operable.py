@@ -289,7 +289,8 @@ def write(results: dict, out_dir: Path, profile: str) -> list[Path]:
     for name in ("switching", "wear", "dwell"):
         cols = _COLUMNS[name]
         rows = [{k: r.get(k, "") for k in cols} for r in results[name]]
-        files += list(outputs.write_table(out_dir / f"operable_{name}", rows, preamble=pre[name], digits=5))
+        # 4 significant digits, as every table: the differences between strategies have their own columns
+        files += list(outputs.write_table(out_dir / f"operable_{name}", rows, preamble=pre[name], digits=4))
     note = out_dir / "operable_note.md"
     outputs.write_text(note, closing_note(results))
     files.append(note)
