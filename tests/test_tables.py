@@ -208,3 +208,14 @@ def test_strategies_have_one_name_in_every_table():
     md = outputs.markdown_table([{"strategy": "perfect_foresight", "step_from": "sdpa"}, {"strategy": "SDPA, dwell 10"}])
     assert md.splitlines()[2:] == ["| Perfect foresight | SDPA |", "| SDPA, dwell 10 |  |"]
     assert report.LABELS is outputs.STRATEGY_NAMES
+
+
+def test_every_saving_the_project_writes_says_which_way_it_counts():
+    """The columns of the generated tables (figures/*.csv) named a saving or a gain each have a sign in their header."""
+    names = set()
+    for path in sorted((paths.PROJECT_DIR / "figures").glob("*.csv")):
+        with open(path, newline="") as f:
+            names |= set(next(csv.reader(f)))
+    savings = {n for n in names if re.search(r"saving|gain", n) and not re.search(r"std|ci95", n)}
+    assert savings and savings <= set(outputs.SAVING_SIGNS), sorted(savings - set(outputs.SAVING_SIGNS))
+    assert all(outputs.column_header(n).endswith(f"{outputs.SAVING_SIGNS[n]})") for n in savings)
