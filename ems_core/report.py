@@ -222,7 +222,9 @@ def win_matrix(wins: list[dict], metric: str = "cost_eur") -> list[dict]:
     and the paired mean difference row − column (€) in brackets; the diagonal is "–".
     """
     pairs = [w for w in wins if w["metric"] == metric]
-    names = list(dict.fromkeys(n for w in pairs for n in (w["a"], w["b"])))
+    order = list(LABELS.values())  # Table I's order, whichever way round a pair was counted
+    names = sorted(dict.fromkeys(n for w in pairs for n in (w["a"], w["b"])),
+                   key=lambda n: order.index(n) if n in order else len(order))
     cell = {(n, n): "–" for n in names}
     for w in pairs:
         mean = outputs.format_number(w["mean_a_minus_b_eur"], 3)

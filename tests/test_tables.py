@@ -188,6 +188,8 @@ def test_the_win_counts_fold_into_a_matrix_with_the_papers_counts():
             for a, b, aw, d, p in (("SDPA", "MPC", 9, -1.16543, 9967), ("SDPA", "SDPO", 4, 0.0067, 8221),
                                    ("SDPO", "MPC", 10, -1.2, 10000))]
     matrix = report.win_matrix(wins, "cost_eur")
+    assert [r["strategy"] for r in matrix] == ["MPC", "SDPO", "SDPA"]  # Table I's order, not the pairs'
+    assert list(matrix[0]) == ["strategy", "MPC", "SDPO", "SDPA"]
     by = {r["strategy"]: r for r in matrix}
     assert by["SDPA"]["MPC"] == "9 (-1.17 €)" and by["MPC"]["SDPA"] == "1 (1.17 €)" and by["MPC"]["MPC"] == "–"
     md = report.win_counts_markdown(wins, "build/x/figures")
