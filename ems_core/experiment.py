@@ -175,7 +175,8 @@ def _write_report(station: Station, res: assess.AssessmentResult, choice: Lambda
         outputs.write_table(out / "pm10_price_sweep", choice.sweep)
         outputs.write_json(out / "pm10_price_choice.json", choice.__dict__, profile=meta["profile"])
         data = report.write_all(station, res, out, meta, export_dir=export_dir,
-                                controls_label=paths.relative_to_project(exports / "controls.npz"))
+                                controls_label=paths.relative_to_project(exports / "controls.npz"),
+                                folder_label=paths.relative_to_project(figures))
         own_policy.write_baselines(res, out)  # the ranking a user's controller is measured against
     progress.note(f"report written to {paths.relative_to_project(figures)}")
     for w in data["fault_warnings"]:
