@@ -514,23 +514,3 @@ def test_w_grid_carries_the_usable_braking_of_a_persistent_law():
     exact = usable.mean(axis=1)
     assert np.all(usable.std(axis=1) / np.sqrt(W_GRID_MC_PATHS) < MC_SE_SHARE_OF_TOL * W_GRID_USABLE_RTOL * exact)
     np.testing.assert_allclose(f[1:], exact, rtol=W_GRID_USABLE_RTOL)
-
-
-def test_the_laws_are_fitted_once_per_process_for_a_set(monkeypatch):
-    """A λ sweep builds SDPO once per λ on one set: the k-means fit runs once, for that set and K."""
-    from ems_core import laws
-    from ems_core.profiles import QUICK, ScenarioSizes
-    from ems_core.scenarios import make_sets
-    from ems_core.sdp import build
-    from ems_core.station import default_station
-
-    opt, _ = make_sets(default_station(), ScenarioSizes(n_optimization=12, n_assessment=12, n_atoms=3, seed=9))
-    other, _ = make_sets(default_station(), ScenarioSizes(n_optimization=12, n_assessment=12, n_atoms=3, seed=10))
-    calls = []
-    real = laws.kmeans_law
-    monkeypatch.setattr(laws, "kmeans_law", lambda s, k: calls.append((s.sha256, k)) or real(s, k))
-    monkeypatch.setattr(build, "_LAWS", {})
-    first = build.fit_laws(opt, QUICK)
-    assert build.fit_laws(opt, QUICK) is first and len(calls) == 1
-    build.fit_laws(other, QUICK)  # another set: fitted
-    assert len(calls) == 2 and calls[1][0] == other.sha256

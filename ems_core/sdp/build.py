@@ -15,6 +15,7 @@ from ems_core import paths, progress
 from ems_core.dynamics import as_stage_data
 from ems_core.profiles import Profile, get_profile
 from ems_core.sdp import cache as _cache
+from ems_core.sdp import law_cache as _law_cache
 from ems_core.sdp.grids import Grids, profile_grids
 from ems_core.sdp.policy import SdpaPolicy, SdpoPolicy
 from ems_core.sdp.solve import SdpResult, backward, tabulate
@@ -102,27 +103,41 @@ def optimization_set(station: Station, profile, opt_set=None):
     return load_or_make_sets(station, _profile(profile))[0]
 
 
-#: the laws fitted in this process, by (the optimization set's checksum, K): a λ sweep builds
-#: SDPO once per λ on the same set, and the fit does not depend on λ
+#: the laws read in this process, by (kind, the optimization set's checksum, K): a λ sweep
+#: builds SDPO once per λ on the same set, and the fit does not depend on λ
 _LAWS: dict = {}
-_LAWS_MAX = 2
+_LAWS_MAX = 4
+
+
+def law_cache_dir(profile) -> Path:
+    """The law cache folder of a profile."""
+    return paths.cache_dir(_profile(profile).name, "laws")
+
+
+def _law(kind: str, opt_set, p: Profile):
+    key = (kind, opt_set.sha256, p.scenarios.n_atoms if kind == "kmeans" else None)
+    if key not in _LAWS:
+        if len(_LAWS) >= _LAWS_MAX:
+            _LAWS.pop(next(iter(_LAWS)))
+        d = law_cache_dir(p)
+        _LAWS[key] = (_law_cache.kmeans_law(opt_set, p.scenarios.n_atoms, d) if kind == "kmeans"
+                      else _law_cache.log_ar1(opt_set, d))
+    return _LAWS[key]
 
 
 def fit_laws(opt_set, profile):
     """μ_of (k-means, K = ``profile.scenarios.n_atoms`` atoms a step) and the optimizers' log-AR(1) of a set.
 
-    Fitted once per process per set checksum and K (:func:`ems_core.laws.fit_for_optimizers`).
+    Fitted once per set and K for every process, through the law cache (:mod:`ems_core.sdp.law_cache`),
+    and read once per process.
     """
-    from ems_core import laws
-
     p = _profile(profile)
-    key = (opt_set.sha256, p.scenarios.n_atoms)
-    if key not in _LAWS:
-        progress.note(f"fitting the braking laws on {opt_set.n:,} optimization scenarios (k-means, K = {p.scenarios.n_atoms})")
-        if len(_LAWS) >= _LAWS_MAX:
-            _LAWS.pop(next(iter(_LAWS)))
-        _LAWS[key] = (laws.kmeans_law(opt_set, p.scenarios.n_atoms), laws.fit_for_optimizers(opt_set))
-    return _LAWS[key]
+    return _law("kmeans", opt_set, p), _law("ar1", opt_set, p)
+
+
+def fit_ar1(opt_set, profile):
+    """The optimizers' log-AR(1) of a set, through the law cache (:func:`fit_laws` without μ_of)."""
+    return _law("ar1", opt_set, _profile(profile))
 
 
 #: Results of the default builds in this process, by (kind, station, profile, optimization set):
@@ -214,9 +229,7 @@ def build_sdpa_policy(station: Station, profile, opt_set=None, *, law=None, n_at
             return SdpaPolicy(res, station, law, n_atoms=k)
     opt_set = optimization_set(station, p, opt_set)
     if law is None:
-        from ems_core.laws import fit_for_optimizers
-
-        law = fit_for_optimizers(opt_set)
+        law = fit_ar1(opt_set, p)
     k = n_atoms
     grids = sdpa_grids(station, p, opt_set)
     res = solve_cached(station, grids, law, "sdpa", cache_dir=sdp_cache_dir(p) if cache else None,

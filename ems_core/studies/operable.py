@@ -79,8 +79,8 @@ class _Players:
     """The laws, the forecaster and the subsample, fitted and drawn once; a policy per (strategy, station)."""
 
     def __init__(self, station: Station, profile: Profile, n_scenarios: int):
-        from ems_core import laws
         from ems_core.mpc import default_forecaster
+        from ems_core.sdp.build import fit_laws
         from ems_core.scenarios import load_or_make_sets
 
         self.profile = profile
@@ -89,9 +89,7 @@ class _Players:
             raise ValueError(f"{n_scenarios} scenarios asked, the {profile.name} assessment set holds {ass.n}")
         self.opt = opt
         self.braking_kwh = np.array(ass.braking_kwh[:n_scenarios])
-        progress.note(f"operable study: fitting the laws on {opt.n:,} optimization scenarios")
-        self.law_of = laws.kmeans_law(opt, profile.scenarios.n_atoms)
-        self.law = laws.fit_for_optimizers(opt)
+        self.law_of, self.law = fit_laws(opt, profile)  # through the law cache, shared with the assessment
         self.forecaster = default_forecaster(station, profile)
 
     def policy(self, strategy: str, station: Station, *, block_steps: int | None = None,

@@ -81,29 +81,26 @@ def _code() -> str:
     return fingerprint.code_digest("ems_core.studies.runner")
 
 
-# -- in a worker: laws fitted once per optimization set ------------------------------
+# -- in a worker: laws read once per optimization set ------------------------------
 
-_LAWS: dict[tuple, tuple] = {}
+_SETS: dict[tuple, object] = {}
+_SETS_MAX = 2
 
 
 def _laws_for(station: Station, profile: Profile, need_kmeans: bool):
-    """(optimization set, μ_of k-means law or None, log-AR(1)) of the station's generator, memoized."""
+    """(optimization set, μ_of k-means law or None, log-AR(1)) of the station's generator, through the law cache."""
     from ems_core.scenarios import load_or_make_sets, sets_key
-    from ems_core.sdp.build import fit_laws
+    from ems_core.sdp.build import fit_ar1, fit_laws
 
     key = (profile.name, sets_key(station, profile.scenarios))
-    opt, law_of, law_on = _LAWS.get(key, (None, None, None))
-    if opt is None:
-        opt, _ = load_or_make_sets(station, profile)
-    if law_on is None or (need_kmeans and law_of is None):
-        if need_kmeans:
-            law_of, law_on = fit_laws(opt, profile)
-        else:
-            from ems_core import laws
-
-            law_on = laws.fit_for_optimizers(opt)
-    _LAWS[key] = (opt, law_of, law_on)
-    return opt, law_of, law_on
+    if key not in _SETS:
+        if len(_SETS) >= _SETS_MAX:
+            _SETS.pop(next(iter(_SETS)))
+        _SETS[key] = load_or_make_sets(station, profile)[0]
+    opt = _SETS[key]
+    if need_kmeans:
+        return (opt, *fit_laws(opt, profile))
+    return opt, None, fit_ar1(opt, profile)
 
 
 def build_policy(strategy: str, station: Station, profile: Profile):
