@@ -1,4 +1,4 @@
-"""Policy files: exported, loaded, replayed bit for bit; refused from another station or code; decide."""
+"""Policy files: exported, loaded, replayed decision for decision; refused from another station or code; decide."""
 
 import json
 
@@ -6,12 +6,13 @@ import numpy as np
 import pytest
 
 from ems_core import laws, paths
-from ems_core.beyond import policy_file
+from ems_core.beyond import policy_file, policy_values
 from ems_core.cli import main
 from ems_core.policies import run_day
 from ems_core.profiles import ScenarioSizes, SdpGrid
 from ems_core.scenarios import make_sets
 from ems_core.sdp import SdpaPolicy, SdpoPolicy, make_grids, solve_cached
+from ems_core.sdp.solve import SdpResult
 from ems_core.station import default_station, load_station
 
 EXAMPLE = paths.PROJECT_DIR / "examples" / "small_station.toml"
@@ -61,7 +62,7 @@ def test_decide_is_the_online_search_with_its_expected_cost_to_go(station, expor
     for t, soc, c, w in ((0, 24.0, 71.7, 0.0), (300, 50.0, 120.0, 2.5), (719, 72.0, 90.0, 1.0)):
         d = loaded.decide(t, soc, c, w)
         assert (d.battery_kw, d.ventilation_mode) == policy.decide(t, soc, c, w)
-        assert d.expected_cost_to_go == policy.last_value
+        assert abs(d.expected_cost_to_go - policy.last_value) <= _cost_tolerance(loaded, policy, t)
         assert d.ventilation == ("low", "high")[d.ventilation_mode]
         assert d.airflow_m3s == station.ventilation.airflows_m3s[d.ventilation_mode]
         assert d.strategy == policy.name
@@ -71,6 +72,64 @@ def test_decide_is_the_online_search_with_its_expected_cost_to_go(station, expor
                 (0, 24.0, float("nan"), 0.0), (0, 24.0, 70.0, -1.0)):
         with pytest.raises(ValueError):
             loaded.decide(*bad)
+
+
+#: a float32 value is within half an ulp, 2^-24 of its magnitude, of the float64 it rounds; a decision's cost-to-go
+#: is its stage cost plus a convex combination of values: off by at most 2^-24 of the largest, and float64 rounding
+FLOAT32_HALF_ULP = 2.0**-24
+FLOAT64_SLACK = 1e-12
+
+
+def _cost_tolerance(loaded, policy, t: int) -> float:
+    """How far the file's expected cost-to-go at step t may be from the float64 policy's: 0 on a float64 step."""
+    if t + 1 == policy.result.n_steps or loaded.header["values"]["float64_steps"].count(t + 1):
+        return 0.0
+    return FLOAT32_HALF_ULP * float(np.abs(policy.result.values[t + 1]).max()) + FLOAT64_SLACK
+
+
+def test_the_file_decides_as_the_float64_policy_on_every_documented_check_state(station, exported):
+    """V_t is float32 in the file exactly where float32 values decided as the float64 ones on the check states of
+    docs/policy-format.md, redrawn here; and the loaded file decides as the float64 policy on all of them."""
+    kind, policy, _, path = exported
+    loaded = policy_file.load_policy(path)
+    T = policy.result.n_steps
+    rounded = SdpResult(kind, policy.result.grids, policy.result.values.astype(np.float32).astype(np.float64))
+    twin = type(policy)(rounded, station, policy.law, n_atoms=policy.n_atoms)
+    rng = np.random.default_rng(policy_values.CHECK_SEED)
+    f64 = set(loaded.header["values"]["float64_steps"])
+    for t in range(1, T):
+        states = policy_values._check_states(policy, rng)
+        want = [policy.decide(t - 1, *x) for x in states]
+        assert (want != [twin.decide(t - 1, *x) for x in states]) == (t in f64), t
+        assert want == [loaded.policy.decide(t - 1, *x) for x in states], t
+    assert 0 < len(f64) < T - 1  # both kinds of step occur: the check is not vacuous on these grids
+    assert loaded.header["values"]["float32_steps"] == T - 1 - len(f64)
+
+
+def test_value_slabs_decode_to_themselves_bit_for_bit():
+    """Any float32 or float64 slab, signs, zeros, infinities, NaN and subnormals included."""
+    rng = np.random.default_rng(5)
+    for dtype in (np.float32, np.float64):
+        slab = (rng.standard_normal((3, 4, 7)) * 10.0 ** rng.integers(-30, 30, (3, 4, 7))).astype(dtype)
+        slab.flat[:5] = [0.0, -0.0, np.inf, -np.inf, np.finfo(dtype).tiny / 4]
+        slab.flat[5] = np.nan
+        back = policy_values.decode_slab(policy_values.encode_slab(slab), slab.shape, slab.dtype.itemsize * 8)
+        assert back.dtype == np.float64 and not back.flags.writeable
+        assert back.astype(dtype).tobytes() == slab.tobytes()
+
+
+def test_the_file_holds_v1_to_v_t_only(exported):
+    _, policy, _, path = exported
+    values = policy_file.load_policy(path).policy.result.values
+    T = policy.result.n_steps
+    assert values.shape == policy.result.values.shape and len(values) == T + 1
+    assert not np.any(values[T]) and values[-1] is values[T]
+    with pytest.raises(IndexError, match="V_0 is not in a policy file"):
+        values[0]
+    with pytest.raises(TypeError):
+        values[1:3]
+    full = np.asarray(values)
+    assert np.isnan(full[0]).all() and np.array_equal(full[1:], values.__array__()[1:])
 
 
 def test_a_file_from_another_station_is_refused_with_the_differences(station, exported):
@@ -121,7 +180,7 @@ HEADER_EDITS = {
     "stage.power_max_kw": lambda h: h["stage"].update(power_max_kw=1.0),
     "grids.name": lambda h: h["grids"].update(name="paper"),
     "pm10_price": lambda h: h.update(pm10_price_eur_m3_per_ug=1.0),
-    "an array's sha256 with its array": lambda h: h["arrays"]["values"].update(sha256="0" * 64),
+    "an array's sha256 with its array": lambda h: h["arrays"]["values_blob"].update(sha256="0" * 64),
 }
 
 
@@ -156,7 +215,8 @@ def test_a_resealed_header_that_does_not_hold_together_is_refused(exported, tmp_
          f"format version {policy_file.FORMAT_VERSION + 1}; this code reads version {policy_file.FORMAT_VERSION} only"),
         (lambda h: h.update(format="something/else"), None, "format 'something/else'"),
         (lambda h: h["station"]["battery"].update(capacity_kwh=90.0), None, "does not match its station_sha256"),
-        (None, lambda a: a["values"].__setitem__((1, 0, 0, 0), 1.0), "array 'values' is missing or does not match"),
+        (None, lambda a: a["values_blob"].__setitem__(100, a["values_blob"][100] ^ 1),
+         "array 'values_blob' is missing or does not match"),
         (None, lambda a: a.pop("law__p_on"), "array 'law__p_on' is missing"),
     ],
 )
@@ -204,12 +264,13 @@ def test_the_header_is_documented_json_with_everything_needed(exported):
     assert header["kind"] == kind and header["code_version"] == policy_file.code_version()
     assert header["station_sha256"] == policy_file.station_digest(default_station())
     assert header["station"] == default_station().to_dict()
-    assert names == {"header", "values", *(f"law__{k}" for k in policy_file.LAW_ARRAYS),
+    assert names == {"header", "values_blob", "values_offsets", "values_bits", *(f"law__{k}" for k in policy_file.LAW_ARRAYS),
                      *(f"grid__{k}" for k in policy_file.GRID_ARRAYS if kind == "sdpa" or k != "w_kwh"),
                      *(f"stage__{k}" for k in policy_file.STAGE_ARRAYS)}
     assert sorted(header["stage"]) == sorted(policy_file.STAGE_SCALARS)
     doc = (paths.PROJECT_DIR / "docs" / "policy-format.md").read_text(encoding="utf-8")
-    for key in [*header, *names, *header["law"], *header["grids"], *header["stage"]]:
+    for key in [*header, *names, *header["law"], *header["grids"], *header["stage"], *header["values"],
+                *header["values"]["check"]]:
         assert f"`{key}`" in doc, f"docs/policy-format.md does not describe {key!r}"
 
 
@@ -228,7 +289,8 @@ def test_decide_command_prints_json(exported, capsys, tmp_path):
     assert main(["decide", "--policy", str(path), "--t", "300", "--soc", "50", "--pm10", "120", "--w", "2.5"]) == 0
     out = json.loads(capsys.readouterr().out)
     u, m = policy.decide(300, 50.0, 120.0, 2.5)
-    assert (out["battery_kw"], out["ventilation_mode"], out["expected_cost_to_go"]) == (u, m, policy.last_value)
+    want = policy_file.load_policy(path).decide(300, 50.0, 120.0, 2.5)
+    assert (out["battery_kw"], out["ventilation_mode"], out["expected_cost_to_go"]) == (u, m, want.expected_cost_to_go)
     assert main(["decide", "--policy", str(path), "--t", "300", "--soc", "5", "--pm10", "120", "--w", "2.5"]) == 1
     assert "soc_kwh must lie in the SoC window" in capsys.readouterr().err
     assert main(["decide", "--policy", str(path), "--station", str(EXAMPLE), "--t", "3", "--soc", "30", "--pm10", "1",

@@ -18,6 +18,7 @@ from typing import Any
 import numpy as np
 
 from ems_core import __version__, fingerprint, outputs
+from ems_core.beyond import policy_values
 from ems_core.dynamics import SOC_ROUNDING_TOL_KWH, as_stage_data
 from ems_core.laws import LogAR1
 from ems_core.sdp.grids import Grids
@@ -28,7 +29,8 @@ from ems_core.station import Station, StationError, from_dict
 FORMAT = "ems-subway/policy"
 #: Bumped whenever the file's layout or the meaning of an entry changes; a reader refuses any other.
 #: Version 2: the header's ``header_sha256``, a checksum of every other entry of the header.
-FORMAT_VERSION = 2
+#: Version 3: the value functions as compressed slabs, V_1..V_{T-1}, float32 where checked (policy_values).
+FORMAT_VERSION = 3
 #: The sections the station digest covers: the station itself, not its name, λ, provenance or calibration.
 STATION_SECTIONS = ("time", "battery", "ventilation", "air", "timetable", "braking")
 #: The log-AR(1) law: scalar fields (in the header) and array fields (in the npz, prefixed "law__").
@@ -102,8 +104,8 @@ def export_policy(policy: SdpoPolicy | SdpaPolicy, path: str | Path, *, station:
     data = as_stage_data(station)
     if data.fingerprint() != policy.data.fingerprint():
         raise ValueError(f"this policy was not solved for station {station.name!r}: their stage data differ")
-    arrays = _arrays(policy, data)
-    header = _header(policy, kind, station, data, arrays, built_from)
+    arrays, values_record = _arrays(policy, data, station)
+    header = _header(policy, kind, station, data, arrays, built_from) | {"values": values_record}
     header = json.loads(json.dumps(header, allow_nan=True))  # the checksum of the header as a reader parses it
     header["header_sha256"] = header_checksum(header)
     path = Path(path)
@@ -113,10 +115,10 @@ def export_policy(policy: SdpoPolicy | SdpaPolicy, path: str | Path, *, station:
     return path
 
 
-def _arrays(policy, data) -> dict[str, np.ndarray]:
-    """The file's arrays: the value functions, the grids, the online law's tables and the stage data."""
+def _arrays(policy, data, station: Station) -> tuple[dict[str, np.ndarray], dict]:
+    """The file's arrays (the value slabs, the grids, the online law's tables, the stage data) and the values' record."""
     law, grids = policy.law, policy.result.grids
-    arrays: dict[str, np.ndarray] = {"values": np.ascontiguousarray(policy.result.values, dtype=np.float64)}
+    arrays, record = policy_values.encode_values(policy, station)
     for name in GRID_ARRAYS:
         g = getattr(grids, name)
         if g is not None:
@@ -125,7 +127,7 @@ def _arrays(policy, data) -> dict[str, np.ndarray]:
         arrays[f"law__{name}"] = np.ascontiguousarray(getattr(law, name))
     for name in STAGE_ARRAYS:
         arrays[f"stage__{name}"] = np.ascontiguousarray(getattr(data, name), dtype=np.float64)
-    return arrays
+    return arrays, record
 
 
 def _header(policy, kind: str, station: Station, data, arrays: dict, built_from) -> dict:
@@ -357,16 +359,68 @@ def _rebuild(path: Path, header: dict, arrays: dict, st: Station):
     try:
         g = {name: arrays.get(f"grid__{name}") for name in GRID_ARRAYS}
         grids = Grids(g["soc_kwh"], g["pm10_ugm3"], g["ub_kw"], g["ub_online_kw"], g["w_kwh"], header["grids"]["name"])
-        values = arrays["values"]
-        values.setflags(write=False)
+        values = policy_values.decode_values(arrays, tuple(header["values"]["shape"]))
         result = SdpResult(kind, grids, values, None, {"total_s": header.get("offline_time_s")}, key=header.get("result_key", ""))
         law_arrays = {name: arrays[f"law__{name}"] for name in LAW_ARRAYS}
         for a in law_arrays.values():
             a.setflags(write=False)
         law = LogAR1(**{k: header["law"][k] for k in LAW_SCALARS}, **law_arrays, source=header["law"]["source"])
         policy = _KINDS[kind](result, st, law, n_atoms=n_atoms)
-    except (KeyError, TypeError, AttributeError) as e:
+    except (KeyError, TypeError, AttributeError, ValueError) as e:
         raise _refuse(path, f"its header or arrays lack what the policy needs ({type(e).__name__}: {e})") from None
     if policy.name != header.get("strategy"):
         raise _refuse(path, f"kind {kind!r} makes {policy.name}, but the header says strategy {header.get('strategy')!r}")
     return policy
+
+
+# -- the decision service ----------------------------------------------------------------
+
+#: the fields of a request line of the decision service (docs/policy-format.md, "The decision service")
+REQUEST_FIELDS = ("t", "soc_kwh", "pm10_ugm3", "w_kwh")
+
+
+def _request(line: str) -> tuple[dict, Any]:
+    """(the request's fields, its ``id`` or None) of one line, or ValueError saying what is wrong with it."""
+    try:
+        req = json.loads(line)
+    except json.JSONDecodeError as e:
+        raise ValueError(f"not JSON ({e})") from None
+    if not isinstance(req, dict):
+        raise ValueError(f"a request is a JSON object with {list(REQUEST_FIELDS)}, got {type(req).__name__}")
+    rid = req.get("id")
+    unknown = sorted(set(req) - set(REQUEST_FIELDS) - {"id"})
+    missing = [k for k in REQUEST_FIELDS if k not in req]
+    if unknown or missing:
+        raise ValueError("; ".join(([f"unknown fields {unknown}"] if unknown else [])
+                                   + ([f"missing fields {missing}"] if missing else [])))
+    for k in REQUEST_FIELDS:
+        if isinstance(req[k], bool) or not isinstance(req[k], (int, float)):
+            raise ValueError(f"{k} must be a number, got {req[k]!r}")
+    return req, rid
+
+
+def answer(pol: ExportedPolicy, line: str) -> dict[str, Any]:
+    """The reply to one request line: the decision's fields, or ``{"error": ...}``; ``id`` echoed when given."""
+    rid = None
+    try:
+        req, rid = _request(line)
+        d = pol.decide(req["t"], req["soc_kwh"], req["pm10_ugm3"], req["w_kwh"]).as_dict()
+    except ValueError as e:
+        d = {"error": str(e)}
+    if not math.isfinite(d.get("expected_cost_to_go", 0.0)):
+        d["expected_cost_to_go"] = None  # no mode allowed: JSON has no infinity
+    return d if rid is None else {"id": rid, **d}
+
+
+def serve(pol: ExportedPolicy, lines, write) -> int:
+    """Answer each request of ``lines`` (JSON text lines) with one JSON line given to ``write``; the count answered.
+
+    Blank lines are skipped; a bad line gets an error line and the service goes on.
+    """
+    n = 0
+    for line in lines:
+        if not line.strip():
+            continue
+        write(json.dumps(answer(pol, line), allow_nan=False) + "\n")
+        n += 1
+    return n
