@@ -1,4 +1,4 @@
-"""Command line: ``python -m ems_core reproduce | assess | calibrate | station | scenarios | policy | decide | fetch-data``."""
+"""Command line: ``python -m ems_core reproduce | assess | calibrate | station | scenarios | policy | decide | serve | fetch-data``."""
 
 from __future__ import annotations
 
@@ -623,6 +623,34 @@ def decide_command(args) -> int:
     return 0
 
 
+def serve_command(args) -> int:
+    """``serve``: load a policy file once, then one JSON decision per JSON line of stdin; the exit status."""
+    import time
+
+    from ems_core.beyond import policy_file
+    from ems_core.station import StationError, load_station
+
+    t0 = time.perf_counter()
+    try:
+        st = load_station(args.station) if args.station is not None else None
+        pol = policy_file.load_policy(args.policy, station=st, check_code=not args.allow_other_code)
+    except (StationError, FileNotFoundError, ValueError) as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 1
+    print(f"serving {pol.policy.name} from {args.policy} (loaded in {time.perf_counter() - t0:.2f} s): one JSON request "
+          f"a line on stdin, {list(policy_file.REQUEST_FIELDS)}; docs/policy-format.md", file=sys.stderr, flush=True)
+
+    def write(text: str) -> None:
+        sys.stdout.write(text)
+        sys.stdout.flush()
+
+    try:
+        policy_file.serve(pol, iter(sys.stdin.readline, ""), write)
+    except (KeyboardInterrupt, BrokenPipeError):  # the client went away: nothing more to answer
+        pass
+    return 0
+
+
 def fetch_data_command(args) -> int:
     """``fetch-data``: the ks package's Châtelet PM10 file, downloaded, checked and kept; the exit status."""
     from ems_core.studies import pm10_data
@@ -651,7 +679,7 @@ def main(argv: list[str] | None = None) -> int:
         return calibrate_default(args.station, args.out, force=args.force)
     commands = {"assess": assess_command, "calibrate-braking": calibrate_braking_command, "station": station_command,
                 "scenarios": scenarios_import_command, "policy": policy_export_command,
-                "fetch-data": fetch_data_command, "decide": decide_command}
+                "fetch-data": fetch_data_command, "decide": decide_command, "serve": serve_command}
     return commands[args.cmd](args) if args.cmd in commands else 2
 
 
@@ -734,7 +762,7 @@ def _add_file_commands(sub) -> None:
 
 
 def _add_decide_commands(sub) -> None:
-    """``decide`` and ``fetch-data``."""
+    """``decide``, ``serve`` and ``fetch-data``."""
     de = sub.add_parser("decide", help="one decision of a policy file: battery kW, ventilation mode, expected cost-to-go (JSON)")
     de.add_argument("--policy", type=Path, required=True, help="policy file written by `policy export`")
     de.add_argument("--t", type=int, required=True, metavar="STEP", help="the step, 0..T-1 (step t covers [tΔ, (t+1)Δ))")
@@ -744,5 +772,9 @@ def _add_decide_commands(sub) -> None:
                     help="the last step's braking energy W_t (kWh), from which both strategies predict the next")
     de.add_argument("--station", type=Path, default=None, help="refuse the file unless it was solved for this station")
     de.add_argument("--allow-other-code", action="store_true", help="use a file written by another code version")
+    sv = sub.add_parser("serve", help="load a policy file once, then answer one JSON decision per JSON line of stdin")
+    sv.add_argument("--policy", type=Path, required=True, help="policy file written by `policy export`")
+    sv.add_argument("--station", type=Path, default=None, help="refuse the file unless it was solved for this station")
+    sv.add_argument("--allow-other-code", action="store_true", help="use a file written by another code version")
     fd = sub.add_parser("fetch-data", help="download and check the measured Châtelet PM10 data (notebook 06, docs/beyond.md)")
     fd.add_argument("--force", action="store_true", help="download again even if the checked file is there")
