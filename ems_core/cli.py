@@ -625,6 +625,7 @@ def decide_command(args) -> int:
 
 def serve_command(args) -> int:
     """``serve``: load a policy file once, then one JSON decision per JSON line of stdin; the exit status."""
+    import threading
     import time
 
     from ems_core.beyond import policy_file
@@ -639,6 +640,8 @@ def serve_command(args) -> int:
         return 1
     print(f"serving {pol.policy.name} from {args.policy} (loaded in {time.perf_counter() - t0:.2f} s): one JSON request "
           f"a line on stdin, {list(policy_file.REQUEST_FIELDS)}; docs/policy-format.md", file=sys.stderr, flush=True)
+    # the value slabs decoded while the first requests come, so that none waits for one
+    threading.Thread(target=pol.read_all_values, name="read-values", daemon=True).start()
 
     def write(text: str) -> None:
         sys.stdout.write(text)

@@ -120,8 +120,12 @@ def test_value_slabs_decode_to_themselves_bit_for_bit():
 
 def test_the_file_holds_v1_to_v_t_only(exported):
     _, policy, _, path = exported
-    values = policy_file.load_policy(path).policy.result.values
+    loaded = policy_file.load_policy(path)
+    values = loaded.policy.result.values
     T = policy.result.n_steps
+    first = values[5]
+    loaded.read_all_values()  # what serve does after its load: every step decoded once, and kept
+    assert sorted(values._steps) == list(range(1, T + 1)) and values[5] is first
     assert values.shape == policy.result.values.shape and len(values) == T + 1
     assert not np.any(values[T]) and values[-1] is values[T]
     with pytest.raises(IndexError, match="V_0 is not in a policy file"):

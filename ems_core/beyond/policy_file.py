@@ -236,6 +236,10 @@ class ExportedPolicy:
         """T, the number of steps."""
         return self.policy.result.n_steps
 
+    def read_all_values(self) -> None:
+        """Decode every step's value slab now (each is otherwise decoded on its first decision)."""
+        self.policy.result.values.read_all()
+
     def decide(self, t: int, soc_kwh: float, pm10_ugm3: float, w_kwh: float) -> Decision:
         """The decision at step ``t`` in state (SoC kWh, PM10 µg/m³) after the braking W_t = ``w_kwh`` (kWh).
 

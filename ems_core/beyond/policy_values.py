@@ -15,8 +15,8 @@ import numpy as np
 #: states per step on which float32 values must decide as the float64 ones, and their seed
 CHECK_STATES = 32
 CHECK_SEED = 20_262
-#: the deflate level: the smallest files for an export well under a minute
-ZLIB_LEVEL = 6
+#: the deflate level: the fastest, since the files are small at any level and the export's time counts
+ZLIB_LEVEL = 1
 #: the share of check states after a step without braking (w = 0)
 CHECK_ZERO_SHARE = 0.25
 _INT = {32: np.int32, 64: np.int64}
@@ -88,6 +88,11 @@ class StepValues:
                 raise IndexError(f"V_{t} is not in a policy file: it holds V_1..V_T (T = {T}), what the online decision reads")
             self._steps[t] = v
         return self._steps[t]
+
+    def read_all(self) -> None:
+        """Read every stored step now, so that no decision waits for one."""
+        for t in range(1, self.shape[0]):
+            self[t]
 
     def __array__(self, dtype=None, copy=None) -> np.ndarray:
         """Every step at once, V_0 NaN (not in the file)."""
