@@ -179,10 +179,8 @@ def main(argv=None) -> int:
     ap.add_argument("--requests", type=int, default=2000, help="round trips through serve (default: beyond a day)")
     args = ap.parse_args(argv)
     bench = run_benchmark(args.profile, args.strategy, args.requests)
-    print()
-    print(markdown_table(bench["rows"], COLUMNS))
-    for f in write_benchmark(bench, paths.figures_dir(args.profile)):
-        print("wrote", f)
+    files = write_benchmark(bench, paths.figures_dir(args.profile))
+    print("\n" + markdown_table(bench["rows"], COLUMNS) + "".join(f"\nwrote {f}" for f in files))
     return 0
 
 
