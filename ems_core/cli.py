@@ -635,6 +635,7 @@ def serve_command(args) -> int:
     try:
         st = load_station(args.station) if args.station is not None else None
         pol = policy_file.load_policy(args.policy, station=st, check_code=not args.allow_other_code)
+        pol.decide(0, pol.policy.data.soc0_kwh, pol.policy.data.pm10_0_ugm3, 0.0)  # the kernel loaded before any request
     except (StationError, FileNotFoundError, ValueError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 1

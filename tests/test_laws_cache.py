@@ -16,7 +16,8 @@ import pytest
 from ems_core import laws, paths, progress
 from ems_core.profiles import QUICK, ScenarioSizes
 from ems_core.scenarios import ScenarioSet, make_sets
-from ems_core.sdp import build, law_cache
+from ems_core import law_cache
+from ems_core.sdp import build
 from ems_core.station import default_station
 
 K = 3
@@ -131,7 +132,7 @@ _WORKER = textwrap.dedent("""
     from ems_core import laws
     from ems_core.profiles import ScenarioSizes
     from ems_core.scenarios import make_sets
-    from ems_core.sdp import law_cache
+    from ems_core import law_cache
     from ems_core.station import default_station
 
     folder, go = Path(sys.argv[1]), Path(sys.argv[2])
@@ -179,4 +180,4 @@ def test_fit_laws_reads_the_cache_once_per_process(sets, monkeypatch, notes):
     build.fit_laws(other, QUICK)
     assert calls == [opt.sha256, other.sha256]
     assert law_cache.law_key("kmeans", opt, QUICK.scenarios.n_atoms) in " ".join(
-        p.name for p in build.law_cache_dir(QUICK).iterdir())
+        p.name for p in law_cache.folder(QUICK).iterdir())

@@ -37,15 +37,16 @@ __all__ = [
 def default_forecaster(station, profile):
     """The profile's forecaster, fitted on the optimization set of the station's scenario sets (loaded or made).
 
-    It is the log-AR(1) of :mod:`ems_core.laws` (paper §V-B), or the per-step mean profile
-    (:class:`ProfileForecast`, logged) where the laws cannot give it.
+    It is the log-AR(1) of :mod:`ems_core.laws` (paper §V-B), through the law cache, or the
+    per-step mean profile (:class:`ProfileForecast`, logged) where the laws cannot give it.
     """
-    from ems_core import scenarios
+    from ems_core import law_cache, scenarios
     from ems_core.profiles import get_profile
 
-    opt, _ = scenarios.load_or_make_sets(station, get_profile(profile) if isinstance(profile, str) else profile)
+    profile = get_profile(profile) if isinstance(profile, str) else profile
+    opt, _ = scenarios.load_or_make_sets(station, profile)
     try:
-        return make_forecaster(opt, prefer="ar1")
+        return law_cache.log_ar1(opt, law_cache.folder(profile))  # make_forecaster(opt, prefer="ar1"), fitted once
     except (ImportError, AttributeError) as e:  # laws not there yet
         log.warning("log-AR(1) forecaster unavailable (%s); using the per-step mean profile", e)
         return make_forecaster(opt, prefer="profile")

@@ -11,11 +11,11 @@ from pathlib import Path
 
 import numpy as np
 
+from ems_core import law_cache as _law_cache
 from ems_core import paths, progress
 from ems_core.dynamics import as_stage_data
 from ems_core.profiles import Profile, get_profile
 from ems_core.sdp import cache as _cache
-from ems_core.sdp import law_cache as _law_cache
 from ems_core.sdp.grids import Grids, profile_grids
 from ems_core.sdp.policy import SdpaPolicy, SdpoPolicy
 from ems_core.sdp.solve import SdpResult, backward, tabulate
@@ -109,17 +109,12 @@ _LAWS: dict = {}
 _LAWS_MAX = 4
 
 
-def law_cache_dir(profile) -> Path:
-    """The law cache folder of a profile."""
-    return paths.cache_dir(_profile(profile).name, "laws")
-
-
 def _law(kind: str, opt_set, p: Profile):
     key = (kind, opt_set.sha256, p.scenarios.n_atoms if kind == "kmeans" else None)
     if key not in _LAWS:
         if len(_LAWS) >= _LAWS_MAX:
             _LAWS.pop(next(iter(_LAWS)))
-        d = law_cache_dir(p)
+        d = _law_cache.folder(p)
         _LAWS[key] = (_law_cache.kmeans_law(opt_set, p.scenarios.n_atoms, d) if kind == "kmeans"
                       else _law_cache.log_ar1(opt_set, d))
     return _LAWS[key]
@@ -128,7 +123,7 @@ def _law(kind: str, opt_set, p: Profile):
 def fit_laws(opt_set, profile):
     """μ_of (k-means, K = ``profile.scenarios.n_atoms`` atoms a step) and the optimizers' log-AR(1) of a set.
 
-    Fitted once per set and K for every process, through the law cache (:mod:`ems_core.sdp.law_cache`),
+    Fitted once per set and K for every process, through the law cache (:mod:`ems_core.law_cache`),
     and read once per process.
     """
     p = _profile(profile)

@@ -1,7 +1,7 @@
 """The fitted laws on disk: μ_of and the log-AR(1) of an optimization set, fitted once for every process.
 
 Each law is an ``.npz`` (no pickle) and a JSON sidecar, keyed on the set, K and the fitting
-code, checked on read and written atomically; docs/sdp.md, "The law cache".
+code, checked on read and written atomically; docs/laws.md, "The law cache".
 """
 
 from __future__ import annotations
@@ -15,13 +15,18 @@ from pathlib import Path
 
 import numpy as np
 
-from ems_core import fingerprint, laws, outputs, progress
+from ems_core import fingerprint, laws, outputs, paths, progress
 
 FORMAT = "ems-subway/fitted-law/1"
 #: the log-AR(1)'s scalar fields (in the sidecar) and array fields (in the npz)
 AR1_SCALARS = ("a", "centred", "a_stderr", "n_pairs", "n_scenarios", "mean_log_all")
 AR1_ARRAYS = tuple(f.name for f in fields(laws.Ar1Estimate) if f.name not in AR1_SCALARS + ("source",))
 KMEANS_ARRAYS = ("atoms_kwh", "probs")
+
+
+def folder(profile) -> Path:
+    """The law cache folder of a profile (a Profile or its name)."""
+    return paths.cache_dir(profile if isinstance(profile, str) else profile.name, "laws")
 
 
 def code_version() -> str:
