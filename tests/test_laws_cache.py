@@ -181,3 +181,16 @@ def test_fit_laws_reads_the_cache_once_per_process(sets, monkeypatch, notes):
     assert calls == [opt.sha256, other.sha256]
     assert law_cache.law_key("kmeans", opt, QUICK.scenarios.n_atoms) in " ".join(
         p.name for p in law_cache.folder(QUICK).iterdir())
+
+
+def test_the_mpc_forecaster_is_the_cached_log_ar1(notes):
+    """The MPC's default forecaster is make_forecaster's log-AR(1) bit for bit, read from the cache after its first fit."""
+    from ems_core.mpc import default_forecaster, make_forecaster
+    from ems_core.scenarios import load_or_make_sets
+
+    st = default_station()
+    opt, _ = load_or_make_sets(st, QUICK)
+    _assert_same_bits(make_forecaster(opt, prefer="ar1"), default_forecaster(st, QUICK))
+    notes.clear()
+    default_forecaster(st, QUICK)
+    assert not any("fitting" in n for n in notes), notes
