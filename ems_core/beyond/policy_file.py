@@ -1,9 +1,9 @@
-"""A solved SDPO or SDPA as a file to take away: export, load, decide.
+"""A solved SDPO or SDPA as a file to take away: export, load, decide, serve.
 
-One ``.npz`` without pickle, read back into the project's own policy objects so that a
-loaded policy decides bit for bit as the exported one; the format and when a file is
-refused: docs/policy-format.md. The CLI's ``policy export`` and ``decide`` call
-:func:`export_for_station` and :meth:`ExportedPolicy.decide`.
+One ``.npz`` without pickle, its value functions compact (:mod:`ems_core.beyond.policy_values`),
+read back into the project's own policy objects; the format, what a loaded policy decides
+and when a file is refused: docs/policy-format.md. The CLI's ``policy export``, ``decide``
+and ``serve`` call :func:`export_for_station`, :meth:`ExportedPolicy.decide` and :func:`serve`.
 """
 
 from __future__ import annotations
