@@ -163,7 +163,7 @@ def write_benchmark(bench: dict, out_dir) -> list:
            "fresh process, first run then with the value functions cached; load: `load_policy` after the imports; "
            "load_code_check_s: its code-version digest, load_read_s: reading the arrays, load_build_s: their checksums "
            "and the policy object (the law's tables); first_day: decisions t = 0..T−1 in order, each step's slab decoded on "
-           "first use; decision: the same day again; "
+           "first use (the first decision also loads the compiled kernel); decision: the same day again; "
            f"serve: {bench['n_requests']} round trips through `serve`, a day's steps in order. Wall times; "
            f"{bench['cpu_count']} cores, load average {bench['load_average_start'][0]:.2f} at start, "
            f"{bench['load_average_end'][0]:.2f} at end (other processes share the machine).")
