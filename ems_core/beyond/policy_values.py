@@ -12,6 +12,8 @@ import zlib
 
 import numpy as np
 
+from ems_core import progress
+
 #: states per step on which float32 values must decide as the float64 ones, and their seed
 CHECK_STATES = 32
 CHECK_SEED = 20_262
@@ -141,6 +143,7 @@ def encode_values(policy, station) -> tuple[dict[str, np.ndarray], dict]:
     T = policy.result.n_steps
     if np.any(values[T] != 0):
         raise ValueError("V_T must be zero: the policy file does not store it")
+    progress.note(f"policy file: V_1..V_{T - 1} checked in float32 on {CHECK_STATES} states a step, then compressed")
     ok, n_checked = float32_steps(policy, station)
     blobs, bits = [], np.full(T + 1, 0, dtype=np.uint8)
     for t in range(1, T):
