@@ -1,0 +1,304 @@
+"""Benchmark of the assessment's closed loop: ms per scenario of each strategy beside its limit kernel.
+
+    .venv/bin/python benchmarks/bench_assess.py --profile quick|paper [--scenarios N] [--repeat R]
+
+On the assessment station (λ as the profile's last run chose it, read from
+``pm10_price_choice.json``, as ``bench_foresight.py`` does) and the first ``N``
+sealed assessment scenarios, each strategy of the assessment runs one chunk
+exactly as an assessment worker does (:func:`ems_core.assess.run_chunk`: the
+closed loop, the checked re-simulation, the metrics, the chunk file, into a
+temporary folder), after a one-scenario chunk that builds the policy and compiles
+its kernels. Beside it, in the same process, its *limit kernel*: the least work
+that gives the same decisions.
+
+- reference: the constant decision (0 kW, high airflow) written for every step;
+- greedy: the greedy rule alone, jitted, at the states the loop visited;
+- SDPO, SDPA, SDPL: the online search alone (:func:`ems_core.sdp._kernels.online_decision`)
+  in one jitted loop over the states the loop visited, the law of W_{t+1} and the w axis of
+  each decision tabulated beforehand;
+- MPC (enum-dp): the exact solver's kernel alone, the sum of its solve times;
+- the bracket: the bracket alone (its wall time), without playing its plan.
+
+Every limit kernel's decisions are checked equal to the loop's (``same_decisions``).
+Times are wall times, best of ``R``; the machine's load is in the metadata. Writes
+``bench_assess.md`` / ``.csv`` to ``paths.figures_dir(profile)`` (``figures/`` for
+paper, ``build/quick/figures/`` for quick).
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import tempfile
+import time
+from pathlib import Path
+from typing import NamedTuple
+
+import numpy as np
+
+from ems_core import assess, dynamics, fingerprint, paths, scenarios
+from ems_core._jit import jit
+from ems_core.outputs import write_sections
+from ems_core.policies import Policy, run_day
+from ems_core.profiles import get_profile
+from ems_core.sdp import _kernels
+
+import _mpc_timing as timing  # benchmarks/, this script's folder
+from bench_foresight import _git_state, assessment_station
+
+STRATEGIES = ("reference", "greedy", "sdpo", "sdpa", "sdpl", "mpc", "perfect_foresight")
+DEFAULTS = {"quick": dict(scenarios=40, repeat=3), "paper": dict(scenarios=200, repeat=1)}
+#: issue 22's targets, ms per scenario
+TARGET_MS = {"reference": 0.5, "greedy": 0.5, "sdpo": 10.0, "sdpa": 20.0, "sdpl": 20.0, "mpc": 15.0}
+COLS = ["strategy", "n_scenarios", "loop_ms_per_scenario", "limit_ms_per_scenario", "loop_over_limit",
+        "target_ms", "same_decisions", "limit_kernel"]
+
+
+# -- the closed loop, as an assessment worker runs it -------------------------------------------
+
+
+def run_loop(station, profile, strategy: str, w: np.ndarray, out_dir: Path) -> dict:
+    """One chunk of ``strategy`` on the scenarios ``w`` through :func:`ems_core.assess.run_chunk`: its arrays and wall time."""
+    view = assess.profile_for(strategy, profile)
+    key = assess.chunk_key(strategy, station.to_dict(), profile)
+    spec = assess.ChunkSpec(strategy, key, 0, len(w), fingerprint.digest(w, length=64),
+                            out_dir / f"{strategy}_{len(w)}.npz")
+    t0 = time.perf_counter()
+    assess.run_chunk(assess.ChunkTask(spec, station.to_dict(), view, w))
+    wall = time.perf_counter() - t0
+    return {"wall_s": wall, **assess.read_chunk(spec)}
+
+
+def policy_of(station, profile, strategy: str) -> Policy:
+    """The policy object the chunks of ``strategy`` ran (built once per process by the assessment)."""
+    return assess._policy_for(station, assess.profile_for(strategy, profile), strategy)[0]
+
+
+def visited_states(station, ub: np.ndarray, mode: np.ndarray, s0: float, c0: float):
+    """The states (SoC kWh, PM10 µg/m³) each decision was taken at, (n, T) each, stepped as the loop steps."""
+    A, B = dynamics.pm10_coefficients(station)
+    b = station.battery
+    n, T = ub.shape
+    soc, pm10 = np.empty((n, T)), np.empty((n, T))
+    for i in range(n):
+        s, c = s0, c0
+        for t in range(T):
+            soc[i, t], pm10[i, t] = s, c
+            s += dynamics.soc_change_kwh(float(ub[i, t]), station.dt_h, b.charge_efficiency, b.discharge_efficiency)
+            c = A[t][mode[i, t]] * c + B[t][mode[i, t]]
+    return soc, pm10
+
+
+# -- limit kernels --------------------------------------------------------------------------
+
+
+@jit
+def _constant_limit(n, T, ub_out, mode_out):
+    """The reference's decisions: 0 kW, high airflow."""
+    for i in range(n):
+        for t in range(T):
+            ub_out[i, t] = 0.0
+            mode_out[i, t] = 1
+
+
+@jit
+def _greedy_limit(soc, w, load_kwh, battery, mode, ub_out):
+    """The greedy rule at the given states: store the surplus w_t − load, discharge to cover the shortfall."""
+    n, T = soc.shape
+    for i in range(n):
+        for t in range(T):
+            lo, hi = dynamics.power_range_kw(soc[i, t], battery.dt_h, battery.charge_efficiency,
+                                             battery.discharge_efficiency, battery.soc_min_kwh, battery.soc_max_kwh,
+                                             battery.power_min_kw, battery.power_max_kw)
+            net = (load_kwh[t] - w[i, t]) / battery.dt_h
+            ub_out[i, t] = min(-net, hi) if net < 0 else max(-net, lo)
+
+
+class Decisions(NamedTuple):
+    """The recorded inputs of each online decision, flat over (scenario, step)."""
+
+    t: np.ndarray  # (n,) int64
+    soc_kwh: np.ndarray  # (n,)
+    pm10_ugm3: np.ndarray  # (n,)
+    atoms: np.ndarray  # flat atoms of W_{t+1} (kWh)
+    probs: np.ndarray  # flat probabilities
+    law_off: np.ndarray  # (n+1,) offsets into atoms, probs
+    w_grid: np.ndarray  # flat w axes (kWh)
+    w_lut: np.ndarray  # flat lookup tables of the w axes
+    w_off: np.ndarray  # (n+1,) offsets into w_grid
+    lut_off: np.ndarray  # (n+1,) offsets into w_lut
+
+
+@jit
+def _sdp_limit(dec, values, choice, grid, stage, battery, out):
+    """The online search alone at each recorded decision; ``out`` (n, 3) receives (u^b, mode, value)."""
+    row = np.empty(3)
+    for r in range(dec.t.size):
+        t = dec.t[r]
+        a0, a1 = dec.law_off[r], dec.law_off[r + 1]
+        w = (dec.w_grid[dec.w_off[r]:dec.w_off[r + 1]], dec.w_lut[dec.lut_off[r]:dec.lut_off[r + 1]])
+        v = values[t + 1]
+        _kernels.online_decision(t, dec.soc_kwh[r], dec.pm10_ugm3[r], dec.atoms[a0:a1], dec.probs[a0:a1], (v, v), w,
+                                 choice, grid, stage, battery, row)
+        out[r, 0] = row[0]
+        out[r, 1] = row[1]
+        out[r, 2] = row[2]
+
+
+def record_sdp_decisions(station, policy, w: np.ndarray) -> Decisions:
+    """The inputs of every online search of ``policy`` on the days ``w``, recorded on a Python replay."""
+    rec = []
+    search = policy._search
+
+    def recording(t, soc, pm10, atoms, probs, wax):
+        rec.append((t, soc, pm10, np.array(atoms), np.array(probs), np.array(wax[0]), np.array(wax[1])))
+        return search(t, soc, pm10, atoms, probs, wax)
+
+    policy._search = recording
+    try:
+        for day in w:
+            run_day(station, _PythonLoop(policy), day)
+    finally:
+        del policy._search
+
+    def flat(k):
+        parts = [r[k] for r in rec]
+        return np.concatenate(parts), np.concatenate([[0], np.cumsum([p.size for p in parts])]).astype(np.int64)
+
+    atoms, off = flat(3)
+    probs, _ = flat(4)
+    wg, woff = flat(5)
+    wl, loff = flat(6)
+    col = lambda k, dt: np.array([r[k] for r in rec], dtype=dt)  # noqa: E731
+    return Decisions(col(0, np.int64), col(1, float), col(2, float), atoms, probs, off, wg, wl.astype(np.int64), woff,
+                     loff)
+
+
+class _PythonLoop(Policy):
+    """A built-in policy seen as a user's: :func:`run_day` plays it step by step through ``decide``."""
+
+    def __init__(self, inner: Policy):
+        super().__init__()
+        self.inner, self.clairvoyant, self.stats = inner, inner.clairvoyant, inner.stats
+
+    def observe_mode(self, prev_mode, steps_in_mode):
+        self.inner.observe_mode(prev_mode, steps_in_mode)
+
+    def start_day(self, braking_kwh=None):
+        self.inner.start_day(braking_kwh)
+
+    def day_summary(self):
+        return self.inner.day_summary()
+
+    def decide(self, t, soc_kwh, pm10_ugm3, last_braking_kwh):
+        return self.inner.decide(t, soc_kwh, pm10_ugm3, last_braking_kwh)
+
+
+def sdp_limit(station, policy, w, loop, repeat: int) -> tuple[float, bool]:
+    """The online search alone at the loop's decisions: (best wall time s, same decisions)."""
+    if policy.data.n_mode_states:
+        raise ValueError("the SDP limit kernel is written for the paper's model (no mode in the state)")
+    dec = record_sdp_decisions(station, policy, w)
+    values = policy.result.values
+    out = np.empty((dec.t.size, 3))
+    args = (dec, values, policy._choice, policy._online_grid, policy._online_stage, policy._battery, out)
+    _sdp_limit(*args)  # compile
+    best = min(_timed(_sdp_limit, *args) for _ in range(repeat))
+    same = np.array_equal(out[:, 0].reshape(loop["ub_kw"].shape), loop["ub_kw"]) and np.array_equal(
+        out[:, 1].reshape(loop["mode"].shape).astype(np.int8), loop["mode"])
+    return best, bool(same)
+
+
+def _timed(f, *args) -> float:
+    t0 = time.perf_counter()
+    f(*args)
+    return time.perf_counter() - t0
+
+
+def limit_of(station, profile, strategy: str, w: np.ndarray, loop: dict, repeat: int) -> tuple[float, bool, str]:
+    """(best wall time s of the limit kernel on the days ``w``, same decisions as ``loop``, what it does)."""
+    ub, mode = loop["ub_kw"], loop["mode"]
+    n, T = ub.shape
+    if strategy == "reference":
+        u, m = np.empty((n, T)), np.empty((n, T), dtype=np.int8)
+        _constant_limit(n, T, u, m)
+        best = min(_timed(_constant_limit, n, T, u, m) for _ in range(repeat))
+        return best, bool(np.array_equal(u, ub) and np.array_equal(m, mode)), "the constant decision, written"
+    policy = policy_of(station, profile, strategy)
+    if strategy == "greedy":
+        soc, _ = visited_states(station, ub, mode, station.battery.initial_soc_kwh, station.air.initial_pm10_ugm3)
+        load = np.ascontiguousarray(policy._load_kwh)
+        bat = dynamics.stage_data(station).battery
+        u = np.empty((n, T))
+        args = (soc, np.ascontiguousarray(w[:, :-1]), load, bat, policy.mode, u)
+        _greedy_limit(*args)
+        best = min(_timed(_greedy_limit, *args) for _ in range(repeat))
+        return best, bool(np.array_equal(u, ub) and np.all(mode == policy.mode)), "the greedy rule at the visited states"
+    if strategy in ("sdpo", "sdpa", "sdpl"):
+        best, same = sdp_limit(station, policy, w, loop, repeat)
+        return best, same, "online_decision alone at the visited states, laws tabulated beforehand"
+    if strategy == "mpc":
+        kernel_s, u, m = 0.0, [], []
+        for day in w:
+            res = run_day(station, policy, day)
+            kernel_s += sum(r.solve_time_s for r in policy.solve_log)
+            u.append(res.trajectory.battery_kw)
+            m.append(res.trajectory.mode)
+        same = np.array_equal(np.array(u), ub) and np.array_equal(np.array(m, dtype=np.int8), mode)
+        return kernel_s, bool(same), "the enum-dp kernel alone (Σ of its solve times)"
+    if strategy == "perfect_foresight":
+        from ems_core.beyond.foresight import foresight_bracket
+
+        brackets = [foresight_bracket(station, day, settings=policy.settings) for day in w]
+        same = np.array_equal(np.array([b.mode for b in brackets], dtype=np.int8), mode)
+        return sum(b.wall_s for b in brackets), bool(same), "the bracket alone (its wall time), its plan not played"
+    raise ValueError(f"no limit kernel for {strategy!r}")
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--profile", choices=["quick", "paper"], default="quick")
+    ap.add_argument("--scenarios", type=int, default=None, help="assessment scenarios per strategy")
+    ap.add_argument("--repeat", type=int, default=None, help="best of this many runs")
+    ap.add_argument("--strategies", nargs="+", default=list(STRATEGIES), choices=STRATEGIES)
+    ap.add_argument("--pm10-price", type=float, default=None, help="λ (default: the profile's last choice)")
+    args = ap.parse_args(argv)
+    prof = get_profile(args.profile)
+    n = args.scenarios or DEFAULTS[prof.name]["scenarios"]
+    repeat = args.repeat or DEFAULTS[prof.name]["repeat"]
+    t_start = time.perf_counter()
+    station, lam_source = assessment_station(prof.name, args.pm10_price)
+    _, sealed = scenarios.load_or_make_sets(station, prof)
+    w = np.ascontiguousarray(sealed.braking_kwh[:n])
+    print(f"profile {prof.name}: {n} scenarios, best of {repeat}, λ from {lam_source}", flush=True)
+    rows = []
+    with tempfile.TemporaryDirectory() as tmp:
+        for s in args.strategies:
+            tb = time.perf_counter()
+            run_loop(station, prof, s, w[:1], Path(tmp))  # build the policy, compile its kernels
+            build_s = time.perf_counter() - tb
+            loops = [run_loop(station, prof, s, w, Path(tmp)) for _ in range(repeat)]
+            loop = min(loops, key=lambda x: x["wall_s"])
+            limit_s, same, what = limit_of(station, prof, s, w, loop, repeat)
+            row = {"strategy": s, "n_scenarios": n, "loop_ms_per_scenario": 1e3 * loop["wall_s"] / n,
+                   "limit_ms_per_scenario": 1e3 * limit_s / n, "loop_over_limit": loop["wall_s"] / max(limit_s, 1e-12),
+                   "target_ms": TARGET_MS.get(s, ""), "same_decisions": same, "limit_kernel": what,
+                   "build_and_compile_s": build_s}
+            rows.append(row)
+            print(f"  {s}: loop {row['loop_ms_per_scenario']:.3f} ms a scenario, limit "
+                  f"{row['limit_ms_per_scenario']:.3f} ms, ratio {row['loop_over_limit']:.1f}, same decisions {same} "
+                  f"(build and compile {build_s:.1f} s)", flush=True)
+    meta = {"profile": prof.name, "machine": timing.machine(), "git": _git_state(), "repeat": repeat,
+            "scenarios": f"first {n} sealed assessment scenarios ({sealed.key})", "pm10_price_from": lam_source,
+            "clock": "time.perf_counter (wall)", "wall_s": round(time.perf_counter() - t_start, 1)}
+    csv_path, md_path = write_sections(paths.figures_dir(prof.name) / "bench_assess",
+                                       [("ms per scenario: the closed loop beside its limit kernel", rows,
+                                         COLS + ["build_and_compile_s"])],
+                                       meta=meta, title=f"The assessment's closed loop, profile {prof.name}")
+    print(md_path.read_text())
+    print(f"wrote {md_path} and {csv_path}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
