@@ -145,63 +145,45 @@ def _sdp_limit(dec, values, choice, grid, stage, battery, out):
         out[r, 2] = row[2]
 
 
-def record_sdp_decisions(station, policy, w: np.ndarray) -> Decisions:
-    """The inputs of every online search of ``policy`` on the days ``w``, recorded on a Python replay."""
-    rec = []
-    search = policy._search
+def _sdp_inputs(policy, t: int, w_kwh: float, level: float):
+    """The law of W_{t+1} (atoms kWh, probabilities) and the w axis (grid, lookup) of one online decision."""
+    if hasattr(policy, "_level_tables"):  # SDPL: at the atoms of W_{t+1} | ℓ_t, on the ℓ grid mapped to kWh
+        law, grid = policy.law, np.ascontiguousarray(policy.result.grids.w_kwh, dtype=float)
+        v, probs = law.v_law(t + 1)
+        m, b = law.step_mean_kwh[t + 1], law.beta
+        mapped = (grid - b * level) * (m / (1.0 - b)) if m > 0 else grid - (b * level + 1.0 - b)
+        return level**law.gamma * v, probs, mapped, _kernels.w_lookup(mapped, 64)
+    atoms, probs = policy._fw.law(t + 1, w_kwh)
+    return atoms, probs, policy._tables[2][0], policy._tables[2][1]
 
-    def recording(t, soc, pm10, atoms, probs, wax):
-        rec.append((t, soc, pm10, np.array(atoms), np.array(probs), np.array(wax[0]), np.array(wax[1])))
-        return search(t, soc, pm10, atoms, probs, wax)
 
-    policy._search = recording
-    try:
-        for day in w:
-            run_day(station, _PythonLoop(policy), day)
-    finally:
-        del policy._search
+def record_sdp_decisions(station, policy, w: np.ndarray, ub: np.ndarray, mode: np.ndarray) -> Decisions:
+    """The inputs of every online search of ``policy`` on the days ``w``, at the states its controls visited."""
+    soc, pm10 = visited_states(station, ub, mode, station.battery.initial_soc_kwh, station.air.initial_pm10_ugm3)
+    levels = policy.law.levels(w) if hasattr(policy, "_level_tables") else np.ones_like(w)
+    n, T = ub.shape
+    rec = [_sdp_inputs(policy, t, float(w[i, t]), float(levels[i, t])) for i in range(n) for t in range(T)]
 
-    def flat(k):
-        parts = [r[k] for r in rec]
+    def flat(k, dtype):
+        parts = [np.asarray(r[k], dtype=dtype) for r in rec]
         return np.concatenate(parts), np.concatenate([[0], np.cumsum([p.size for p in parts])]).astype(np.int64)
 
-    atoms, off = flat(3)
-    probs, _ = flat(4)
-    wg, woff = flat(5)
-    wl, loff = flat(6)
-    col = lambda k, dt: np.array([r[k] for r in rec], dtype=dt)  # noqa: E731
-    return Decisions(col(0, np.int64), col(1, float), col(2, float), atoms, probs, off, wg, wl.astype(np.int64), woff,
-                     loff)
-
-
-class _PythonLoop(Policy):
-    """A built-in policy seen as a user's: :func:`run_day` plays it step by step through ``decide``."""
-
-    def __init__(self, inner: Policy):
-        super().__init__()
-        self.inner, self.clairvoyant, self.stats = inner, inner.clairvoyant, inner.stats
-
-    def observe_mode(self, prev_mode, steps_in_mode):
-        self.inner.observe_mode(prev_mode, steps_in_mode)
-
-    def start_day(self, braking_kwh=None):
-        self.inner.start_day(braking_kwh)
-
-    def day_summary(self):
-        return self.inner.day_summary()
-
-    def decide(self, t, soc_kwh, pm10_ugm3, last_braking_kwh):
-        return self.inner.decide(t, soc_kwh, pm10_ugm3, last_braking_kwh)
+    atoms, off = flat(0, float)
+    probs, _ = flat(1, float)
+    wg, woff = flat(2, float)
+    wl, loff = flat(3, np.int64)
+    return Decisions(np.tile(np.arange(T, dtype=np.int64), n), soc.ravel(), pm10.ravel(), atoms, probs, off, wg, wl,
+                     woff, loff)
 
 
 def sdp_limit(station, policy, w, loop, repeat: int) -> tuple[float, bool]:
     """The online search alone at the loop's decisions: (best wall time s, same decisions)."""
     if policy.data.n_mode_states:
         raise ValueError("the SDP limit kernel is written for the paper's model (no mode in the state)")
-    dec = record_sdp_decisions(station, policy, w)
-    values = policy.result.values
+    dec = record_sdp_decisions(station, policy, w, loop["ub_kw"], loop["mode"])
+    tab = policy._tables  # ems_core.sdp._kernels.OnlineTables
     out = np.empty((dec.t.size, 3))
-    args = (dec, values, policy._choice, policy._online_grid, policy._online_stage, policy._battery, out)
+    args = (dec, np.ascontiguousarray(policy.result.values), tab[3], tab[4], tab[5], tab[6], out)
     _sdp_limit(*args)  # compile
     best = min(_timed(_sdp_limit, *args) for _ in range(repeat))
     same = np.array_equal(out[:, 0].reshape(loop["ub_kw"].shape), loop["ub_kw"]) and np.array_equal(

@@ -26,7 +26,7 @@ import numpy as np
 
 from ems_core import dynamics, fingerprint, outputs, paths
 from ems_core import progress as progress_mod
-from ems_core.policies import Policy, run_day
+from ems_core.policies import Policy, play_days
 from ems_core.profiles import Profile
 from ems_core.station import Station, from_dict
 
@@ -253,24 +253,15 @@ def run_chunk(task: ChunkTask) -> str:
     t_start = time.perf_counter()
     station = from_dict(task.station)
     policy, offline_s = _policy_for(station, task.profile, spec.strategy)
-    n, T = task.braking_kwh.shape[0], station.n_steps
-    ub = np.empty((n, T))
-    mode = np.empty((n, T), dtype=np.int8)
-    dec_mean, dec_max = np.empty(n), np.empty(n)
-    counts = {k: np.empty(n, dtype=np.int64) for k in COUNT_METRICS}
-    extras: dict[str, np.ndarray] = {}
     recover = spec.strategy != "reference"
-    for i in range(n):
-        day = run_day(station, policy, task.braking_kwh[i], recover_braking=recover)
-        ub[i], mode[i] = day.trajectory.battery_kw, day.trajectory.mode
-        dec_mean[i], dec_max[i] = day.decision_times_s.mean(), day.decision_times_s.max()
-        for k in COUNT_METRICS:
-            counts[k][i] = getattr(day, k)
-        for k, v in day.extras.items():  # a policy's own per-day figures (a bound, a solve status)
-            extras.setdefault(EXTRA_PREFIX + k, np.full(n, np.nan))[i] = v
+    days = play_days(station, policy, task.braking_kwh, recover_braking=recover)  # compiled when the policy is
+    ub, mode = days.battery_kw, days.mode.astype(np.int8)
+    counts = {k: getattr(days, k) for k in COUNT_METRICS}
+    extras = {EXTRA_PREFIX + k: v for k, v in days.extras.items()}  # a policy's own per-day figures (a bound)
     w = task.braking_kwh if recover else np.zeros_like(task.braking_kwh)
-    tr = dynamics.simulate(station, ub, mode, w)  # vectorised re-simulation checks every bound again
-    arrays = {**metrics_of(station, tr), "decision_mean_s": dec_mean, "decision_max_s": dec_max, **counts,
+    tr = dynamics.simulate(station, ub, mode, w)  # the vectorised re-simulation checks every bound
+    arrays = {**metrics_of(station, tr), "decision_mean_s": days.decision_mean_s,
+              "decision_max_s": days.decision_max_s, **counts,
               "ub_kw": ub, "mode": mode, "offline_time_s": np.float64(offline_s),
               "compute_time_s": np.float64(time.perf_counter() - t_start), **extras}
     header = {**spec.header(), "checksum": _arrays_checksum(arrays)}

@@ -80,6 +80,23 @@ def power_range_kw(soc_kwh, dt_h, charge_efficiency, discharge_efficiency, soc_m
     return min(lo, 0.0), max(hi, 0.0)
 
 
+@jit
+def step_state(t, soc_kwh, pm10_ugm3, ub_kw, mode, pm10_a, pm10_b, battery):
+    """The next state (s_{t+1} kWh, c_{t+1} µg/m³) of step t under (u^b kW, mode): f^s_t and f^c_t.
+
+    The one copy of the step every closed loop takes, in Python and in compiled code.
+
+    Parameters
+    ----------
+    pm10_a, pm10_b : ndarray, (T, 2)
+        The PM10 coefficients (:func:`pm10_coefficients`).
+    battery : BatteryParams or its plain tuple
+    """
+    bat = BatteryParams(*battery)
+    s = soc_kwh + soc_change_kwh(ub_kw, bat.dt_h, bat.charge_efficiency, bat.discharge_efficiency)
+    return s, pm10_a[t, mode] * pm10_ugm3 + pm10_b[t, mode]
+
+
 def soc_next(station: Station, soc_kwh, ub_kw):
     """The next state of charge f^s_t (kWh) from ``soc_kwh`` (kWh) and ``ub_kw`` (kW, > 0 charges)."""
     b = station.battery
@@ -618,6 +635,13 @@ class StageData:
         if costs != (0.0, 1.0, 0.0):  # the paper's model keeps the fingerprint it had before these existed
             h.update(np.array(costs).tobytes())
         return h.hexdigest()
+
+
+def battery_params(station: Station) -> BatteryParams:
+    """The station's battery as the record a jitted kernel takes."""
+    b = station.battery
+    return BatteryParams(station.dt_h, b.soc_min_kwh, b.soc_max_kwh, b.power_min_kw, b.power_max_kw,
+                         b.charge_efficiency, b.discharge_efficiency)
 
 
 @lru_cache(maxsize=32)

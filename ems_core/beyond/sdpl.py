@@ -9,12 +9,14 @@ from __future__ import annotations
 import hashlib
 import time
 from dataclasses import dataclass, field, replace
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
 
+from ems_core._jit import jit
 from ems_core.dynamics import StageData, as_stage_data
 from ems_core.laws import ConditionalLaw
+from ems_core.policies import CompiledDecision
 from ems_core.scenarios import ScenarioSet, require_optimization
 from ems_core.sdp import _kernels
 from ems_core.sdp.grids import Grids
@@ -225,6 +227,59 @@ def solve_level(problem, grids: Grids, law: LevelLaw) -> SdpResult:
 # -- online -------------------------------------------------------------------------------
 
 
+class LevelTables(NamedTuple):
+    """What SDPL's online decision reads, and its scratch: the one argument of :func:`sdpl_decision`."""
+
+    online: tuple  # ems_core.sdp._kernels.OnlineTables
+    v_values: np.ndarray  # flat distinct values of V_t, t = 1..T
+    v_probs: np.ndarray  # their probabilities
+    v_offsets: np.ndarray  # (T+2,) int64: step t's are [off[t], off[t+1])
+    step_mean_kwh: np.ndarray  # (T+1,) m_t
+    beta: float
+    gamma: float
+    level_grid: np.ndarray  # (n_l,) the ℓ grid of V
+    mapped: np.ndarray  # (n_l,) scratch: the ℓ grid mapped to braking units
+    level: np.ndarray  # (1,) scratch: ℓ_t after the last decision
+    lut_cells: int  # cells of the per-decision lookup table
+
+
+@jit
+def sdpl_decision(tables, t, soc_kwh, pm10_ugm3, w_kwh, prev_mode, steps_in_mode):
+    """SDPL's decision at step t after braking W_t = ``w_kwh``: ℓ_t updated, then the search at the atoms of W_{t+1} | ℓ_t."""
+    lt = LevelTables(*tables)
+    prev = 1.0 if t == 0 else lt.level[0]
+    m = lt.step_mean_kwh[t]
+    r = w_kwh / m if m > 0 else 1.0
+    b = lt.beta
+    level = b * prev + (1.0 - b) * r
+    lt.level[0] = level
+    lo, hi = lt.v_offsets[t + 1], lt.v_offsets[t + 2]
+    atoms = level ** lt.gamma * lt.v_values[lo:hi]
+    m1 = lt.step_mean_kwh[t + 1]
+    g, mapped = lt.level_grid, lt.mapped
+    if m1 > 0:  # ℓ' = bℓ + (1 − b) a/m: the atom a sits on the grid mapped to braking units
+        k = m1 / (1.0 - b)
+        for i in range(g.size):
+            mapped[i] = (g[i] - b * level) * k
+    else:  # no braking possible (every atom is 0), ℓ' = bℓ + 1 − b: put the atom 0 there
+        shift = b * level + 1.0 - b
+        for i in range(g.size):
+            mapped[i] = g[i] - shift
+    lut = _kernels.w_lookup(mapped, lt.lut_cells)
+    return _kernels.online_search(lt.online, t, soc_kwh, pm10_ugm3, atoms, lt.v_probs[lo:hi], (mapped, lut),
+                                  prev_mode, steps_in_mode)
+
+
+def level_tables(online: tuple, law: LevelLaw, level_grid: np.ndarray) -> tuple:
+    """The :class:`LevelTables` of SDPL's online decision, as a plain tuple."""
+    laws = [law.v_law(t) for t in range(1, law.n_steps + 1)]
+    off = np.concatenate([[0, 0], np.cumsum([v.size for v, _ in laws])]).astype(np.int64)
+    grid = np.ascontiguousarray(level_grid, dtype=float)
+    return (online, np.concatenate([v for v, _ in laws]), np.concatenate([p for _, p in laws]), off,
+            np.ascontiguousarray(law.step_mean_kwh, dtype=float), float(law.beta), float(law.gamma), grid,
+            np.empty_like(grid), np.ones(1), ONLINE_LUT_CELLS)
+
+
 class SdplPolicy(_SdpPolicy):
     """SDPL online: tracks ℓ_t from the observed braking, decides at the atoms of W_{t+1} | ℓ_t."""
 
@@ -236,38 +291,33 @@ class SdplPolicy(_SdpPolicy):
         if result.grids.w_kwh is None:
             raise ValueError("SdplPolicy needs a result solved on a level grid")
         super().__init__(result, problem, law, name=name)
-        self._grid = np.ascontiguousarray(result.grids.w_kwh, dtype=float)
-        self._mapped = np.empty_like(self._grid)
-        self._level = 1.0
+        self._level_tables = level_tables(self._tables, law, result.grids.w_kwh)
         self._t = -1
 
     def start_day(self, braking_kwh: np.ndarray | None = None) -> None:
         """Reset the level to ℓ_{-1} = 1."""
-        self._level, self._t = 1.0, -1
+        self._level_tables[-2][0], self._t = 1.0, -1
 
     @property
     def level(self) -> float:
         """ℓ_t after the last decision (1 before the first)."""
-        return self._level
+        return float(self._level_tables[-2][0])
+
+    def compiled(self) -> CompiledDecision:
+        """:func:`sdpl_decision`, which restarts the level at t = 0."""
+        return CompiledDecision(sdpl_decision, self._level_tables)
 
     def decide(self, t, soc_kwh, pm10_ugm3, last_braking_kwh):
         """The (u^b kW, mode) at step t, which must follow t − 1 within a day."""
         if t != self._t + 1:
             raise RuntimeError(f"SDPL tracks the braking level: decide t = 0, 1, ... in order "
                                f"(after {self._t}, got {t}); call start_day before each day")
-        law = self.law
-        prev = 1.0 if t == 0 else self._level
-        self._level = level = float(law.next_level(t, prev, float(last_braking_kwh)))
         self._t = t
-        v, probs = law.v_law(t + 1)
-        atoms = level**law.gamma * v
-        m, b = law.step_mean_kwh[t + 1], law.beta
-        if m > 0:  # ℓ' = bℓ + (1 − b) a/m: the atom a sits on the grid mapped to braking units
-            np.multiply(self._grid - b * level, m / (1.0 - b), out=self._mapped)
-        else:  # no braking possible (every atom is 0), ℓ' = bℓ + 1 − b: put the atom 0 there
-            np.subtract(self._grid, b * level + 1.0 - b, out=self._mapped)
-        lut = _kernels.w_lookup(self._mapped, ONLINE_LUT_CELLS)
-        return self._search(t, soc_kwh, pm10_ugm3, atoms, probs, tuple(_kernels.WAxis(self._mapped, lut)))
+        prev, held = self._mode_state()
+        u, m = sdpl_decision(self._level_tables, int(t), float(soc_kwh), float(pm10_ugm3), float(last_braking_kwh),
+                             prev, held)
+        self.last_value = self._out[2]
+        return float(u), int(m)
 
 
 def build_sdpl_policy(station, profile, opt_set: ScenarioSet | None = None, *, law: LevelLaw | None = None) -> SdplPolicy:

@@ -72,6 +72,43 @@ class ModeChoice(NamedTuple):
     tie_rtol: float  # ems_core.policies.DECISION_TIE_RTOL
 
 
+class FwLaw(NamedTuple):
+    """The law of W_{t+1} | W_t = w tabulated per step: w^a e^{Z⁺} after w > 0, e^{Z⁰} after w = 0.
+
+    Step t's atoms are ``ez_plus[off_plus[t]:off_plus[t + 1]]`` (and alike after w = 0).
+    """
+
+    a: float
+    ez_plus: np.ndarray
+    p_plus: np.ndarray
+    off_plus: np.ndarray  # (T+2,) int64
+    ez_zero: np.ndarray
+    p_zero: np.ndarray
+    off_zero: np.ndarray  # (T+2,) int64
+
+
+class ModeRule(NamedTuple):
+    """The ventilation mode in the state: whether it is, the minimum dwell (steps), the switching cost (€)."""
+
+    mode_in_state: bool
+    min_dwell_steps: int
+    switch_cost_eur: float
+
+
+class OnlineTables(NamedTuple):
+    """Everything an online SDP decision reads, and its scratch: the one argument of :func:`sdp_decision`."""
+
+    values: np.ndarray  # (T+1, K, n_w, n_c, n_s) V_t; K = 1 without the mode in the state
+    law: tuple  # FwLaw (empty arrays when the law is not tabulated)
+    w: tuple  # WAxis
+    choice: tuple  # ModeChoice, its arrays rewritten at each decision
+    grid: tuple  # OnlineGrid
+    stage: tuple  # OnlineStage
+    battery: tuple  # ems_core.dynamics.BatteryParams
+    rule: tuple  # ModeRule
+    out: np.ndarray  # (3,) the last decision's (u^b kW, mode, expected cost-to-go €)
+
+
 # -- tabulation ------------------------------------------------------------------------
 # Compiled serial (prange runs as range): threads do not pay on these loops at the profiles'
 # sizes (benchmarks/bench_sdp_threads.py compiles them both ways from this source).
@@ -224,10 +261,20 @@ def w_transition(wgrid, lut, atoms, probs, out):
         _w_row(wgrid, lut, atoms[l], probs[l], out[l])
 
 
-def w_lookup(wgrid: np.ndarray, n_cells: int = 4096) -> np.ndarray:
+@jit
+def w_lookup(wgrid, n_cells=4096):
     """The grid interval (0..n_w − 2, int64) of the left edge of each of ``n_cells`` uniform cells of [w_0, w_{n−1}]."""
-    edges = wgrid[0] + (wgrid[-1] - wgrid[0]) * np.arange(n_cells) / n_cells
-    return np.clip(np.searchsorted(wgrid, edges, side="right") - 1, 0, wgrid.size - 2).astype(np.int64)
+    n = wgrid.size
+    out = np.empty(n_cells, dtype=np.int64)
+    w0 = wgrid[0]
+    span = wgrid[n - 1] - w0
+    j = 0  # grid values ≤ the edge: the edges increase
+    for k in range(n_cells):
+        edge = w0 + span * k / n_cells
+        while j < n and wgrid[j] <= edge:
+            j += 1
+        out[k] = min(max(j - 1, 0), n - 2)
+    return out
 
 
 # -- the Bellman step --------------------------------------------------------------------
@@ -491,6 +538,62 @@ def online_decision(t, soc_kwh, pm10_ugm3, atoms, probs, v_next, w, choice, grid
         out[0] = u[j % n]
         out[1] = j // n
         out[2] = values[j]
+
+
+@jit
+def _next_values(values, t, rule, choice, prev_mode, steps_in_mode):
+    """V_{t+1} after mode 0 and after mode 1; with the mode in the state, sets the modes' costs and dwell in ``choice``."""
+    V = values[t + 1]
+    if not rule.mode_in_state:
+        return V[0], V[0]
+    d = rule.min_dwell_steps
+    cost, ok = choice.cost_eur, choice.allowed
+    cost[:] = 0.0
+    ok[:] = True
+    if prev_mode < 0:  # step 0: no switch to pay, and the first mode counts as already held
+        return V[0], V[d]
+    r = max(0, d - steps_in_mode)  # steps the previous mode is still imposed, this one included
+    if r > 0:
+        ok[1 - prev_mode] = False
+        keep = V[prev_mode * d + r - 1]
+        return keep, keep
+    cost[1 - prev_mode] = rule.switch_cost_eur
+    keep, switch = V[prev_mode * d], V[(1 - prev_mode) * d + d - 1]
+    if prev_mode == 0:
+        return keep, switch
+    return switch, keep
+
+
+@jit
+def online_search(tables, t, soc_kwh, pm10_ugm3, atoms, probs, w, prev_mode, steps_in_mode):
+    """The online decision (u^b kW, mode) against the law (``atoms`` kWh, ``probs``) of W_{t+1}, on the w axis ``w``.
+
+    ``tables`` is an :class:`OnlineTables` tuple; ``prev_mode`` is −1 at t = 0. Its value goes to ``tables.out[2]``.
+    """
+    tab = OnlineTables(*tables)
+    v_next = _next_values(tab.values, t, ModeRule(*tab.rule), ModeChoice(*tab.choice), prev_mode, steps_in_mode)
+    online_decision(t, soc_kwh, pm10_ugm3, atoms, probs, v_next, w, tab.choice, tab.grid, tab.stage, tab.battery,
+                    tab.out)
+    return tab.out[0], int(tab.out[1])
+
+
+@jit
+def fw_atoms(law, t, w_kwh):
+    """(atoms kWh, probabilities) of W_t given W_{t−1} = ``w_kwh`` from the :class:`FwLaw` ``law``."""
+    fw = FwLaw(*law)
+    if w_kwh > 0:
+        lo, hi = fw.off_plus[t], fw.off_plus[t + 1]
+        return (w_kwh ** fw.a) * fw.ez_plus[lo:hi], fw.p_plus[lo:hi]
+    lo, hi = fw.off_zero[t], fw.off_zero[t + 1]
+    return fw.ez_zero[lo:hi], fw.p_zero[lo:hi]
+
+
+@jit
+def sdp_decision(tables, t, soc_kwh, pm10_ugm3, w_kwh, prev_mode, steps_in_mode):
+    """SDPO's and SDPA's decision at step t after braking W_t = ``w_kwh``: the tabulated law, then :func:`online_search`."""
+    tab = OnlineTables(*tables)
+    atoms, probs = fw_atoms(tab.law, t + 1, w_kwh)
+    return online_search(tables, t, soc_kwh, pm10_ugm3, atoms, probs, tab.w, prev_mode, steps_in_mode)
 
 
 bellman_step_serial = _serial_twin(bellman_step, "bellman_step_serial")

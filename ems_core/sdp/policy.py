@@ -9,7 +9,7 @@ from __future__ import annotations
 import numpy as np
 
 from ems_core.dynamics import StageData, as_stage_data
-from ems_core.policies import DECISION_TIE_RTOL, Policy
+from ems_core.policies import DECISION_TIE_RTOL, CompiledDecision, Policy
 from ems_core.sdp import _kernels
 from ems_core.sdp.grids import Grids
 from ems_core.sdp.solve import SdpResult
@@ -113,71 +113,71 @@ class _SdpPolicy(Policy):
             self.name = name
         self.offline_time_s = result.offline_time_s
         self._fw = fw_tables(law, self.data.n_steps, n_atoms)
-        self._cost2 = np.zeros(2)  # per mode: the switching cost of choosing it now
-        self._ok2 = np.ones(2, dtype=np.bool_)  # per mode: allowed by the minimum dwell now
-        # the kernel's records, as plain tuples: Numba types those in C at each call (docs/sdp.md, "Online")
-        grid, stage = online_records(result.grids, self.data)
-        self._online_grid, self._online_stage = tuple(grid), tuple(stage)
-        self._battery = tuple(self.data.battery)
-        self._choice = tuple(_kernels.ModeChoice(self._cost2, self._ok2, DECISION_TIE_RTOL))
-        w = result.grids.w_kwh
-        if w is None:  # SDPO: no w axis (n_w = 1), never read
-            self._w = tuple(_kernels.WAxis(np.zeros(2), np.zeros(1, dtype=np.int64)))
-        else:
-            w = np.ascontiguousarray(w, dtype=float)
-            self._w = tuple(_kernels.WAxis(w, _kernels.w_lookup(w)))
-        self._out = np.empty(3)
-        self._w1 = np.empty(1)
-        self._modes = self.data.n_mode_states > 0
-        if self._modes != (result.values.ndim == 5):
+        modes = self.data.n_mode_states > 0
+        if modes != (result.values.ndim == 5):
             raise ValueError("the value functions and the station disagree on the mode in the state "
-                             f"(values {result.values.shape}, station {'with' if self._modes else 'without'} switching costs)")
+                             f"(values {result.values.shape}, station {'with' if modes else 'without'} switching costs)")
+        self._tables = online_tables(result, self.data, self._fw)
+        self._out = self._tables[-1]
+        self._w1 = np.empty(1)
         self.last_value = np.nan  # the minimised expected cost-to-go of the last decision
 
-    def _next_values(self, t: int) -> tuple[np.ndarray, np.ndarray]:
-        """V_{t+1} after mode 0 and mode 1; with the mode in the state, sets the modes' costs and dwell."""
-        V = self.result.values[t + 1]
-        if not self._modes:
-            return V, V
-        d, cost, ok = self.data.min_dwell_steps, self._cost2, self._ok2
-        p, held = self.prev_mode, self.steps_in_mode
-        cost[:] = 0.0
-        ok[:] = True
-        if p is None:  # step 0: no switch to pay, and the first mode counts as already held
-            return V[0], V[d]
-        r = max(0, d - held)  # steps the previous mode is still imposed, this one included
-        if r > 0:
-            ok[1 - p] = False
-            keep = V[p * d + r - 1]
-            return keep, keep
-        cost[1 - p] = self.data.switch_cost_eur
-        keep, switch = V[p * d], V[(1 - p) * d + d - 1]
-        return (keep, switch) if p == 0 else (switch, keep)
+    def _mode_state(self) -> tuple[int, int]:
+        return -1 if self.prev_mode is None else int(self.prev_mode), int(self.steps_in_mode)
 
-    def _law(self, t: int, w_kwh: float) -> tuple[np.ndarray, np.ndarray]:
-        """(atoms kWh, probabilities) of W_{t+1} given W_t = w_kwh."""
-        if self._fw is not None:
-            return self._fw.law(t + 1, w_kwh)
+    def _conditional(self, t: int, w_kwh: float) -> tuple[np.ndarray, np.ndarray]:
+        """(atoms kWh, probabilities) of W_{t+1} given W_t = w_kwh, from ``law.conditional``."""
         self._w1[0] = w_kwh
         cond = self.law.conditional(t + 1, self._w1, self.n_atoms)
-        return np.asarray(cond.atoms_kwh, dtype=float)[0], np.asarray(cond.probs, dtype=float)[0]
+        return (np.ascontiguousarray(cond.atoms_kwh, dtype=float)[0],
+                np.ascontiguousarray(cond.probs, dtype=float)[0])
 
-    def _search(self, t: int, soc_kwh, pm10_ugm3, atoms: np.ndarray, probs: np.ndarray, w: tuple) -> tuple[float, int]:
-        """The online search at one state on the w axis ``w``; its value goes to :attr:`last_value`."""
-        _kernels.online_decision(t, float(soc_kwh), float(pm10_ugm3), atoms, probs, self._next_values(t), w,
-                                 self._choice, self._online_grid, self._online_stage, self._battery, self._out)
-        self.last_value = self._out[2]
-        return float(self._out[0]), int(self._out[1])
+    def compiled(self) -> CompiledDecision | None:
+        """:func:`ems_core.sdp._kernels.sdp_decision` on the tabulated law; None when the law is not tabulated."""
+        return None if self._fw is None else CompiledDecision(_kernels.sdp_decision, self._tables)
 
     def decide(self, t, soc_kwh, pm10_ugm3, last_braking_kwh):
         """The (u^b kW, mode) at step t in state (SoC kWh, PM10 µg/m³) after braking W_t (kWh)."""
-        atoms, probs = self._law(t, float(last_braking_kwh))
-        return self._search(t, soc_kwh, pm10_ugm3, atoms, probs, self._w)
+        prev, held = self._mode_state()
+        if self._fw is not None:
+            u, m = _kernels.sdp_decision(self._tables, int(t), float(soc_kwh), float(pm10_ugm3),
+                                         float(last_braking_kwh), prev, held)
+        else:
+            atoms, probs = self._conditional(t, float(last_braking_kwh))
+            u, m = _kernels.online_search(self._tables, int(t), float(soc_kwh), float(pm10_ugm3), atoms, probs,
+                                          self._tables[2], prev, held)
+        self.last_value = self._out[2]
+        return float(u), int(m)
 
     @property
     def uses_fw_tables(self) -> bool:
         """True when decisions use the tabulated f^w law, not ``law.conditional``."""
         return self._fw is not None
+
+
+def online_tables(result: SdpResult, data: StageData, fw: _FwTables | None) -> tuple:
+    """The :class:`ems_core.sdp._kernels.OnlineTables` of a solve, as the plain tuple the kernels take.
+
+    Plain tuples: Numba types those in C at each call from Python (docs/sdp.md, "Online").
+    """
+    values = result.values if result.values.ndim == 5 else result.values[:, None]
+    grid, stage = online_records(result.grids, data)
+    choice = _kernels.ModeChoice(np.zeros(2), np.ones(2, dtype=np.bool_), DECISION_TIE_RTOL)
+    w = result.grids.w_kwh
+    if w is None:  # SDPO: no w axis (n_w = 1), never read
+        wax = _kernels.WAxis(np.zeros(2), np.zeros(1, dtype=np.int64))
+    else:
+        w = np.ascontiguousarray(w, dtype=float)
+        wax = _kernels.WAxis(w, _kernels.w_lookup(w))
+    if fw is None:
+        empty, no_off = np.empty(0), np.zeros(1, dtype=np.int64)
+        law = _kernels.FwLaw(0.0, empty, empty, no_off, empty, empty, no_off)
+    else:
+        law = _kernels.FwLaw(fw.a, fw.ez_plus, fw.p_plus, fw.off_plus.astype(np.int64), fw.ez_zero, fw.p_zero,
+                             fw.off_zero.astype(np.int64))
+    rule = _kernels.ModeRule(data.n_mode_states > 0, int(data.min_dwell_steps), float(data.switch_cost_eur))
+    return (values, tuple(law), tuple(wax), tuple(choice), tuple(grid), tuple(stage), tuple(data.battery),
+            tuple(rule), np.empty(3))
 
 
 def online_records(grids: Grids, data: StageData) -> tuple[_kernels.OnlineGrid, _kernels.OnlineStage]:

@@ -114,13 +114,13 @@ def refinement_table(station: Station, profile: Profile, opt_set, laws: tuple, o
 
 
 def time_online(policy, station: Station, scenarios: np.ndarray) -> dict:
-    """Wall time of every ``decide`` call of a policy in closed loop on a few scenarios (kWh per step, a day a row).
+    """Wall time of every ``decide`` call of a policy played step by step on a few scenarios (kWh per step, a day a row).
 
     It gives the mean, median, 99th percentile and largest decision time (ms), and the number of decisions.
     """
     from ems_core.policies import run_day
 
-    times = np.concatenate([run_day(station, policy, w).decision_times_s for w in scenarios])
+    times = np.concatenate([run_day(station, policy, w, compiled=False).decision_times_s for w in scenarios])
     return {"online_mean_ms": 1e3 * times.mean(), "online_median_ms": 1e3 * np.median(times),
             "online_p99_ms": 1e3 * np.quantile(times, 0.99), "online_max_ms": 1e3 * times.max(),
             "n_decisions": int(times.size)}

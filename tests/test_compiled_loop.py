@@ -1,0 +1,108 @@
+"""The compiled closed loop (issue 22) against the step-by-step Python loop it replaces for built-in policies.
+
+The oracle is :func:`ems_core.policies.run_day`'s Python path, which every user's policy still
+takes: a built-in policy wrapped as a user's (:class:`AsUserPolicy`) is played through its
+``decide``, one Python call a step. On the same machine the decisions must be bitwise equal; the
+daily costs, which come out of the same simulator, to :data:`ems_core.ulps.CROSS_MACHINE_ULPS`.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from ems_core.policies import GreedyPolicy, Policy, ReferencePolicy, play_days, run_day
+from ems_core.profiles import QUICK
+from ems_core.station import default_station
+from ems_core.ulps import disagreement
+
+#: quick-profile assessment days played by each comparison
+N_DAYS = 3
+#: the operating costs of an operable station: a switching cost, a 20-minute dwell, a wear cost
+OPERABLE = dict(ventilation__switch_cost_eur=0.05, ventilation__min_dwell_steps=10,
+                battery__wear_cost_eur_per_kwh=0.013)
+
+
+class AsUserPolicy(Policy):
+    """A built-in policy seen as a user's: no compiled decision, so the loop calls ``decide`` each step."""
+
+    def __init__(self, inner: Policy):
+        super().__init__()
+        self.inner, self.stats, self.clairvoyant = inner, inner.stats, inner.clairvoyant
+
+    def observe_mode(self, prev_mode, steps_in_mode):
+        self.inner.observe_mode(prev_mode, steps_in_mode)
+
+    def start_day(self, braking_kwh=None):
+        self.inner.start_day(braking_kwh)
+
+    def decide(self, t, soc_kwh, pm10_ugm3, last_braking_kwh):
+        return self.inner.decide(t, soc_kwh, pm10_ugm3, last_braking_kwh)
+
+
+def _sets(station):
+    from ems_core.scenarios import load_or_make_sets
+
+    return load_or_make_sets(station, QUICK)
+
+
+def assert_same_days(station, policy, days: np.ndarray, recover_braking: bool = True) -> None:
+    """The compiled loop and the Python loop decide alike on every day, and cost alike."""
+    assert policy.compiled() is not None
+    fast = play_days(station, policy, days, recover_braking=recover_braking)
+    for i, w in enumerate(days):
+        slow = run_day(station, AsUserPolicy(policy), w, recover_braking=recover_braking)
+        assert np.array_equal(fast.mode[i], slow.trajectory.mode), f"day {i}: modes differ"
+        assert np.array_equal(fast.battery_kw[i], slow.trajectory.battery_kw), f"day {i}: battery powers differ"
+        compiled = run_day(station, policy, w, recover_braking=recover_braking).trajectory
+        for metric in ("cost_eur", "objective"):
+            problem = disagreement(getattr(compiled, metric), getattr(slow.trajectory, metric))
+            assert problem is None, f"day {i} {metric}: {problem}"
+
+
+def test_the_wrapper_takes_the_python_path():
+    assert AsUserPolicy(ReferencePolicy()).compiled() is None
+
+
+@pytest.mark.parametrize("recover", [False, True])
+def test_reference_and_greedy_decide_alike_compiled_and_in_python(recover):
+    st = default_station()
+    days = _sets(st)[1].braking_kwh[:N_DAYS]
+    assert_same_days(st, ReferencePolicy(), days, recover)
+    assert_same_days(st, GreedyPolicy(st), days, recover)
+    assert_same_days(st, GreedyPolicy(st, mode=0), days, recover)
+
+
+def test_a_compiled_day_reports_its_decision_times_and_no_faults():
+    st = default_station()
+    days = _sets(st)[1].braking_kwh[:2]
+    played = play_days(st, GreedyPolicy(st), days)
+    assert played.battery_kw.shape == (2, st.n_steps) and played.mode.shape == (2, st.n_steps)
+    assert np.all(played.decision_mean_s > 0) and np.all(played.decision_max_s == played.decision_mean_s)
+    assert not (played.failures.any() or played.fallback_decisions.any() or played.clips.any())
+    day = run_day(st, GreedyPolicy(st), days[0])
+    assert day.decision_times_s.shape == (st.n_steps,) and np.all(day.decision_times_s > 0)
+
+
+def test_the_compiled_loop_refuses_a_scenario_of_the_wrong_length():
+    st = default_station()
+    with pytest.raises(ValueError, match="T\\+1"):
+        play_days(st, ReferencePolicy(), np.zeros((2, st.n_steps)))
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("operable", [False, True], ids=["paper-model", "operable"])
+@pytest.mark.parametrize("kind", ["sdpo", "sdpa", "sdpl"])
+def test_sdp_policies_decide_alike_compiled_and_in_python(kind, operable):
+    from ems_core.beyond.sdpl import build_sdpl_policy
+    from ems_core.sdp.build import build_sdpa_policy, build_sdpo_policy
+
+    st = default_station()
+    opt, ass = _sets(st)
+    if operable:
+        st = st.replace(**OPERABLE)
+    if kind == "sdpl":
+        policy = build_sdpl_policy(st, QUICK, opt)
+    else:
+        policy = (build_sdpo_policy if kind == "sdpo" else build_sdpa_policy)(st, QUICK, opt, cache=False)
+    assert_same_days(st, policy, ass.braking_kwh[:N_DAYS])
