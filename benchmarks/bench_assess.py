@@ -47,7 +47,7 @@ import _mpc_timing as timing  # benchmarks/, this script's folder
 from bench_foresight import _git_state, assessment_station
 
 STRATEGIES = ("reference", "greedy", "sdpo", "sdpa", "sdpl", "mpc", "perfect_foresight")
-DEFAULTS = {"quick": dict(scenarios=40, repeat=3), "paper": dict(scenarios=200, repeat=1)}
+DEFAULTS = {"quick": dict(scenarios=40, repeat=3), "paper": dict(scenarios=200, repeat=3)}
 #: issue 22's targets, ms per scenario
 TARGET_MS = {"reference": 0.5, "greedy": 0.5, "sdpo": 10.0, "sdpa": 20.0, "sdpl": 20.0, "mpc": 15.0}
 COLS = ["strategy", "n_scenarios", "loop_ms_per_scenario", "limit_ms_per_scenario", "loop_over_limit",
