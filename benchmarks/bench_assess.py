@@ -115,28 +115,28 @@ def _greedy_limit(soc, w, load_kwh, battery, mode, ub_out):
 
 
 class Decisions(NamedTuple):
-    """The recorded inputs of each online decision, flat over (scenario, step)."""
+    """The recorded inputs of one day's online decisions, flat over its steps."""
 
-    t: np.ndarray  # (n,) int64
-    soc_kwh: np.ndarray  # (n,)
-    pm10_ugm3: np.ndarray  # (n,)
+    t: np.ndarray  # (T,) int64
+    soc_kwh: np.ndarray  # (T,)
+    pm10_ugm3: np.ndarray  # (T,)
     atoms: np.ndarray  # flat atoms of W_{t+1} (kWh)
     probs: np.ndarray  # flat probabilities
-    law_off: np.ndarray  # (n+1,) offsets into atoms, probs
-    w_grid: np.ndarray  # flat w axes (kWh)
+    law_off: np.ndarray  # (T+1,) offsets into atoms, probs
+    w_grid: np.ndarray  # flat w axes (kWh): one for SDPO and SDPA, one a step for SDPL
     w_lut: np.ndarray  # flat lookup tables of the w axes
-    w_off: np.ndarray  # (n+1,) offsets into w_grid
-    lut_off: np.ndarray  # (n+1,) offsets into w_lut
+    w_off: np.ndarray  # (T, 2) [start, stop) into w_grid per step
+    lut_off: np.ndarray  # (T, 2) [start, stop) into w_lut per step
 
 
 @jit
 def _sdp_limit(dec, values, choice, grid, stage, battery, out):
-    """The online search alone at each recorded decision; ``out`` (n, 3) receives (u^b, mode, value)."""
+    """The online search alone at each recorded decision; ``out`` (T, 3) receives (u^b, mode, value)."""
     row = np.empty(3)
     for r in range(dec.t.size):
         t = dec.t[r]
         a0, a1 = dec.law_off[r], dec.law_off[r + 1]
-        w = (dec.w_grid[dec.w_off[r]:dec.w_off[r + 1]], dec.w_lut[dec.lut_off[r]:dec.lut_off[r + 1]])
+        w = (dec.w_grid[dec.w_off[r, 0]:dec.w_off[r, 1]], dec.w_lut[dec.lut_off[r, 0]:dec.lut_off[r, 1]])
         v = values[t + 1]
         _kernels.online_decision(t, dec.soc_kwh[r], dec.pm10_ugm3[r], dec.atoms[a0:a1], dec.probs[a0:a1], (v, v), w,
                                  choice, grid, stage, battery, row)
@@ -145,50 +145,72 @@ def _sdp_limit(dec, values, choice, grid, stage, battery, out):
         out[r, 2] = row[2]
 
 
+def _records(policy):
+    """(w axis, choice, grid, stage, battery) of an SDP policy's online search, as tuples."""
+    if hasattr(policy, "_tables"):  # ems_core.sdp._kernels.OnlineTables
+        return tuple(policy._tables[2:7])
+    return policy._w, policy._choice, policy._online_grid, policy._online_stage, policy._battery  # before issue 22
+
+
+def _is_sdpl(policy) -> bool:
+    return hasattr(policy.law, "v_law")
+
+
 def _sdp_inputs(policy, t: int, w_kwh: float, level: float):
-    """The law of W_{t+1} (atoms kWh, probabilities) and the w axis (grid, lookup) of one online decision."""
-    if hasattr(policy, "_level_tables"):  # SDPL: at the atoms of W_{t+1} | ℓ_t, on the ℓ grid mapped to kWh
+    """The law of W_{t+1} (atoms kWh, probabilities) and, for SDPL, the w axis (grid, lookup) of one decision."""
+    if _is_sdpl(policy):  # at the atoms of W_{t+1} | ℓ_t, on the ℓ grid mapped to kWh
         law, grid = policy.law, np.ascontiguousarray(policy.result.grids.w_kwh, dtype=float)
         v, probs = law.v_law(t + 1)
         m, b = law.step_mean_kwh[t + 1], law.beta
         mapped = (grid - b * level) * (m / (1.0 - b)) if m > 0 else grid - (b * level + 1.0 - b)
         return level**law.gamma * v, probs, mapped, _kernels.w_lookup(mapped, 64)
     atoms, probs = policy._fw.law(t + 1, w_kwh)
-    return atoms, probs, policy._tables[2][0], policy._tables[2][1]
+    return atoms, probs, None, None
 
 
-def record_sdp_decisions(station, policy, w: np.ndarray, ub: np.ndarray, mode: np.ndarray) -> Decisions:
-    """The inputs of every online search of ``policy`` on the days ``w``, at the states its controls visited."""
-    soc, pm10 = visited_states(station, ub, mode, station.battery.initial_soc_kwh, station.air.initial_pm10_ugm3)
-    levels = policy.law.levels(w) if hasattr(policy, "_level_tables") else np.ones_like(w)
-    n, T = ub.shape
-    rec = [_sdp_inputs(policy, t, float(w[i, t]), float(levels[i, t])) for i in range(n) for t in range(T)]
+def _flat(parts, dtype):
+    parts = [np.asarray(p, dtype=dtype) for p in parts]
+    off = np.concatenate([[0], np.cumsum([p.size for p in parts])]).astype(np.int64)
+    return np.concatenate(parts), off
 
-    def flat(k, dtype):
-        parts = [np.asarray(r[k], dtype=dtype) for r in rec]
-        return np.concatenate(parts), np.concatenate([[0], np.cumsum([p.size for p in parts])]).astype(np.int64)
 
-    atoms, off = flat(0, float)
-    probs, _ = flat(1, float)
-    wg, woff = flat(2, float)
-    wl, loff = flat(3, np.int64)
-    return Decisions(np.tile(np.arange(T, dtype=np.int64), n), soc.ravel(), pm10.ravel(), atoms, probs, off, wg, wl,
-                     woff, loff)
+def record_day(policy, w_day: np.ndarray, soc: np.ndarray, pm10: np.ndarray, level: np.ndarray) -> Decisions:
+    """The inputs of one day's online searches, at the states its controls visited."""
+    T = soc.size
+    rec = [_sdp_inputs(policy, t, float(w_day[t]), float(level[t])) for t in range(T)]
+    atoms, off = _flat([r[0] for r in rec], float)
+    probs, _ = _flat([r[1] for r in rec], float)
+    if rec[0][2] is None:  # one w axis for every step
+        wax = _records(policy)[0]
+        wg, wl = np.asarray(wax[0], dtype=float), np.asarray(wax[1], dtype=np.int64)
+        woff, loff = np.tile([0, wg.size], (T, 1)), np.tile([0, wl.size], (T, 1))
+    else:
+        wg, wo = _flat([r[2] for r in rec], float)
+        wl, lo = _flat([r[3] for r in rec], np.int64)
+        woff, loff = np.stack([wo[:-1], wo[1:]], axis=1), np.stack([lo[:-1], lo[1:]], axis=1)
+    return Decisions(np.arange(T, dtype=np.int64), soc, pm10, atoms, probs, off, wg, wl, woff.astype(np.int64),
+                     loff.astype(np.int64))
 
 
 def sdp_limit(station, policy, w, loop, repeat: int) -> tuple[float, bool]:
-    """The online search alone at the loop's decisions: (best wall time s, same decisions)."""
+    """The online search alone at the loop's decisions, a call a day: (Σ of each day's best wall time s, same decisions)."""
     if policy.data.n_mode_states:
         raise ValueError("the SDP limit kernel is written for the paper's model (no mode in the state)")
-    dec = record_sdp_decisions(station, policy, w, loop["ub_kw"], loop["mode"])
-    tab = policy._tables  # ems_core.sdp._kernels.OnlineTables
-    out = np.empty((dec.t.size, 3))
-    args = (dec, np.ascontiguousarray(policy.result.values), tab[3], tab[4], tab[5], tab[6], out)
-    _sdp_limit(*args)  # compile
-    best = min(_timed(_sdp_limit, *args) for _ in range(repeat))
-    same = np.array_equal(out[:, 0].reshape(loop["ub_kw"].shape), loop["ub_kw"]) and np.array_equal(
-        out[:, 1].reshape(loop["mode"].shape).astype(np.int8), loop["mode"])
-    return best, bool(same)
+    ub, mode = loop["ub_kw"], loop["mode"]
+    soc, pm10 = visited_states(station, ub, mode, station.battery.initial_soc_kwh, station.air.initial_pm10_ugm3)
+    levels = policy.law.levels(w) if _is_sdpl(policy) else np.ones_like(w)
+    _, choice, grid, stage, battery = _records(policy)
+    values = np.ascontiguousarray(policy.result.values)
+    total, same = 0.0, True
+    for i in range(len(w)):
+        dec = record_day(policy, w[i], soc[i], pm10[i], levels[i])
+        out = np.empty((dec.t.size, 3))
+        args = (dec, values, choice, grid, stage, battery, out)
+        if i == 0:
+            _sdp_limit(*args)  # compile
+        total += min(_timed(_sdp_limit, *args) for _ in range(repeat))
+        same = same and np.array_equal(out[:, 0], ub[i]) and np.array_equal(out[:, 1].astype(np.int8), mode[i])
+    return total, bool(same)
 
 
 def _timed(f, *args) -> float:
