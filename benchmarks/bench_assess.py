@@ -193,7 +193,7 @@ def record_day(policy, w_day: np.ndarray, soc: np.ndarray, pm10: np.ndarray, lev
 
 
 def sdp_limit(station, policy, w, loop, repeat: int) -> tuple[float, bool]:
-    """The online search alone at the loop's decisions, a call a day: (Σ of each day's best wall time s, same decisions)."""
+    """The online search alone at the loop's decisions, a call a day: (best of ``repeat`` Σ of the days' wall times s, same decisions)."""
     if policy.data.n_mode_states:
         raise ValueError("the SDP limit kernel is written for the paper's model (no mode in the state)")
     ub, mode = loop["ub_kw"], loop["mode"]
@@ -201,16 +201,19 @@ def sdp_limit(station, policy, w, loop, repeat: int) -> tuple[float, bool]:
     levels = policy.law.levels(w) if _is_sdpl(policy) else np.ones_like(w)
     _, choice, grid, stage, battery = _records(policy)
     values = np.ascontiguousarray(policy.result.values)
-    total, same = 0.0, True
-    for i in range(len(w)):
-        dec = record_day(policy, w[i], soc[i], pm10[i], levels[i])
-        out = np.empty((dec.t.size, 3))
-        args = (dec, values, choice, grid, stage, battery, out)
-        if i == 0:
-            _sdp_limit(*args)  # compile
-        total += min(_timed(_sdp_limit, *args) for _ in range(repeat))
-        same = same and np.array_equal(out[:, 0], ub[i]) and np.array_equal(out[:, 1].astype(np.int8), mode[i])
-    return total, bool(same)
+    totals, same = [], True
+    for r in range(repeat):  # the days one by one: a day's inputs at a time fit in memory
+        total = 0.0
+        for i in range(len(w)):
+            dec = record_day(policy, w[i], soc[i], pm10[i], levels[i])
+            out = np.empty((dec.t.size, 3))
+            args = (dec, values, choice, grid, stage, battery, out)
+            if r == 0 and i == 0:
+                _sdp_limit(*args)  # compile
+            total += _timed(_sdp_limit, *args)
+            same = same and np.array_equal(out[:, 0], ub[i]) and np.array_equal(out[:, 1].astype(np.int8), mode[i])
+        totals.append(total)
+    return min(totals), bool(same)
 
 
 def _timed(f, *args) -> float:
