@@ -655,7 +655,7 @@ def policy_export_command(args) -> int:
 
 
 def export_cost(strategy: str, profile, station) -> str:
-    """What ``policy export`` will cost, from the grid sizes: the file, the memory of its values, the solve's time.
+    """What ``policy export`` will cost, from the grid sizes: the memory of its values, the solve's time.
 
     The time scales the SDP benchmark's (figures/sdp_benchmark.json), when it is there, by the Bellman
     work T · n_soc · n_pm10 · n_w · n_ub · K of each grid.
@@ -667,8 +667,8 @@ def export_cost(strategy: str, profile, station) -> str:
     mb = (T + 1) * n_w * g.n_pm10 * g.n_soc * 8 / 1e6
     size = f"{mb / 1e3:.3g} GB" if mb >= 1e3 else f"{mb:.3g} MB"
     text = (f"policy export: {strategy.upper()} on the {profile.name} grid ({g.n_soc} SoC × {g.n_pm10} PM10"
-            f"{f' × {n_w} w' if n_w > 1 else ''} points, {T + 1} steps) writes a {size} file and holds at least as "
-            "much in memory")
+            f"{f' × {n_w} w' if n_w > 1 else ''} points, {T + 1} steps) holds {size} of value functions in memory "
+            "and writes them compressed, with the law they are searched against (docs/policy-format.md)")
     try:
         bench = json.loads((paths.PROJECT_DIR / "figures" / "sdp_benchmark.json").read_text())
         row = next(r for r in bench["offline"] if r["method"] == strategy.upper())

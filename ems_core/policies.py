@@ -298,6 +298,19 @@ class PlayedDays:
     decision_times_s: np.ndarray | None = None  # (T,) of the last day, when played step by step
 
 
+def compiled_decision(policy: Policy) -> CompiledDecision | None:
+    """``policy.compiled()``, or None when a subclass overrides ``decide`` below the class that defines ``compiled``.
+
+    Such a subclass decides otherwise than the compiled decision it inherits: it is played step by step.
+    """
+    mro = type(policy).__mro__
+    owner = next(k for k in mro if "compiled" in vars(k))
+    decider = next(k for k in mro if "decide" in vars(k))
+    if decider is not owner and issubclass(decider, owner):
+        return None
+    return policy.compiled()
+
+
 def play_days(station: Station, policy: Policy, braking_kwh: np.ndarray, *, recover_braking: bool = True,
               compiled: bool = True) -> PlayedDays:
     """Play ``policy`` in closed loop on each scenario, a row of ``braking_kwh`` ((n, T+1) or (T+1,), kWh per step).
@@ -307,7 +320,7 @@ def play_days(station: Station, policy: Policy, braking_kwh: np.ndarray, *, reco
     """
     w = _scenarios(station, braking_kwh, recover_braking)
     n, T = w.shape[0], station.n_steps
-    compiled = policy.compiled() if compiled else None
+    compiled = compiled_decision(policy) if compiled else None
     if compiled is not None:
         policy.stats.reset()
         ub, mode = np.empty((n, T)), np.empty((n, T), dtype=np.int64)

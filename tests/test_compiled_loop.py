@@ -11,7 +11,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from ems_core.policies import GreedyPolicy, Policy, ReferencePolicy, play_days, run_day
+from ems_core.policies import GreedyPolicy, Policy, ReferencePolicy, compiled_decision, play_days, run_day
 from ems_core.profiles import QUICK
 from ems_core.station import default_station
 from ems_core.ulps import disagreement
@@ -106,3 +106,17 @@ def test_sdp_policies_decide_alike_compiled_and_in_python(kind, operable):
     else:
         policy = (build_sdpo_policy if kind == "sdpo" else build_sdpa_policy)(st, QUICK, opt, cache=False)
     assert_same_days(st, policy, ass.braking_kwh[:N_DAYS])
+
+
+def test_a_subclass_that_decides_otherwise_is_played_step_by_step():
+    """A subclass overriding decide inherits compiled(), which would play its parent's decision."""
+    station = default_station()
+
+    class Alternating(GreedyPolicy):
+        def decide(self, t, soc_kwh, pm10_ugm3, last_braking_kwh):
+            return super().decide(t, soc_kwh, pm10_ugm3, last_braking_kwh)[0], (t // 3) % 2
+
+    assert compiled_decision(GreedyPolicy(station)) is not None
+    assert compiled_decision(Alternating(station)) is None
+    modes = run_day(station, Alternating(station), np.zeros(station.n_steps + 1)).trajectory.mode
+    np.testing.assert_array_equal(modes, (np.arange(station.n_steps) // 3) % 2)

@@ -125,9 +125,10 @@ def test_the_file_holds_v1_to_v_t_only(exported):
     T = policy.result.n_steps
     first = values[5]
     loaded.read_all_values()  # what serve does after its load: every step decoded once, and kept
-    assert sorted(values._steps) == list(range(1, T + 1)) and values[5] is first
+    assert np.flatnonzero(values._made).tolist() == list(range(1, T + 1))
+    assert np.shares_memory(values[5], first) and np.array_equal(values[5], first)  # made once, into .full
     assert values.shape == policy.result.values.shape and len(values) == T + 1
-    assert not np.any(values[T]) and values[-1] is values[T]
+    assert not np.any(values[T]) and np.shares_memory(values[-1], values[T])
     with pytest.raises(IndexError, match="V_0 is not in a policy file"):
         values[0]
     with pytest.raises(TypeError):
@@ -311,11 +312,11 @@ def test_policy_export_command_on_the_quick_profile(tmp_path, capfd):
     assert main(args) == 0
     printed = capfd.readouterr()
     assert "wrote" in printed.out
-    with np.load(out) as f:  # the cost said before the solve names the size of the values it wrote
-        assert f"writes a {f['values'].nbytes / 1e6:.3g} MB file" in printed.err
+    loaded = policy_file.load_policy(out, station=default_station())
+    values_mb = np.prod(loaded.policy.result.values.shape) * 8 / 1e6  # the cost said before the solve: the values' memory
+    assert f"holds {values_mb:.3g} MB of value functions in memory" in printed.err
     assert main(args) == 1
     assert "--force" in capfd.readouterr().err
-    loaded = policy_file.load_policy(out, station=default_station())
     assert loaded.header["built_from"]["profile"] == "quick"
     assert loaded.header["grids"]["n_soc"] == 21
 
@@ -346,7 +347,7 @@ def test_an_export_says_what_it_costs_from_the_grid_sizes(tmp_path, monkeypatch)
     st, paper, quick = default_station(), get_profile("paper"), get_profile("quick")
     T = st.n_steps
     said = export_cost("sdpa", paper, st)
-    assert f"writes a {(T + 1) * 30 * 81 * 101 * 8 / 1e9:.3g} GB file" in said  # (T+1) × n_w × n_pm10 × n_soc float64
+    assert f"holds {(T + 1) * 30 * 81 * 101 * 8 / 1e9:.3g} GB of value functions" in said  # (T+1) × n_w × n_pm10 × n_soc float64
     # the solve's time: a benchmark's, scaled by T · n_soc · n_pm10 · n_w · n_ub · K
     (tmp_path / "figures").mkdir()
     bench = {"profile": "paper", "T": 720, "n_atoms_mu_of": 20, "grid": {"n_soc": 101, "n_pm10": 81, "n_ub": 41},

@@ -55,7 +55,9 @@ def decode_slab(blob: bytes, shape: tuple[int, ...], bits: int) -> np.ndarray:
 class StepValues:
     """V_t of a policy, read step by step: ``values[t]`` is V_t (€), (n_w, n_c, n_s), made on first read and kept.
 
-    V_T is zero; V_0 is not stored (the online decision at step t reads V_{t+1} only).
+    V_T is zero; V_0 is not stored (the online decision at step t reads V_{t+1} only). The steps
+    are made into one array, :attr:`full`, whose pages the system commits only as steps are
+    made: the online search reads it as a solve's values, after :meth:`prepare` made V_{t+1}.
 
     Parameters
     ----------
@@ -69,38 +71,45 @@ class StepValues:
         self.shape = tuple(int(k) for k in shape)
         self.ndim = len(self.shape)
         self.dtype = np.dtype(np.float64)
+        self.full = np.empty(self.shape)
         self._make = make
-        self._steps: dict[int, np.ndarray] = {}
+        self._made = np.zeros(self.shape[0], dtype=bool)
 
     def __len__(self) -> int:
         return self.shape[0]
 
+    def prepare(self, t: int) -> None:
+        """Make V_t into :attr:`full`, once."""
+        if self._made[t]:
+            return
+        T = self.shape[0] - 1
+        if t == T:
+            self.full[t] = 0.0
+        elif 1 <= t < T:
+            self.full[t] = self._make(t)
+        else:
+            raise IndexError(f"V_{t} is not in a policy file: it holds V_1..V_T (T = {T}), what the online decision reads")
+        self._made[t] = True
+
     def __getitem__(self, t) -> np.ndarray:
         if isinstance(t, (bool, np.bool_)) or not isinstance(t, (int, np.integer)):
             raise TypeError(f"a policy file's values are read one step at a time, values[t]; got {t!r}")
-        T = self.shape[0] - 1
-        t = int(t) + (T + 1 if t < 0 else 0)
-        if t not in self._steps:
-            if t == T:
-                v = np.zeros(self.shape[1:])
-                v.setflags(write=False)
-            elif 1 <= t < T:
-                v = self._make(t)
-            else:
-                raise IndexError(f"V_{t} is not in a policy file: it holds V_1..V_T (T = {T}), what the online decision reads")
-            self._steps[t] = v
-        return self._steps[t]
+        t = int(t) + (self.shape[0] if t < 0 else 0)
+        self.prepare(t)
+        v = self.full[t]
+        v.setflags(write=False)
+        return v
 
     def read_all(self) -> None:
         """Read every stored step now, so that no decision waits for one."""
         for t in range(1, self.shape[0]):
-            self[t]
+            self.prepare(t)
 
     def __array__(self, dtype=None, copy=None) -> np.ndarray:
         """Every step at once, V_0 NaN (not in the file)."""
-        out = np.full(self.shape, np.nan)
-        for t in range(1, self.shape[0]):
-            out[t] = self[t]
+        self.read_all()
+        out = self.full.copy()
+        out[0] = np.nan
         return out if dtype is None else out.astype(dtype)
 
 

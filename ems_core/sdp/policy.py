@@ -117,6 +117,9 @@ class _SdpPolicy(Policy):
         if modes != (result.values.ndim == 5):
             raise ValueError("the value functions and the station disagree on the mode in the state "
                              f"(values {result.values.shape}, station {'with' if modes else 'without'} switching costs)")
+        # values made step by step (a policy file's, ems_core.beyond.policy_values.StepValues): V_{t+1}
+        # is made before the decision at t reads it
+        self._prepare = getattr(result.values, "prepare", None)
         self._tables = online_tables(result, self.data, self._fw)
         self._out = self._tables[-1]
         self._w1 = np.empty(1)
@@ -134,11 +137,15 @@ class _SdpPolicy(Policy):
 
     def compiled(self) -> CompiledDecision | None:
         """:func:`ems_core.sdp._kernels.sdp_decision` on the tabulated law; None when the law is not tabulated."""
-        return None if self._fw is None else CompiledDecision(_kernels.sdp_decision, self._tables)
+        if self._fw is None or self._prepare is not None:
+            return None
+        return CompiledDecision(_kernels.sdp_decision, self._tables)
 
     def decide(self, t, soc_kwh, pm10_ugm3, last_braking_kwh):
         """The (u^b kW, mode) at step t in state (SoC kWh, PM10 µg/m³) after braking W_t (kWh)."""
         prev, held = self._mode_state()
+        if self._prepare is not None:
+            self._prepare(int(t) + 1)
         if self._fw is not None:
             u, m = _kernels.sdp_decision(self._tables, int(t), float(soc_kwh), float(pm10_ugm3),
                                          float(last_braking_kwh), prev, held)
@@ -160,7 +167,8 @@ def online_tables(result: SdpResult, data: StageData, fw: _FwTables | None) -> t
 
     Plain tuples: Numba types those in C at each call from Python (docs/sdp.md, "Online").
     """
-    values = result.values if result.values.ndim == 5 else result.values[:, None]
+    values = getattr(result.values, "full", result.values)  # a StepValues' array, filled step by step
+    values = values if values.ndim == 5 else values[:, None]
     grid, stage = online_records(result.grids, data)
     choice = _kernels.ModeChoice(np.zeros(2), np.ones(2, dtype=np.bool_), DECISION_TIE_RTOL)
     w = result.grids.w_kwh
