@@ -18,17 +18,15 @@ start is in the preamble. Nothing measured here decides a result, and no test as
 
 from __future__ import annotations
 
-import argparse
 import os
 import statistics
 import time
 
+import _repeat_bench  # benchmarks/, this script's folder
 import numpy as np
 
-from ems_core import paths
 from ems_core.beyond.gym_env import FlatStationEnv, StationEnv
 from ems_core.beyond.own_policy import GuardedPolicy
-from ems_core.outputs import markdown_table, write_json, write_table
 from ems_core.policies import GreedyPolicy, run_day
 from ems_core.profiles import get_profile
 from ems_core.scenarios import load_or_make_sets
@@ -95,22 +93,11 @@ def write_benchmark(bench: dict, out_dir) -> list:
            f"{bench['days']} days of T = {bench['n_steps']} steps; wall time, best and median of repeats; one "
            f"process on {bench['cpu_count']} cores, load average {bench['load_average_start'][0]:.2f} at start "
            "(other processes share the machine).")
-    files = list(write_table(out_dir / "env_benchmark", bench["rows"], preamble=pre, columns=COLUMNS))
-    files.append(write_json(out_dir / "env_benchmark.json", bench, profile=bench["profile"]))
-    return files
+    return _repeat_bench.write_files(bench, out_dir, "env_benchmark", pre, COLUMNS)
 
 
 def main(argv=None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--profile", choices=["quick", "paper"], default="quick")
-    ap.add_argument("--repeat", type=int, default=3)
-    args = ap.parse_args(argv)
-    bench = run_benchmark(args.profile, repeat=args.repeat)
-    print()
-    print(markdown_table(bench["rows"], COLUMNS))
-    for f in write_benchmark(bench, paths.figures_dir(args.profile)):
-        print("wrote", f)
-    return 0
+    return _repeat_bench.main(__doc__, run_benchmark, write_benchmark, COLUMNS, argv)
 
 
 if __name__ == "__main__":

@@ -27,15 +27,14 @@ and no test asserts a time.
 
 from __future__ import annotations
 
-import argparse
 import os
 import statistics
 import time
 
+import _repeat_bench  # benchmarks/, this script's folder
 import numpy as np
 
-from ems_core import laws, paths
-from ems_core.outputs import markdown_table, write_json, write_table
+from ems_core import laws
 from ems_core.profiles import get_profile
 from ems_core.scenarios import load_or_make_sets
 from ems_core.station import default_station
@@ -119,22 +118,11 @@ def write_benchmark(bench: dict, out_dir) -> list:
            f"{bench['n_optimization']:,} optimization scenarios, T = {bench['n_steps']}; wall time, best and "
            f"median of repeats; {bench['cpu_count']} cores, load average {bench['load_average_start'][0]:.2f} "
            "at start (other processes share the machine).")
-    files = list(write_table(out_dir / "laws_benchmark", bench["rows"], preamble=pre))
-    files.append(write_json(out_dir / "laws_benchmark.json", bench, profile=bench["profile"]))
-    return files
+    return _repeat_bench.write_files(bench, out_dir, "laws_benchmark", pre)
 
 
 def main(argv=None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--profile", choices=["quick", "paper"], default="quick")
-    ap.add_argument("--repeat", type=int, default=3)
-    args = ap.parse_args(argv)
-    bench = run_benchmark(args.profile, repeat=args.repeat)
-    print()
-    print(markdown_table(bench["rows"], COLUMNS))
-    for f in write_benchmark(bench, paths.figures_dir(args.profile)):
-        print("wrote", f)
-    return 0
+    return _repeat_bench.main(__doc__, run_benchmark, write_benchmark, COLUMNS, argv)
 
 
 if __name__ == "__main__":

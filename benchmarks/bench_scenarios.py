@@ -18,15 +18,13 @@ best times. Nothing measured here decides a result, and no test asserts a time.
 
 from __future__ import annotations
 
-import argparse
 import os
 import statistics
 import time
 
+import _repeat_bench  # benchmarks/, this script's folder
 import numpy as np
 
-from ems_core import paths
-from ems_core.outputs import markdown_table, write_json, write_table
 from ems_core.profiles import get_profile
 from ems_core.scenarios import generate_braking, make_sets
 from ems_core.station import default_station
@@ -74,24 +72,19 @@ def write_benchmark(bench: dict, out_dir) -> list:
     pre = (f"Scenario generator benchmark, profile {bench['profile']}, station {bench['station']!r} "
            f"(T = {bench['n_steps']}): wall time, best and median of repeats; {bench['cpu_count']} cores, "
            f"load average {bench['load_average_start'][0]:.2f} at start (other processes share the machine).")
-    files = list(write_table(out_dir / "scenarios_benchmark", bench["rows"], preamble=pre))
-    files.append(write_json(out_dir / "scenarios_benchmark.json", bench, profile=bench["profile"]))
-    return files
+    return _repeat_bench.write_files(bench, out_dir, "scenarios_benchmark", pre)
+
+
+def _sizes_argument(ap) -> None:
+    ap.add_argument("--sizes", type=_sizes, default=None, help="comma-separated scenario counts (default: the profile's set sizes)")
+
+
+def _sizes(text: str) -> list[int] | None:
+    return [int(s) for s in text.split(",") if s.strip()] or None
 
 
 def main(argv=None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--profile", choices=["quick", "paper"], default="quick")
-    ap.add_argument("--repeat", type=int, default=3)
-    ap.add_argument("--sizes", default="", help="comma-separated scenario counts (default: the profile's set sizes)")
-    args = ap.parse_args(argv)
-    sizes = [int(s) for s in args.sizes.split(",") if s.strip()] or None
-    bench = run_benchmark(args.profile, repeat=args.repeat, sizes=sizes)
-    print()
-    print(markdown_table(bench["rows"], COLUMNS))
-    for f in write_benchmark(bench, paths.figures_dir(args.profile)):
-        print("wrote", f)
-    return 0
+    return _repeat_bench.main(__doc__, run_benchmark, write_benchmark, COLUMNS, argv, add_arguments=_sizes_argument)
 
 
 if __name__ == "__main__":
