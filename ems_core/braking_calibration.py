@@ -65,21 +65,30 @@ class BrakingCalibration:
         return d
 
 
-def evaluation_braking(station: Station, profile: Profile, n: int) -> np.ndarray:
-    """``n`` evaluation scenarios (kWh per step, shape (n, T+1)), from a stream independent of both sealed sets."""
+def evaluation_braking(station: Station, profile: Profile, n: int, law=None) -> np.ndarray:
+    """``n`` evaluation scenarios (kWh per step, shape (n, T+1)), from a stream independent of both sealed sets.
+
+    ``law``, a :class:`~ems_core.laws.LogAR1`, draws them as a Markov chain
+    (:func:`ems_core.beyond.oracle.draw_from_law`) instead of the station's generator.
+    """
     from ems_core.scenarios import generate_braking
 
-    seq = np.random.SeedSequence(profile.scenarios.seed, spawn_key=EVALUATION_SPAWN_KEY)
-    return generate_braking(station, n, np.random.default_rng(seq))
+    rng = np.random.default_rng(np.random.SeedSequence(profile.scenarios.seed, spawn_key=EVALUATION_SPAWN_KEY))
+    if law is None:
+        return generate_braking(station, n, rng)
+    from ems_core.beyond.oracle import draw_from_law
+
+    return draw_from_law(law, n, rng)
 
 
 def sdpo_figures(station: Station, profile: Profile, n_evaluation: int, *, executor: str = "process",
-                 cache_root: Path | None = None) -> dict[str, float]:
+                 cache_root: Path | None = None, braking: np.ndarray | None = None) -> dict[str, float]:
     """SDPO's money (€) and energy (kWh) savings against the reference on the evaluation scenarios.
 
-    Their means and standard deviations, by name.
+    Their means and standard deviations, by name; ``braking`` replaces the station's
+    evaluation scenarios.
     """
-    w = evaluation_braking(station, profile, n_evaluation)
+    w = evaluation_braking(station, profile, n_evaluation) if braking is None else braking
     res = assess.assess(station, profile, w, ["reference", "sdpo"], executor=executor, progress=False,
                         cache_root=cache_root)
     money = res.metrics["sdpo"]["cost_eur"] - res.metrics["reference"]["cost_eur"]
@@ -113,27 +122,16 @@ def calibrate_braking(station: Station, profile: Profile, *, n_evaluation: int |
     t0 = time.perf_counter()
     n_eval = n_evaluation or N_EVALUATION.get(profile.name, 100)
     tuned, choice = tuning.tuned_station(profile, station, executor=executor)
-    tgt = targets()
-    names = list(FREE)
     trials: list[dict] = []
-    residual = _residual(tuned, profile, n_eval, executor, tgt, trials)
-    x0 = np.array([START[k] for k in names])
-    lo, hi = np.array([FREE[k][0] for k in names]), np.array([FREE[k][1] for k in names])
-    with tempfile.TemporaryDirectory(prefix="ems-braking-calibration-") as scratch, paths.temporary_build_dir(scratch):
-        # each trial's scenario sets, laws and value functions are throw-away: kept out of build/
-        sol = least_squares(residual, np.clip(x0, lo, hi), bounds=(lo, hi), diff_step=DIFF_STEP, x_scale="jac",
-                            xtol=X_TOL, max_nfev=max_trials)
-    best = {k: round_significant(float(v), SIGNIFICANT_DIGITS) for k, v in zip(names, sol.x)}
-    with tempfile.TemporaryDirectory(prefix="ems-braking-calibration-") as scratch, paths.temporary_build_dir(scratch):
-        residual(np.array([best[k] for k in names]))  # the rounded values, evaluated: what the file will hold
-    achieved = trials[-1]
+
+    def figures_at(params: dict[str, float]) -> dict[str, float]:
+        return sdpo_figures(with_braking(tuned, params), profile, n_eval, executor=executor)
+
+    best = _least_squares(figures_at, START, FREE, trials, max_trials)
     source = (f"calibrated: SDPO on {n_eval} evaluation scenarios of the {profile.name} profile reproduces the paper's "
               "Table I SDPO savings (ems_core.braking_calibration; docs/braking.md)")
     calibrated = with_braking(station, best, source)
-    result = BrakingCalibration(
-        calibrated, best, {k: achieved[k] for k in tgt}, tgt, {k: achieved[k] - tgt[k] for k in tgt},
-        trials, n_eval, choice.pm10_price, time.perf_counter() - t0,
-    )
+    result = _result(calibrated, best, trials, n_eval, choice.pm10_price, t0)
     record = {k: v for k, v in result.as_dict().items() if k != "seconds"}
     record.update(profile=profile.name, free=list(FREE), start=START, evaluation_spawn_key=list(EVALUATION_SPAWN_KEY),
                   solver="scipy.optimize.least_squares (trf)", diff_step=DIFF_STEP)
@@ -141,14 +139,82 @@ def calibrate_braking(station: Station, profile: Profile, *, n_evaluation: int |
     return result
 
 
-def _residual(tuned: Station, profile: Profile, n_eval: int, executor: str, tgt: dict[str, float], trials: list[dict]):
+#: the free parameters of the log-AR(1) generator (:class:`ems_core.beyond.oracle.LogAr1Braking`) at a fixed a,
+#: with their bounds
+FREE_LOG_AR1 = {"level_kwh": (0.1, 5.0), "spread_log": (0.02, 3.0)}
+#: the fixed start of its calibration: the event median's start, and the residual spread that gives
+#: log W a marginal standard deviation of this many (about the default generator's)
+MARGINAL_SD_START = 0.8
+
+
+def log_ar1_start(a: float) -> dict[str, float]:
+    """The fixed start of the calibration at memory ``a``: the same marginal spread of log W at every a."""
+    return {"level_kwh": START["event_median_kwh"], "spread_log": MARGINAL_SD_START * float(np.sqrt(1.0 - a * a))}
+
+
+def calibrate_log_ar1(station: Station, profile: Profile, a: float, *, n_evaluation: int | None = None,
+                      executor: str = "process", max_trials: int = 12) -> BrakingCalibration:
+    """The level and spread of the log-AR(1) generator at memory ``a``, by least squares on SDPO's four Table I figures.
+
+    The station (its λ chosen by the tuning rule on its own generator) is unchanged; its
+    ``parameters`` are a, the level and the spread. Parameters as :func:`calibrate_braking`'s.
+    """
+    from ems_core.beyond import oracle
+
+    t0 = time.perf_counter()
+    n_eval = n_evaluation or N_EVALUATION.get(profile.name, 100)
+    tuned, choice = tuning.tuned_station(profile, station, executor=executor)
+    oracle.LogAr1Braking(a, 1.0, 1.0)  # a bad a fails here, before any work
+    trials: list[dict] = []
+
+    def figures_at(params: dict[str, float]) -> dict[str, float]:
+        law = oracle.LogAr1Braking(a, **params).law(tuned)
+        folder = paths.cache_dir(profile.name, "braking-memory") / oracle.law_digest(law)[:20]
+        on_law = oracle.profile_on_law(law, profile, folder)
+        w = evaluation_braking(tuned, profile, n_eval, law=law)
+        return sdpo_figures(tuned, on_law, n_eval, executor=executor, braking=w)
+
+    best = _least_squares(figures_at, log_ar1_start(a), FREE_LOG_AR1, trials, max_trials)
+    return _result(tuned, {"a": float(a), **best}, trials, n_eval, choice.pm10_price, t0)
+
+
+def _result(station: Station, parameters: dict[str, float], trials: list[dict], n_eval: int, pm10_price: float,
+            t0: float) -> BrakingCalibration:
+    """The calibration's record: the last trial is the rounded solution's."""
+    tgt = targets()
+    achieved = trials[-1]
+    return BrakingCalibration(station, parameters, {k: achieved[k] for k in tgt}, tgt,
+                              {k: achieved[k] - tgt[k] for k in tgt}, trials, n_eval, pm10_price,
+                              time.perf_counter() - t0)
+
+
+def _least_squares(figures_at, start: dict[str, float], free: dict[str, tuple[float, float]], trials: list[dict],
+                   max_trials: int) -> dict[str, float]:
+    """The free parameters, rounded, that bring ``figures_at(params)`` nearest the targets; the rounded ones evaluated last.
+
+    Every evaluation is noted in ``trials``. Each runs in a throw-away build folder: its scenario
+    sets, laws and value functions are kept out of build/.
+    """
+    names = list(free)
+    residual = _residual(figures_at, names, targets(), trials)
+    x0 = np.array([start[k] for k in names])
+    lo, hi = np.array([free[k][0] for k in names]), np.array([free[k][1] for k in names])
+    with tempfile.TemporaryDirectory(prefix="ems-braking-calibration-") as scratch, paths.temporary_build_dir(scratch):
+        sol = least_squares(residual, np.clip(x0, lo, hi), bounds=(lo, hi), diff_step=DIFF_STEP, x_scale="jac",
+                            xtol=X_TOL, max_nfev=max_trials)
+    best = {k: round_significant(float(v), SIGNIFICANT_DIGITS) for k, v in zip(names, sol.x)}
+    with tempfile.TemporaryDirectory(prefix="ems-braking-calibration-") as scratch, paths.temporary_build_dir(scratch):
+        residual(np.array([best[k] for k in names]))  # the rounded values, evaluated: what the file will hold
+    return best
+
+
+def _residual(figures_at, names: list[str], tgt: dict[str, float], trials: list[dict]):
     """The residuals of SDPO's four figures at ``x`` against the targets, relative; each evaluation noted in ``trials``."""
-    names = list(FREE)
     scale = np.array([abs(v) for v in tgt.values()])
 
     def residual(x: np.ndarray) -> np.ndarray:
         params = dict(zip(names, map(float, x)))
-        got = sdpo_figures(with_braking(tuned, params), profile, n_eval, executor=executor)
+        got = figures_at(params)
         r = (np.array([got[k] for k in tgt]) - np.array(list(tgt.values()))) / scale
         trials.append({**params, **got, "cost": float(0.5 * r @ r)})
         progress.note(f"braking calibration, trial {len(trials)}: "

@@ -96,6 +96,95 @@ def draw_from_law(law: LogAR1, n_scenarios: int, rng: np.random.Generator) -> np
     return out
 
 
+# -- the paper's noise model as a generator: a law from its parameters ---------------------
+
+#: Atoms of each step's standardized normal law: equal-probability quantiles, rescaled to mean 0, variance 1.
+PARAMETRIC_ATOMS = 256
+#: The memories a the parametric generator accepts: a stationary log-AR(1) needs |a| < 1; a < 0 is not braking.
+A_RANGE = (0.0, 1.0)
+
+
+@dataclass(frozen=True)
+class LogAr1Braking:
+    """The paper's noise model as a braking generator (docs/braking_memory.md).
+
+    ``a`` is the memory of log W, ``level_kwh`` the median energy of one braking event and
+    ``spread_log`` the standard deviation of the residual Z.
+    """
+
+    a: float
+    level_kwh: float
+    spread_log: float
+
+    def __post_init__(self):
+        if not (A_RANGE[0] <= self.a < A_RANGE[1]):
+            raise ValueError(f"the memory a must lie in [{A_RANGE[0]}, {A_RANGE[1]}), got {self.a!r}")
+        if not (self.level_kwh > 0 and np.isfinite(self.level_kwh)):
+            raise ValueError(f"level_kwh must be a positive number of kWh, got {self.level_kwh!r}")
+        if not (self.spread_log > 0 and np.isfinite(self.spread_log)):
+            raise ValueError(f"spread_log must be a positive number, got {self.spread_log!r}")
+
+    @property
+    def marginal_sd_log(self) -> float:
+        """The standard deviation of log W given W > 0, spread_log / √(1 − a²)."""
+        return self.spread_log / float(np.sqrt(1.0 - self.a**2))
+
+    def law(self, station) -> LogAR1:
+        """The law on ``station``'s timetable: what :func:`draw_from_law` draws."""
+        return parametric_law(station, self)
+
+
+def _standard_atoms(n_atoms: int) -> np.ndarray:
+    from scipy import stats
+
+    q = stats.norm.ppf((np.arange(n_atoms) + 0.5) / n_atoms)
+    return (q - q.mean()) / q.std()
+
+
+def _flat(rows: list[np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
+    """Samples grouped by step: (flat values, offsets of length T+2)."""
+    off = np.zeros(len(rows) + 1, dtype=np.int64)
+    np.cumsum([r.size for r in rows], out=off[1:])
+    return np.concatenate(rows), off
+
+
+def level_log_kwh(station, level_kwh: float) -> np.ndarray:
+    """m_t, the mean of log W_t given W_t > 0 (NaN where no train runs): the level times E[events | at least one]."""
+    lam = np.asarray(station.inputs.trains_per_h, dtype=float) * station.dt_h
+    on = lam > 0
+    safe = np.where(on, lam, 1.0)
+    return np.where(on, np.log(level_kwh * safe / -np.expm1(-safe)), np.nan)
+
+
+def parametric_law(station, gen: LogAr1Braking, n_atoms: int = PARAMETRIC_ATOMS) -> LogAR1:
+    """The log-AR(1) with the Poisson zero rule of ``station``'s timetable, from the generator's parameters.
+
+    W_t > 0 with probability 1 − exp(−n_t Δ) whatever came before; after a positive value
+    log W_t = a log W_{t−1} + Z_t with Z_t ~ N(m_t − a m_{t−1}, spread²), after a zero
+    log W_t ~ N(m_t, spread² / (1 − a²)), both on ``n_atoms`` equal-probability atoms.
+    """
+    lam = np.asarray(station.inputs.trains_per_h, dtype=float) * station.dt_h
+    p = -np.expm1(-lam)
+    m = level_log_kwh(station, gen.level_kwh)
+    q = _standard_atoms(int(n_atoms))
+    on = lam > 0
+    empty = np.empty(0)
+    pos = [np.exp(m[t] + gen.marginal_sd_log * q) if on[t] else empty for t in range(lam.size)]
+    res = [empty] + [m[t] - gen.a * m[t - 1] + gen.spread_log * q if on[t] and on[t - 1] else empty
+                     for t in range(1, lam.size)]
+    p_pp = np.concatenate([[np.nan], np.where(on[:-1], p[1:], 0.0)])
+    p_zp = np.concatenate([[np.nan], p[1:]])
+    res_vals, res_off = _flat(res)
+    pos_vals, pos_off = _flat(pos)
+    source = {"rule": "parametric: the paper's log-AR(1), Poisson zero rule of the timetable (ems_core.beyond.oracle)",
+              "a": float(gen.a), "level_kwh": float(gen.level_kwh), "spread_log": float(gen.spread_log),
+              "n_atoms": int(n_atoms), "station": getattr(station, "name", "")}
+    arrays = [p_pp, p_zp, p, m, res_vals, res_off, np.zeros(lam.size, dtype=bool), pos_vals, pos_off]
+    for arr in arrays:
+        arr.setflags(write=False)
+    return LogAR1(float(gen.a), True, 0.0, 0, 0, *arrays[:7], *arrays[7:], float(np.nanmean(m)), source)
+
+
 def oracle_key(law: LogAR1, n_optimization: int, n_assessment: int, seed: int) -> str:
     """A hash of everything the oracle sets depend on: the law's arrays, the counts, the seed, the version."""
     payload = {"law_sha256": law_digest(law), "n_optimization": int(n_optimization),
@@ -118,6 +207,31 @@ def make_oracle_sets(law: LogAR1, n_optimization: int, n_assessment: int, seed: 
         w = draw_from_law(law, n, np.random.default_rng(child))
         out.append(ScenarioSet(w, role, int(root.entropy), tuple(child.spawn_key), gen, station_name, key))
     return out[0], out[1]
+
+
+def profile_on_law(law: LogAR1, profile, folder) -> Any:
+    """``profile`` whose two sets are drawn from ``law`` (its counts and seed) and kept in ``folder``.
+
+    The sets are written where :func:`ems_core.profiles.with_imported_sets` reads them, and
+    drawn again only when the files there are not those of this law, counts and seed.
+    """
+    from pathlib import Path
+
+    from ems_core.profiles import with_imported_sets
+    from ems_core.scenarios import ScenarioFileError
+
+    folder = Path(folder)
+    sizes = profile.scenarios
+    key = oracle_key(law, sizes.n_optimization, sizes.n_assessment, sizes.seed)
+    try:
+        for role in ROLES:
+            ScenarioSet.load(folder / f"{role}.npz", role=role, key=key)
+    except ScenarioFileError:
+        sets = make_oracle_sets(law, sizes.n_optimization, sizes.n_assessment, sizes.seed,
+                                station_name=str(law.source.get("station", "")))
+        for sset in sets:
+            sset.save(folder / f"{sset.role}.npz")
+    return with_imported_sets(profile, folder)
 
 
 # -- the comparison: SDPA against SDPO on a set of scenarios -----------------------------
