@@ -332,10 +332,15 @@ def compare_sdpa_sdpo(station, profile, opt_set: ScenarioSet, assessment_set: Sc
     sdpa = build_sdpa_policy(station, profile, opt_set, cache=cache)
     ro, ra = play(station, sdpo, assessment_set, n), play(station, sdpa, assessment_set, n)
     k = ro["objective_eur"].size
-    w0 = assessment_set.braking_kwh[:k, 0]
-    v0 = sdpa.result.value_at(0, np.full(k, station.battery.initial_soc_kwh),
-                              np.full(k, station.air.initial_pm10_ugm3), w0)
+    v0 = sdpa_forecast_eur(station, sdpa, assessment_set.braking_kwh[:k, 0])
     return _comparison_row(law, sdpa, ro, ra, v0, assessment_set.braking_kwh[:k, 1:].sum(axis=1))
+
+
+def sdpa_forecast_eur(station, sdpa, w0_kwh: np.ndarray) -> np.ndarray:
+    """SDPA's forecast of its own daily criterion, V_0(s_0, c_0, w_0), at each day's first braking ``w0_kwh``."""
+    k = np.asarray(w0_kwh).size
+    return sdpa.result.value_at(0, np.full(k, station.battery.initial_soc_kwh),
+                                np.full(k, station.air.initial_pm10_ugm3), np.asarray(w0_kwh, dtype=float))
 
 
 def _comparison_row(law: LogAR1, sdpa, ro: dict, ra: dict, v0: np.ndarray, daily: np.ndarray) -> dict[str, Any]:
