@@ -169,8 +169,7 @@ def calibrate_log_ar1(station: Station, profile: Profile, a: float, *, n_evaluat
 
     def figures_at(params: dict[str, float]) -> dict[str, float]:
         law = oracle.LogAr1Braking(a, **params).law(tuned)
-        folder = paths.cache_dir(profile.name, "braking-memory") / oracle.law_digest(law)[:20]
-        on_law = oracle.profile_on_law(law, profile, folder)
+        on_law = oracle.profile_on_law(law, profile, paths.cache_dir(profile.name, "braking-memory"))
         w = evaluation_braking(tuned, profile, n_eval, law=law)
         return sdpo_figures(tuned, on_law, n_eval, executor=executor, braking=w)
 

@@ -134,8 +134,10 @@ def test_sets_drawn_from_a_law_feed_the_pipeline_and_are_drawn_once(station, tmp
     opt, ass = scenarios.load_or_make_sets(station, prof)
     assert (opt.n, ass.n, opt.role, ass.role) == (30, 5, "optimization", "assessment")
     assert opt.generator["law_sha256"] == oracle.law_digest(law)
-    stamp = (tmp_path / "optimization.npz").stat().st_mtime_ns
-    assert oracle.profile_on_law(law, small, tmp_path) == prof and (tmp_path / "optimization.npz").stat().st_mtime_ns == stamp
+    files = list(tmp_path.glob("oracle-*/optimization.npz"))
+    assert len(files) == 1 and files[0].parent.name == opt.key  # the folder is named by the sets' key
+    stamp = files[0].stat().st_mtime_ns
+    assert oracle.profile_on_law(law, small, tmp_path) == prof and files[0].stat().st_mtime_ns == stamp
     ev = bc.evaluation_braking(station, small, 5, law=law)  # the third stream: none of the sets' days
     assert not np.intersect1d(ev.sum(1), np.concatenate([opt.daily_kwh(), ass.daily_kwh()])).size
 

@@ -209,8 +209,8 @@ def make_oracle_sets(law: LogAR1, n_optimization: int, n_assessment: int, seed: 
     return out[0], out[1]
 
 
-def profile_on_law(law: LogAR1, profile, folder) -> Any:
-    """``profile`` whose two sets are drawn from ``law`` (its counts and seed) and kept in ``folder``.
+def profile_on_law(law: LogAR1, profile, root) -> Any:
+    """``profile`` whose two sets are drawn from ``law`` (its counts and seed) and kept in ``root``/<their key>.
 
     The sets are written where :func:`ems_core.profiles.with_imported_sets` reads them, and
     drawn again only when the files there are not those of this law, counts and seed.
@@ -220,9 +220,9 @@ def profile_on_law(law: LogAR1, profile, folder) -> Any:
     from ems_core.profiles import with_imported_sets
     from ems_core.scenarios import ScenarioFileError
 
-    folder = Path(folder)
     sizes = profile.scenarios
     key = oracle_key(law, sizes.n_optimization, sizes.n_assessment, sizes.seed)
+    folder = Path(root) / key
     try:
         for role in ROLES:
             ScenarioSet.load(folder / f"{role}.npz", role=role, key=key)

@@ -57,8 +57,7 @@ def map_row(station: Station, profile: Profile, a: float, *, n_evaluation: int |
     t1 = time.perf_counter()
     st, par = cal.station, cal.parameters
     law = oracle.LogAr1Braking(a, par["level_kwh"], par["spread_log"]).law(st)
-    on_law = oracle.profile_on_law(law, profile, paths.cache_dir(profile.name, "braking-memory")
-                                   / oracle.law_digest(law)[:20])
+    on_law = oracle.profile_on_law(law, profile, paths.cache_dir(profile.name, "braking-memory"))
     opt, ass = load_or_make_sets(st, on_law)
     res = assess.assess(st, on_law, ass.braking_kwh, STRATEGIES, executor=executor, progress=False)
     v0 = oracle.sdpa_forecast_eur(st, build_sdpa_policy(st, on_law), ass.braking_kwh[:, 0])
