@@ -64,7 +64,7 @@ def map_row(station: Station, profile: Profile, a: float, *, n_evaluation: int |
     row: dict[str, Any] = {"a": float(a), "level_kwh": par["level_kwh"], "spread_log": par["spread_log"],
                            "marginal_sd_log": oracle.LogAr1Braking(a, par["level_kwh"], par["spread_log"]).marginal_sd_log,
                            "sdpa_law_fitted_a": float(fit_laws(opt, on_law)[1].a),
-                           "n_optimization": opt.n, "n_assessment": ass.n, "pm10_price": cal.pm10_price,
+                           "n_optimization": opt.n, "n_assessment": ass.n, "sets_key": opt.key, "pm10_price": cal.pm10_price,
                            "calibration_trials": len(cal.trials)}
     row.update({f"calibration_sdpo_{k}": v for k, v in cal.achieved.items()})
     row.update(differences(res.metrics, v0))
