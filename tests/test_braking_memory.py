@@ -186,6 +186,20 @@ def test_a_star_of_an_increasing_share_and_a_target_off_the_grid():
     assert edge["a_low"] == pytest.approx((0.87 - 0.52) / 0.4, abs=CROSSING_ATOL)  # the upper end's crossing
 
 
+def test_a_set_of_two_intervals_is_found_with_its_ends_at_the_crossings():
+    """A spike at a = 0.6 (the quick map's shape): the target is met on the way down and on the way up."""
+    a = np.array([0.5, 0.6, 0.7])
+    mean, half = np.array([-0.1, -1.6, -0.1]), 0.2
+    s = bm.consistent_memories(a, mean, mean - half, mean + half, -1.0)
+    # mean − 0.2 meets −1 where −0.3 − 15 (a − 0.5) = −1 on the way down, and symmetrically on the way up
+    down_low, down_high = 0.5 + 0.7 / 15, 0.5 + 1.1 / 15
+    assert s["a_star"] == pytest.approx(0.5 + 0.9 / 15, abs=CROSSING_ATOL)
+    assert s["a_low"] == pytest.approx(down_low, abs=CROSSING_ATOL)
+    assert s["a_high"] == pytest.approx(1.2 - down_low, abs=CROSSING_ATOL)
+    assert not s["connected"] and not s["open_low"] and not s["open_high"]
+    assert down_low <= s["a_star"] <= down_high
+
+
 def test_a_star_refuses_a_grid_that_does_not_increase():
     with pytest.raises(ValueError, match="increase strictly"):
         bm.consistent_memories([0.0, 0.5, 0.5], [0, -1, -2], [0, -1, -2], [0, -1, -2], -1.0)

@@ -132,26 +132,23 @@ def consistent_memories(a, mean, low, high, target: float) -> dict[str, Any]:
 
     The three curves are linear between the grid's points. ``a_star`` is the first crossing of
     the mean (None if none on the grid); ``a_low``, ``a_high`` bound the set of a on the grid's
-    span where ``low ≤ target ≤ high`` (None if empty), ``connected`` says whether that set is
-    one interval, and ``open_low``/``open_high`` whether it reaches an end of the grid (so that it
-    may extend beyond).
+    span where ``low ≤ target ≤ high`` (None if empty; a set of isolated points counts as empty),
+    ``connected`` says whether that set is one interval, and ``open_low``/``open_high`` whether
+    it reaches an end of the grid (so that it may extend beyond).
     """
     a, mean, low, high = (np.asarray(v, dtype=float) for v in (a, mean, low, high))
     if a.ndim != 1 or a.size < 2 or np.any(np.diff(a) <= 0) or not (a.shape == mean.shape == low.shape == high.shape):
         raise ValueError(f"a must increase strictly over at least 2 points, with one mean and interval each; got a = {a}")
     star = _crossings(a, mean, target)
     cand = sorted({float(a[0]), float(a[-1]), *_crossings(a, low, target), *_crossings(a, high, target)})
-    points = sorted(set(cand) | {(x + y) / 2 for x, y in zip(cand[:-1], cand[1:])})
-
-    def inside(x: float) -> bool:
-        return bool(np.interp(x, a, low) <= target <= np.interp(x, a, high))
-
-    members = [x for x in points if inside(x)]
+    # membership changes only at the candidates: each piece between two is inside or not as its midpoint is
+    # (the candidates themselves are crossings, where float rounding could tip either way)
+    pieces = [(x, y) for x, y in zip(cand[:-1], cand[1:])
+              if np.interp((x + y) / 2, a, low) <= target <= np.interp((x + y) / 2, a, high)]
     out: dict[str, Any] = {"target": float(target), "a_star": star[0] if star else None,
-                           "a_low": members[0] if members else None, "a_high": members[-1] if members else None}
-    span = [x for x in points if members and members[0] <= x <= members[-1]]
-    out.update(connected=bool(members) and all(inside(x) for x in span),
-               open_low=bool(members) and members[0] == a[0], open_high=bool(members) and members[-1] == a[-1])
+                           "a_low": pieces[0][0] if pieces else None, "a_high": pieces[-1][1] if pieces else None}
+    out.update(connected=bool(pieces) and all(p[1] == q[0] for p, q in zip(pieces[:-1], pieces[1:])),
+               open_low=bool(pieces) and pieces[0][0] == a[0], open_high=bool(pieces) and pieces[-1][1] == a[-1])
     return out
 
 
