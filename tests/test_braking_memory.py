@@ -169,7 +169,7 @@ def test_a_star_on_a_linear_map_is_the_closed_form():
     s = bm.consistent_memories(a, -2 * a, -2 * a - 0.1, -2 * a + 0.1, -1.0)
     assert s["a_star"] == pytest.approx(0.5, abs=CROSSING_ATOL)
     assert s["a_low"] == pytest.approx(0.45, abs=CROSSING_ATOL) and s["a_high"] == pytest.approx(0.55, abs=CROSSING_ATOL)
-    assert s["connected"] and not s["open_low"] and not s["open_high"]
+    assert s["connected"] and s["pieces"] == [pytest.approx([0.45, 0.55])] and not s["open_low"] and not s["open_high"]
 
 
 def test_a_star_of_an_increasing_share_and_a_target_off_the_grid():
@@ -197,6 +197,7 @@ def test_a_set_of_two_intervals_is_found_with_its_ends_at_the_crossings():
     assert s["a_low"] == pytest.approx(down_low, abs=CROSSING_ATOL)
     assert s["a_high"] == pytest.approx(1.2 - down_low, abs=CROSSING_ATOL)
     assert not s["connected"] and not s["open_low"] and not s["open_high"]
+    assert s["pieces"] == [pytest.approx([down_low, down_high]), pytest.approx([1.2 - down_high, 1.2 - down_low])]
     assert down_low <= s["a_star"] <= down_high
 
 

@@ -133,8 +133,8 @@ def consistent_memories(a, mean, low, high, target: float) -> dict[str, Any]:
     The three curves are linear between the grid's points. ``a_star`` is the first crossing of
     the mean (None if none on the grid); ``a_low``, ``a_high`` bound the set of a on the grid's
     span where ``low ≤ target ≤ high`` (None if empty; a set of isolated points counts as empty),
-    ``connected`` says whether that set is one interval, and ``open_low``/``open_high`` whether
-    it reaches an end of the grid (so that it may extend beyond).
+    ``pieces`` lists its intervals, ``connected`` says whether it is one, and
+    ``open_low``/``open_high`` whether it reaches an end of the grid (so that it may extend beyond).
     """
     a, mean, low, high = (np.asarray(v, dtype=float) for v in (a, mean, low, high))
     if a.ndim != 1 or a.size < 2 or np.any(np.diff(a) <= 0) or not (a.shape == mean.shape == low.shape == high.shape):
@@ -147,7 +147,13 @@ def consistent_memories(a, mean, low, high, target: float) -> dict[str, Any]:
               if np.interp((x + y) / 2, a, low) <= target <= np.interp((x + y) / 2, a, high)]
     out: dict[str, Any] = {"target": float(target), "a_star": star[0] if star else None,
                            "a_low": pieces[0][0] if pieces else None, "a_high": pieces[-1][1] if pieces else None}
-    out.update(connected=bool(pieces) and all(p[1] == q[0] for p, q in zip(pieces[:-1], pieces[1:])),
+    joined = [list(pieces[0])] if pieces else []
+    for x, y in pieces[1:]:
+        if x == joined[-1][1]:
+            joined[-1][1] = y
+        else:
+            joined.append([x, y])
+    out.update(pieces=joined, connected=len(joined) == 1,
                open_low=bool(pieces) and pieces[0][0] == a[0], open_high=bool(pieces) and pieces[-1][1] == a[-1])
     return out
 
@@ -174,7 +180,8 @@ def write_map(rows: list[dict[str, Any]], out_dir: str | Path, *, profile: str, 
     out_dir = Path(out_dir)
     a_star = infer_a_star(rows)
     lines = [f"- {name}: paper {s['target']:+.4g}; a* = {_fmt(s['a_star'])}, consistent a in "
-             f"[{_fmt(s['a_low'])}, {_fmt(s['a_high'])}]" + ("" if s["connected"] else " (not one interval)")
+             f"[{_fmt(s['a_low'])}, {_fmt(s['a_high'])}]" + ("" if s["connected"] or not s["pieces"] else
+                                                         " in pieces " + ", ".join(f"[{x:.3f}, {y:.3f}]" for x, y in s["pieces"]))
              for name, s in a_star.items()]
     csv, md = outputs.write_table(out_dir / FILE_STEM, rows, columns=list(SHOWN) + [k for k in rows[0] if k not in SHOWN],
                                   preamble="\n".join(lines), markdown=outputs.markdown_table(rows, SHOWN))
