@@ -221,3 +221,19 @@ def test_the_map_reads_its_columns_from_the_metrics():
     assert out["sdpa_energy_saving_kwh"] == pytest.approx(-710.0)
     assert out["sdpa_forecast_minus_realized_eur"] == pytest.approx(0.25)
     assert out["sdpa_wins_sdpo_share_ci95_low"] < 1.0 == out["sdpa_wins_sdpo_share"]
+
+
+def test_the_map_is_written_with_a_star_and_its_provenance(tmp_path):
+    import json
+
+    rows = [{"a": a, "sdpa_minus_sdpo_money_eur": -2 * a, "sdpa_minus_sdpo_money_ci95_low_eur": -2 * a - 0.1,
+             "sdpa_minus_sdpo_money_ci95_high_eur": -2 * a + 0.1, "sdpa_wins_sdpo_share": 0.5 + 0.4 * a,
+             "sdpa_wins_sdpo_share_ci95_low": 0.48 + 0.4 * a, "sdpa_wins_sdpo_share_ci95_high": 0.52 + 0.4 * a}
+            for a in (0.0, 0.5, 0.9)]
+    files = bm.write_map(rows, tmp_path, profile="quick", commit="abc1234", n_assessment=3)
+    assert {p.name for p in files.values()} == {"braking_memory.csv", "braking_memory.md", "braking_memory.json"}
+    record = json.loads(files["json"].read_text())
+    assert record["meta"]["commit"] == "abc1234" and record["meta"]["profile"] == "quick"
+    assert record["a_star"]["sdpa_minus_sdpo_money_eur"]["a_star"] == pytest.approx(0.5)
+    assert record["paper"]["sdpa_wins_sdpo_share"] == pytest.approx(0.8221)
+    assert "a* = 0.500" in files["md"].read_text()
