@@ -262,11 +262,11 @@ _HEADER_UNITS = (
 )
 #: words of a column name as people write them
 _HEADER_WORDS = {"pm10": "PM10", "ci95": "95 % CI", "mpc": "MPC", "sdpo": "SDPO", "sdpa": "SDPA", "sdpl": "SDPL",
-                 "milp": "MILP", "npv": "NPV", "nrel": "NREL", "vs": "vs", "ub": "u^b"}
+                 "milp": "MILP", "npv": "NPV", "nrel": "NREL", "vs": "vs", "ub": "u^b", "us": "µs", "ms": "ms"}
 #: headers that the rule of :func:`column_header` cannot make
 _HEADER_NAMES = {"pm10_price": "λ (€·m³/µg per step)", "pm10_price_eur_m3_per_ug": "λ (€·m³/µg per step)",
                  "interval_95": "paired 95 % interval", "objective": "criterion (€)", "objective_eur": "criterion (€)",
-                 "discomfort": "λ·Σc (€)",
+                 "discomfort": "λ·Σc (€)", "steps_per_s": "steps per second",
                  "share_vs_lower": "share of clairvoyant savings, vs lower bound",
                  "share_vs_plan": "share of clairvoyant savings, vs plan"}
 #: the strategies as every table names them (the values of a column of :data:`_STRATEGY_COLUMNS`)
