@@ -96,9 +96,9 @@ def test_a_code_change_recomputes_the_cached_chunks(tmp_path):
     before = _probe(tree, build)
     src = tree / "ems_core" / "policies.py"
     text = src.read_text()
-    line = "        return float(u), self.mode\n"
+    line = "    return u, mode\n"  # the end of greedy_decision, the compiled greedy rule
     assert text.count(line) == 1
-    src.write_text(text.replace(line, "        return 0.0, self.mode\n"))
+    src.write_text(text.replace(line, "    return 0.0, mode\n"))
     after = _probe(tree, build)  # same cache folder
     fresh = _probe(tree, tmp_path / "fresh")
     assert after == fresh
