@@ -118,7 +118,8 @@ def main(argv=None) -> int:
     print(write_machine_needs(args.profile, {"commit": head, "wall_s": wall, **resources}).read_text())
     if args.copy_figures and args.profile == "paper":
         for f in figures.iterdir():
-            if f.is_file() and not f.name.startswith("reproduce_benchmark"):
+            # this run's own tables were written into figures/ above; the clone's are the last run's
+            if f.is_file() and not f.name.startswith(("reproduce_benchmark", "machine_needs_")):
                 shutil.copy2(f, ROOT / "figures" / f.name)
         filled = outputs.update_marked_pages(paths.marked_pages(), ROOT / "figures")
         print(f"copied {figures} into {ROOT / 'figures'}; README and docs/ sections refreshed: {', '.join(filled)}")
